@@ -1,0 +1,1 @@
+"""The simulated tabletop: procedural objects, MuJoCo scenes, 4-camera RGBD rendering."""
