@@ -1,0 +1,687 @@
+"""Read and write the scene directory format ``sparsedff-scene/1`` (DESIGN §3.2).
+
+Layout::
+
+    SCENE/
+      scene.json          {"format": "sparsedff-scene/1", "depth_unit_m": ..., "views": [...],
+                           "workspace": {"min": [x, y, z], "max": [x, y, z]}}
+      cam0/color.png      8-bit RGB PNG
+      cam0/depth.png      16-bit single-channel PNG; 0 = no reading; metres = value × depth_unit_m
+      cam0/mask.png       optional 8-bit single-channel PNG; non-zero = object of interest
+
+Every problem with a scene raises :class:`~sparsedff.errors.InputError` whose ``source`` is the
+offending file: ``SCENE/scene.json`` for anything stated in the JSON (including a bad image path),
+or the image file itself for a missing, unreadable or malformed image. ``docs/formats.md`` lists
+every check and its message.
+
+Writing is atomic: the whole scene is encoded in memory and validated with the same checks as
+reading, written into a temporary sibling directory, and renamed into place; an existing scene
+directory is replaced only once the new one is complete.
+"""
+
+from __future__ import annotations
+
+import json
+import math
+import os
+import re
+import shutil
+import tempfile
+from collections.abc import Mapping, Sequence
+from pathlib import Path, PurePosixPath
+from typing import Any
+
+import cv2
+import numpy as np
+import numpy.typing as npt
+from pydantic import BaseModel, ConfigDict, ValidationError
+
+from sparsedff.errors import InputError
+from sparsedff.scene.types import FloatArray, RGBDView, Scene, Workspace
+
+SCENE_FORMAT = "sparsedff-scene/1"
+"""The value of ``format`` in scene.json that this module reads and writes."""
+
+SCENE_FILE = "scene.json"
+
+ROTATION_TOLERANCE = 1e-4
+"""Largest allowed ``max |RᵀR − I|`` and ``|det R − 1|`` of a camera pose."""
+
+EXACT_TOLERANCE = 1e-9
+"""Tolerance for entries that must be exactly 0 or 1 (last rows of K and of a pose)."""
+
+MAX_DEPTH_UNITS = 65535
+
+_PNG_SIGNATURE = b"\x89PNG\r\n\x1a\n"
+_PNG_COLOUR_TYPES = {0: "grayscale", 2: "RGB", 3: "palette", 4: "grayscale+alpha", 6: "RGBA"}
+_SAFE_NAME = re.compile(r"^[A-Za-z0-9_][A-Za-z0-9._-]*$")
+
+
+# --------------------------------------------------------------------------- JSON schema
+
+
+class _Strict(BaseModel):
+    """Strict types (no string → number coercion); unknown keys are ignored (forward compat)."""
+
+    model_config = ConfigDict(strict=True, extra="ignore")
+
+
+class _ViewModel(_Strict):
+    name: str
+    color: str
+    depth: str
+    mask: str | None = None
+    K: list[list[float]]
+    cam_to_world: list[list[float]]
+
+
+class _WorkspaceModel(_Strict):
+    min: list[float]
+    max: list[float]
+
+
+class _SceneModel(_Strict):
+    format: str
+    depth_unit_m: float
+    views: list[_ViewModel]
+    workspace: _WorkspaceModel | None = None
+
+
+_PYDANTIC_MESSAGES = {
+    "model_type": "must be a JSON object",
+    "dict_type": "must be a JSON object",
+    "list_type": "must be a JSON array",
+    "float_type": "must be a number",
+    "int_type": "must be an integer",
+    "string_type": "must be a string",
+    "bool_type": "must be true or false",
+}
+
+
+def _loc(parts: Sequence[int | str]) -> str:
+    """A pydantic error location as ``views[0].K[1]``."""
+    out = ""
+    for part in parts:
+        out += f"[{part}]" if isinstance(part, int) else (f".{part}" if out else str(part))
+    return out or "(top level)"
+
+
+def validation_problem(error: ValidationError) -> str:
+    """A pydantic error as one lower-case line: the first problem and a count of the others."""
+    errors = error.errors()
+    first = errors[0]
+    where = _loc(first["loc"])
+    if first["type"] == "missing":
+        problem = f"missing required key '{where}'"
+    else:
+        msg = _PYDANTIC_MESSAGES.get(first["type"], first["msg"])
+        problem = f"{where}: {msg[:1].lower()}{msg[1:]}"
+        if "input" in first:
+            shown = json.dumps(first["input"], default=str)
+            if len(shown) <= 40:
+                problem += f", got {shown}"
+    if len(errors) > 1:
+        problem += f" (and {len(errors) - 1} more problem{'s' if len(errors) > 2 else ''})"
+    return problem
+
+
+# --------------------------------------------------------------------------- shared checks
+
+
+def _fmt(values: npt.ArrayLike) -> str:
+    return "[" + ", ".join(f"{x:.6g}" for x in np.asarray(values, dtype=np.float64).ravel()) + "]"
+
+
+def check_intrinsics(K: Any, source: str | os.PathLike[str], field: str = "K") -> FloatArray:
+    """Validate a pinhole intrinsic matrix and return it as (3, 3) float64.
+
+    Accepts ``[[fx, s, cx], [0, fy, cy], [0, 0, 1]]`` (OpenCV; a skew ``s`` is allowed) with
+    finite entries and positive focal lengths.
+
+    Raises:
+        InputError: naming ``source``, with the problem prefixed by ``field``.
+    """
+    try:
+        arr = np.asarray(K, dtype=np.float64)
+    except (ValueError, TypeError):
+        raise InputError(
+            source, f"{field}: must be a 3×3 matrix of numbers (ragged rows)"
+        ) from None
+    if arr.shape != (3, 3):
+        raise InputError(source, f"{field}: must be 3×3, got shape {_shape(arr.shape)}")
+    if not np.all(np.isfinite(arr)):
+        raise InputError(source, f"{field}: contains NaN or infinity")
+    if not np.allclose(arr[2], [0.0, 0.0, 1.0], rtol=0.0, atol=EXACT_TOLERANCE):
+        raise InputError(source, f"{field}: last row must be [0, 0, 1], got {_fmt(arr[2])}")
+    if abs(arr[1, 0]) > EXACT_TOLERANCE:
+        raise InputError(source, f"{field}: K[1][0] must be 0, got {arr[1, 0]:g}")
+    if arr[0, 0] <= 0.0 or arr[1, 1] <= 0.0:
+        raise InputError(
+            source,
+            f"{field}: focal lengths must be positive, got fx={arr[0, 0]:g}, fy={arr[1, 1]:g}",
+        )
+    return arr
+
+
+def check_rotation(R: Any, source: str | os.PathLike[str], field: str) -> FloatArray:
+    """Validate a rotation matrix (orthonormal and det +1 within :data:`ROTATION_TOLERANCE`).
+
+    Returns it as (3, 3) float64, unchanged (not re-orthonormalised).
+
+    Raises:
+        InputError: naming ``source``, with the problem prefixed by ``field``.
+    """
+    try:
+        arr = np.asarray(R, dtype=np.float64)
+    except (ValueError, TypeError):
+        raise InputError(
+            source, f"{field}: must be a 3×3 matrix of numbers (ragged rows)"
+        ) from None
+    if arr.shape != (3, 3):
+        raise InputError(source, f"{field}: must be 3×3, got shape {_shape(arr.shape)}")
+    if not np.all(np.isfinite(arr)):
+        raise InputError(source, f"{field}: contains NaN or infinity")
+    _check_orthonormal(arr, source, field)
+    return arr
+
+
+def _check_orthonormal(R: FloatArray, source: str | os.PathLike[str], field: str) -> None:
+    err = float(np.max(np.abs(R.T @ R - np.eye(3))))
+    if err > ROTATION_TOLERANCE:
+        raise InputError(
+            source,
+            f"{field}: not rigid: rotation part is not orthonormal (max |RᵀR − I| = {err:.3g}, "
+            f"tolerance {ROTATION_TOLERANCE:g})",
+        )
+    det = float(np.linalg.det(R))
+    if abs(det - 1.0) > ROTATION_TOLERANCE:
+        raise InputError(
+            source,
+            f"{field}: not rigid: det(R) = {det:.6g}, expected +1"
+            + (" (a reflection)" if det < 0 else ""),
+        )
+
+
+def check_rigid(T: Any, source: str | os.PathLike[str], field: str = "cam_to_world") -> FloatArray:
+    """Validate a rigid transform and return it as (4, 4) float64, unchanged.
+
+    Requires finite entries, last row ``[0, 0, 0, 1]`` (within 1e-9) and a rotation block with
+    ``max |RᵀR − I| ≤ 1e-4`` and ``|det R − 1| ≤ 1e-4``.
+
+    Raises:
+        InputError: naming ``source``, with the problem prefixed by ``field``.
+    """
+    try:
+        arr = np.asarray(T, dtype=np.float64)
+    except (ValueError, TypeError):
+        raise InputError(
+            source, f"{field}: must be a 4×4 matrix of numbers (ragged rows)"
+        ) from None
+    if arr.shape != (4, 4):
+        raise InputError(source, f"{field}: must be 4×4, got shape {_shape(arr.shape)}")
+    if not np.all(np.isfinite(arr)):
+        raise InputError(source, f"{field}: contains NaN or infinity")
+    if not np.allclose(arr[3], [0.0, 0.0, 0.0, 1.0], rtol=0.0, atol=EXACT_TOLERANCE):
+        raise InputError(source, f"{field}: last row must be [0, 0, 0, 1], got {_fmt(arr[3])}")
+    _check_orthonormal(arr[:3, :3], source, field)
+    return arr
+
+
+def _shape(shape: tuple[int, ...]) -> str:
+    return "×".join(str(n) for n in shape) if shape else "scalar"
+
+
+def _check_depth_unit(unit: Any, source: str | os.PathLike[str]) -> float:
+    if isinstance(unit, bool) or not isinstance(unit, (int, float)):
+        raise InputError(source, f"depth_unit_m: must be a number, got {unit!r}")
+    if not math.isfinite(unit) or unit <= 0.0:
+        raise InputError(source, f"depth_unit_m: must be a positive finite number, got {unit!r}")
+    return float(unit)
+
+
+def _check_workspace(lo: Any, hi: Any, source: str | os.PathLike[str]) -> Workspace:
+    arrays = []
+    for key, value in (("min", lo), ("max", hi)):
+        arr = np.asarray(value, dtype=np.float64)
+        if arr.shape != (3,):
+            raise InputError(source, f"workspace.{key}: must have 3 values, got {arr.size}")
+        if not np.all(np.isfinite(arr)):
+            raise InputError(source, f"workspace.{key}: contains NaN or infinity")
+        arrays.append(arr)
+    lo_a, hi_a = arrays
+    for axis, name in enumerate("xyz"):
+        if lo_a[axis] > hi_a[axis]:
+            raise InputError(
+                source,
+                f"workspace: min > max on axis {name} ({lo_a[axis]:g} > {hi_a[axis]:g})",
+            )
+    return Workspace(
+        min=(float(lo_a[0]), float(lo_a[1]), float(lo_a[2])),
+        max=(float(hi_a[0]), float(hi_a[1]), float(hi_a[2])),
+    )
+
+
+# --------------------------------------------------------------------------- PNG helpers
+
+
+def _png_header(data: bytes) -> tuple[int, int, int, int] | None:
+    """(width, height, bit depth, colour type) from a PNG's IHDR, or ``None`` if not a PNG."""
+    if len(data) < 33 or data[:8] != _PNG_SIGNATURE or data[12:16] != b"IHDR":
+        return None
+    width = int.from_bytes(data[16:20], "big")
+    height = int.from_bytes(data[20:24], "big")
+    return width, height, data[24], data[25]
+
+
+def _describe(bit_depth: int, colour_type: int) -> str:
+    """E.g. ``an 8-bit RGB`` or ``a 16-bit grayscale``."""
+    article = "an" if str(bit_depth).startswith("8") or bit_depth in (11, 18) else "a"
+    kind = _PNG_COLOUR_TYPES.get(colour_type, f"colour type {colour_type}")
+    return f"{article} {bit_depth}-bit {kind}"
+
+
+def _read_png(
+    path: Path, *, kind: str, bit_depth: int, colour_type: int, referenced_by: str
+) -> npt.NDArray[np.generic]:
+    """Read a PNG of the required bit depth and colour type (IHDR checked before decoding).
+
+    Returns (H, W) for grayscale and (H, W, 3) **RGB** for colour images.
+    """
+    if not path.exists():
+        raise InputError(path, f"file not found (referenced by {referenced_by} in {SCENE_FILE})")
+    if not path.is_file():
+        raise InputError(path, "not a regular file")
+    try:
+        data = path.read_bytes()
+    except OSError as exc:
+        raise InputError(path, f"cannot read file: {exc.strerror or exc}") from None
+    header = _png_header(data)
+    if header is None:
+        raise InputError(path, "not a PNG file")
+    width, height, got_depth, got_type = header
+    if (got_depth, got_type) != (bit_depth, colour_type):
+        raise InputError(
+            path,
+            f"{kind} must be {_describe(bit_depth, colour_type)} PNG, got "
+            f"{_describe(got_depth, got_type)} PNG",
+        )
+    image = cv2.imdecode(np.frombuffer(data, dtype=np.uint8), cv2.IMREAD_UNCHANGED)
+    want_dtype = np.uint8 if bit_depth == 8 else np.uint16
+    want_shape = (height, width) if colour_type == 0 else (height, width, 3)
+    if image is None or image.dtype != want_dtype or image.shape != want_shape:
+        raise InputError(path, "cannot decode PNG (corrupt or truncated)")
+    if colour_type == 2:
+        image = np.ascontiguousarray(image[:, :, ::-1])
+    return image
+
+
+def _encode_png(image: npt.NDArray[np.generic], source: Path) -> bytes:
+    """Encode (H, W) uint8/uint16 or (H, W, 3) uint8 RGB as PNG bytes."""
+    if image.ndim == 3:
+        image = np.ascontiguousarray(image[:, :, ::-1])
+    ok, buffer = cv2.imencode(".png", np.ascontiguousarray(image))
+    if not ok:
+        raise InputError(source, "cannot encode PNG")
+    return buffer.tobytes()
+
+
+# --------------------------------------------------------------------------- reading
+
+
+def _check_inside(root: Path, rel: str, scene_json: Path, field: str) -> None:
+    """Refuse ``rel`` unless ``root / rel`` stays inside ``root`` after '..' and symlinks."""
+    if rel == "":
+        raise InputError(scene_json, f"{field}: empty path")
+    if "\\" in rel or "\x00" in rel:
+        raise InputError(scene_json, f"{field}: path {rel!r} must use '/' separators only")
+    if PurePosixPath(rel).is_absolute() or re.match(r"^[A-Za-z]:", rel):
+        raise InputError(
+            scene_json,
+            f"{field}: absolute path {rel!r} is not allowed (paths are relative to the scene "
+            "directory)",
+        )
+    resolved = (root / rel).resolve()
+    if not resolved.is_relative_to(root):
+        raise InputError(
+            scene_json,
+            f"{field}: path {rel!r} resolves to {str(resolved)!r}, outside the scene directory",
+        )
+
+
+def read_scene(path: Path | str) -> Scene:
+    """Read and validate a scene directory (DESIGN §3.2).
+
+    Args:
+        path: the scene directory.
+
+    Returns:
+        The scene, with views in file order, ``depth_m = value × depth_unit_m`` (float64,
+        0 = no reading), colour as (H, W, 3) uint8 RGB, masks as (H, W) bool, and
+        ``Scene.path`` set to ``path``.
+
+    Raises:
+        InputError: naming ``SCENE/scene.json`` or the offending image file.
+    """
+    path = Path(path)
+    if not path.exists():
+        raise InputError(path, "scene directory does not exist")
+    if not path.is_dir():
+        raise InputError(path, "not a directory (expected a scene directory)")
+    root = path.resolve()
+    scene_json = path / SCENE_FILE
+    if not scene_json.is_file():
+        raise InputError(scene_json, "file not found (not a scene directory)")
+    if not (scene_json.resolve()).is_relative_to(root):
+        raise InputError(scene_json, "is a symlink to a file outside the scene directory")
+    try:
+        text = scene_json.read_text(encoding="utf-8")
+    except UnicodeDecodeError:
+        raise InputError(scene_json, "not UTF-8 text") from None
+    except OSError as exc:
+        raise InputError(scene_json, f"cannot read file: {exc.strerror or exc}") from None
+    try:
+        raw = json.loads(text)
+    except json.JSONDecodeError as exc:
+        raise InputError(
+            scene_json, f"malformed JSON: {exc.msg} at line {exc.lineno} column {exc.colno}"
+        ) from None
+    if not isinstance(raw, dict):
+        raise InputError(scene_json, "expected a JSON object at the top level")
+    if "format" not in raw:
+        raise InputError(scene_json, f"missing 'format' (expected {SCENE_FORMAT!r})")
+    if raw["format"] != SCENE_FORMAT:
+        raise InputError(
+            scene_json, f"unsupported format {raw['format']!r} (expected {SCENE_FORMAT!r})"
+        )
+    try:
+        model = _SceneModel.model_validate(raw)
+    except ValidationError as exc:
+        raise InputError(scene_json, validation_problem(exc)) from None
+
+    unit = _check_depth_unit(model.depth_unit_m, scene_json)
+    workspace = (
+        _check_workspace(model.workspace.min, model.workspace.max, scene_json)
+        if model.workspace is not None
+        else None
+    )
+    if not model.views:
+        raise InputError(scene_json, "views: no views (at least one is required)")
+    seen: set[str] = set()
+    for i, view in enumerate(model.views):
+        if not view.name:
+            raise InputError(scene_json, f"views[{i}].name: empty view name")
+        if view.name in seen:
+            raise InputError(scene_json, f"views[{i}].name: duplicate view name {view.name!r}")
+        seen.add(view.name)
+
+    # All of scene.json is checked before any image is opened.
+    checked = []
+    for i, view in enumerate(model.views):
+        K = check_intrinsics(view.K, scene_json, f"views[{i}].K")
+        T = check_rigid(view.cam_to_world, scene_json, f"views[{i}].cam_to_world")
+        _check_inside(root, view.color, scene_json, f"views[{i}].color")
+        _check_inside(root, view.depth, scene_json, f"views[{i}].depth")
+        if view.mask is not None:
+            _check_inside(root, view.mask, scene_json, f"views[{i}].mask")
+        mask_path = path / view.mask if view.mask is not None else None
+        checked.append((view.name, K, T, path / view.color, path / view.depth, mask_path, i))
+
+    views = []
+    for name, K, T, color_path, depth_path, mask_path, i in checked:
+        color = _read_png(
+            color_path, kind="colour image", bit_depth=8, colour_type=2,
+            referenced_by=f"views[{i}].color",
+        )
+        depth = _read_png(
+            depth_path, kind="depth image", bit_depth=16, colour_type=0,
+            referenced_by=f"views[{i}].depth",
+        )
+        if depth.shape != color.shape[:2]:
+            raise InputError(
+                depth_path,
+                f"depth image is {depth.shape[1]}×{depth.shape[0]} but colour image "
+                f"{color_path.name} is {color.shape[1]}×{color.shape[0]} (width×height)",
+            )
+        if not np.any(depth):
+            raise InputError(depth_path, "depth image has no valid pixels (all zero)")
+        mask = None
+        if mask_path is not None:
+            mask_u8 = _read_png(
+                mask_path, kind="mask", bit_depth=8, colour_type=0,
+                referenced_by=f"views[{i}].mask",
+            )
+            if mask_u8.shape != color.shape[:2]:
+                raise InputError(
+                    mask_path,
+                    f"mask is {mask_u8.shape[1]}×{mask_u8.shape[0]} but colour image "
+                    f"{color_path.name} is {color.shape[1]}×{color.shape[0]} (width×height)",
+                )
+            mask = mask_u8 != 0
+        views.append(
+            RGBDView(
+                name=name,
+                color=color.astype(np.uint8, copy=False),
+                depth_m=depth.astype(np.float64) * unit,
+                K=K,
+                cam_to_world=T,
+                mask=mask,
+            )
+        )
+    return Scene(views=tuple(views), workspace=workspace, depth_unit_m=unit, path=path)
+
+
+# --------------------------------------------------------------------------- writing
+
+
+def quantize_depth(depth_m: npt.ArrayLike, depth_unit_m: float) -> npt.NDArray[np.uint16]:
+    """(H, W) metric depth → (H, W) uint16 depth units as written to depth.png.
+
+    Rounds to the nearest unit; non-finite values, values that round to more than 65535 units,
+    and values that round to 0 become 0 (no reading). Negative values must be rejected before.
+    """
+    depth = np.asarray(depth_m, dtype=np.float64)
+    with np.errstate(invalid="ignore", over="ignore"):
+        units = np.rint(depth / depth_unit_m)
+        invalid = ~np.isfinite(units) | (units > MAX_DEPTH_UNITS) | (units < 0)
+    units = np.where(invalid, 0.0, units)
+    return units.astype(np.uint16)
+
+
+def _check_view_name(name: Any, index: int, scene_json: Path) -> str:
+    if not isinstance(name, str) or not name:
+        raise InputError(scene_json, f"views[{index}].name: must be a non-empty string")
+    if not _SAFE_NAME.match(name) or name == SCENE_FILE:
+        raise InputError(
+            scene_json,
+            f"views[{index}].name: {name!r} cannot be used as a directory name (use letters, "
+            "digits, '.', '_' and '-', not starting with '.' or '-')",
+        )
+    return name
+
+
+def _encode_scene(scene: Scene, path: Path) -> dict[str, bytes]:
+    """Validate ``scene`` and encode it as ``{relative path: file bytes}``; touches no files."""
+    scene_json = path / SCENE_FILE
+    unit = _check_depth_unit(scene.depth_unit_m, scene_json)
+    if len(scene.views) == 0:
+        raise InputError(scene_json, "views: no views (at least one is required)")
+    workspace = None
+    if scene.workspace is not None:
+        ws = _check_workspace(scene.workspace.min, scene.workspace.max, scene_json)
+        workspace = {"min": list(ws.min), "max": list(ws.max)}
+    files: dict[str, bytes] = {}
+    entries = []
+    seen: set[str] = set()
+    for i, view in enumerate(scene.views):
+        name = _check_view_name(view.name, i, scene_json)
+        if name in seen:
+            raise InputError(scene_json, f"views[{i}].name: duplicate view name {name!r}")
+        seen.add(name)
+        K = check_intrinsics(view.K, scene_json, f"views[{i}].K")
+        T = check_rigid(view.cam_to_world, scene_json, f"views[{i}].cam_to_world")
+        color_rel = f"{name}/color.png"
+        depth_rel = f"{name}/depth.png"
+        mask_rel = f"{name}/mask.png"
+        color = np.asarray(view.color)
+        if color.dtype != np.uint8 or color.ndim != 3 or color.shape[2] != 3:
+            raise InputError(
+                path / color_rel,
+                f"colour image must be (H, W, 3) uint8 RGB, got {color.dtype} array of shape "
+                f"{_shape(color.shape)}",
+            )
+        h, w = color.shape[:2]
+        if h == 0 or w == 0:
+            raise InputError(path / color_rel, "colour image is empty")
+        depth = np.asarray(view.depth_m)
+        if depth.ndim != 2 or not np.issubdtype(depth.dtype, np.number):
+            raise InputError(
+                path / depth_rel,
+                f"depth must be an (H, W) array of metres, got {depth.dtype} array of shape "
+                f"{_shape(depth.shape)}",
+            )
+        if depth.shape != (h, w):
+            raise InputError(
+                path / depth_rel,
+                f"depth image is {depth.shape[1]}×{depth.shape[0]} but colour image "
+                f"{color_rel} is {w}×{h} (width×height)",
+            )
+        with np.errstate(invalid="ignore"):
+            negative = np.isfinite(depth) & (depth < 0)
+        if np.any(negative):
+            raise InputError(path / depth_rel, f"depth has {int(negative.sum())} negative values")
+        units = quantize_depth(depth, unit)
+        if not np.any(units):
+            raise InputError(
+                path / depth_rel,
+                "depth image has no valid pixels (all zero after rounding to depth units)",
+            )
+        files[color_rel] = _encode_png(color, path / color_rel)
+        files[depth_rel] = _encode_png(units, path / depth_rel)
+        entry: dict[str, Any] = {"name": name, "color": color_rel, "depth": depth_rel}
+        if view.mask is not None:
+            mask = np.asarray(view.mask)
+            if mask.shape != (h, w):
+                raise InputError(
+                    path / mask_rel,
+                    f"mask is {_shape(mask.shape[::-1])} but colour image {color_rel} is "
+                    f"{w}×{h} (width×height)",
+                )
+            files[mask_rel] = _encode_png(
+                np.where(mask != 0, 255, 0).astype(np.uint8), path / mask_rel
+            )
+            entry["mask"] = mask_rel
+        entry["K"] = K.tolist()
+        entry["cam_to_world"] = T.tolist()
+        entries.append(entry)
+    document: dict[str, Any] = {"format": SCENE_FORMAT, "depth_unit_m": unit, "views": entries}
+    if workspace is not None:
+        document["workspace"] = workspace
+    files[SCENE_FILE] = (json.dumps(document, indent=2, allow_nan=False) + "\n").encode("utf-8")
+    return files
+
+
+def _check_extra_files(
+    extra: Mapping[str, bytes], files: Mapping[str, bytes], path: Path
+) -> dict[str, bytes]:
+    out: dict[str, bytes] = {}
+    dirs = {rel.split("/")[0] for rel in files}
+    for rel, data in extra.items():
+        parts = PurePosixPath(rel).parts
+        if (
+            not rel
+            or PurePosixPath(rel).is_absolute()
+            or "\\" in rel
+            or any(part in ("", ".", "..") for part in parts)
+        ):
+            raise InputError(path / rel, "extra file path must be relative, without '.' or '..'")
+        if rel in files or rel in dirs or any(name.startswith(f"{rel}/") for name in files):
+            raise InputError(path / rel, "extra file would overwrite a scene file or directory")
+        if not isinstance(data, (bytes, bytearray)):
+            raise InputError(path / rel, "extra file content must be bytes")
+        out[rel] = bytes(data)
+    return out
+
+
+def _check_target(path: Path) -> None:
+    if path.is_symlink() or (path.exists() and not path.is_dir()):
+        raise InputError(path, "exists and is not a directory; refusing to replace it")
+    if path.is_dir() and any(path.iterdir()) and not (path / SCENE_FILE).is_file():
+        raise InputError(
+            path, f"exists, is not empty and has no {SCENE_FILE}; refusing to replace it"
+        )
+
+
+def _umask() -> int:
+    """The process umask (mkdtemp creates 0700 directories; the scene gets normal modes)."""
+    mask = os.umask(0o022)
+    os.umask(mask)
+    return mask
+
+
+def _write_files(root: Path, files: Mapping[str, bytes]) -> None:
+    for rel, data in files.items():
+        target = root / rel
+        target.parent.mkdir(parents=True, exist_ok=True)
+        with open(target, "wb") as handle:
+            handle.write(data)
+            handle.flush()
+            os.fsync(handle.fileno())
+
+
+def write_scene(
+    scene: Scene, path: Path | str, *, extra_files: Mapping[str, bytes] | None = None
+) -> None:
+    """Write ``scene`` as a scene directory at ``path``, atomically (DESIGN §3.2).
+
+    Each view is written as ``NAME/color.png`` (8-bit RGB), ``NAME/depth.png`` (16-bit,
+    ``round(depth_m / depth_unit_m)``; non-finite, zero-rounding and > 65535-unit values → 0)
+    and, if it has a mask, ``NAME/mask.png`` (0 / 255). Poses and intrinsics are written with
+    full float precision, so they read back float-exact.
+
+    The scene is validated with the same checks as :func:`read_scene` and fully encoded in
+    memory before anything is written; then the files go into a temporary sibling directory,
+    which is renamed to ``path``. An existing ``path`` is replaced only if it is an empty
+    directory or a scene directory (has ``scene.json``), and only after the new one is complete.
+
+    Args:
+        scene: the scene; view names must be usable as directory names.
+        path: the scene directory to create or replace. Parent directories are created.
+        extra_files: more files to include atomically, ``{relative posix path: bytes}`` (for
+            example ``{"gt.json": ...}``); they may not overwrite scene files.
+
+    Raises:
+        InputError: naming ``path/scene.json`` (scene-level problems), the image file a view
+            would be written to (image problems), or ``path`` (it cannot be replaced or
+            written). Nothing is written when it is raised.
+    """
+    path = Path(path)
+    files = _encode_scene(scene, path)
+    if extra_files:
+        files.update(_check_extra_files(extra_files, files, path))
+    _check_target(path)
+    parent = path.parent
+    try:
+        parent.mkdir(parents=True, exist_ok=True)
+        tmp = Path(tempfile.mkdtemp(prefix=f".{path.name}.tmp-", dir=parent))
+        os.chmod(tmp, 0o777 & ~_umask())
+    except OSError as exc:
+        raise InputError(path, f"cannot create output directory: {exc.strerror or exc}") from None
+    try:
+        _write_files(tmp, files)
+        if path.exists():
+            backup = Path(tempfile.mkdtemp(prefix=f".{path.name}.old-", dir=parent))
+            os.rename(path, backup / "scene")
+            try:
+                os.rename(tmp, path)
+            except OSError:
+                os.rename(backup / "scene", path)
+                raise
+            shutil.rmtree(backup, ignore_errors=True)
+        else:
+            os.rename(tmp, path)
+    except OSError as exc:
+        shutil.rmtree(tmp, ignore_errors=True)
+        raise InputError(path, f"cannot write scene: {exc.strerror or exc}") from None
+    except BaseException:
+        shutil.rmtree(tmp, ignore_errors=True)
+        raise
