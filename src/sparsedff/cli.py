@@ -13,9 +13,9 @@ import traceback
 from pathlib import Path
 from typing import Annotated
 
-import click
 import typer
 from rich.console import Console
+from typer.exceptions import TyperException
 
 from sparsedff.errors import InputError
 
@@ -123,15 +123,17 @@ def scene_import_reference(
 def main(argv: list[str] | None = None) -> int:
     """Run the CLI; returns (and, as a console script, exits with) the exit code."""
     try:
-        app(args=argv, prog_name="sparsedff", standalone_mode=False)
-    except click.exceptions.Exit as exc:
+        result = app(args=argv, prog_name="sparsedff", standalone_mode=False)
+    except typer.Exit as exc:
         return int(exc.exit_code)
-    except click.exceptions.Abort:
+    except (typer.Abort, KeyboardInterrupt):
         print("sparsedff: error: interrupted", file=sys.stderr)
         return 130
-    except click.UsageError as exc:
-        print(f"sparsedff: error: {exc.format_message().splitlines()[0]}", file=sys.stderr)
-        return 2
+    except TyperException as exc:  # usage errors: unknown command, missing or bad option
+        message = exc.format_message().strip()
+        if message:  # (no message: the help was shown for a bare group)
+            print(f"sparsedff: error: {message.splitlines()[0]}", file=sys.stderr)
+        return int(getattr(exc, "exit_code", 2))
     except InputError as exc:
         print(f"sparsedff: error: {exc}", file=sys.stderr)
         return 2
@@ -140,7 +142,7 @@ def main(argv: list[str] | None = None) -> int:
             traceback.print_exc()
         print(f"sparsedff: internal error: {type(exc).__name__}: {exc}", file=sys.stderr)
         return 1
-    return 0
+    return result if isinstance(result, int) else 0
 
 
 def run() -> None:

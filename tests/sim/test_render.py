@@ -33,8 +33,8 @@ def test_noise_drops_readings_at_depth_edges_and_keeps_invalid_pixels_invalid(rn
     depth[:10] = 0.0
     noisy = DepthNoise(sigma_at_1m=0.001, dropout=0.0, edge_dropout=1.0).apply(depth, rng)
     assert np.all(noisy[:10] == 0.0)
-    assert np.all(noisy[20:, 48:52] == 0.0), "readings at a 40 cm jump must drop out"
-    assert np.all(noisy[20:, :45] > 0.0) and np.all(noisy[20:, 55:] > 0.0)
+    assert np.all(noisy[20:, 49:51] == 0.0), "readings at a 40 cm jump must drop out"
+    assert np.all(noisy[20:, :48] > 0.0) and np.all(noisy[20:, 52:] > 0.0)
 
 
 def _ball_asset(radius: float) -> ObjectAsset:

@@ -29,6 +29,7 @@ from sparsedff.sim.assets import (
     ObjectAsset,
     VisualPart,
 )
+from sparsedff.sim.objects.geometry import smooth_vertex_normals
 
 VISUAL_GROUP = 1
 COLLISION_GROUP = 3
@@ -195,6 +196,7 @@ def add_object(
     """
     asset = scale_asset(asset, placement.scale)
     bodies: dict[str, mujoco.MjsBody] = {}
+    textures: dict[int, str] = {}
     for spec_body in asset.bodies:
         if spec_body.parent is None:
             mj_body = spec.worldbody.add_body(
@@ -212,7 +214,7 @@ def add_object(
         if spec_body.parent is None and spec_body.pos != (0.0, 0.0, 0.0):
             raise ValueError("the root body must sit at the object origin")
         bodies[spec_body.name] = mj_body
-        _add_visuals(spec, mj_body, spec_body.visuals, f"{prefix}/{spec_body.name}")
+        _add_visuals(spec, mj_body, spec_body.visuals, f"{prefix}/{spec_body.name}", textures)
         _add_collisions(spec, mj_body, spec_body, f"{prefix}/{spec_body.name}", asset.friction, physics)
 
 
@@ -231,24 +233,37 @@ def rest_on_table(model: mujoco.MjModel, data: mujoco.MjData, prefix: str, clear
     mujoco.mj_forward(model, data)
 
 
-def settle(model: mujoco.MjModel, data: mujoco.MjData, max_s: float = 3.0, still_s: float = 0.3) -> float:
-    """Step until every velocity stays below 2 mm/s (or rad/s) for ``still_s`` seconds.
+def settle(
+    model: mujoco.MjModel,
+    data: mujoco.MjData,
+    max_s: float = 4.0,
+    still_s: float = 0.3,
+    linear_mps: float = 2e-3,
+    angular_radps: float = 2e-2,
+) -> float:
+    """Step until every object is still for ``still_s`` seconds, then zero the velocities.
 
-    Returns the simulated time it took, seconds (``max_s`` if it never came to rest).
+    Still means free-joint translation below ``linear_mps`` and every rotation (free-joint
+    angular velocity, hinge rates) below ``angular_radps``; 0.02 rad/s moves a point 5 cm from
+    its joint by 1 mm/s. Returns the simulated time it took, seconds (``max_s`` if the scene
+    never came to rest).
     """
+    linear = np.zeros(model.nv, dtype=bool)
+    for j in np.flatnonzero(model.jnt_type == mujoco.mjtJoint.mjJNT_FREE):
+        linear[model.jnt_dofadr[j] : model.jnt_dofadr[j] + 3] = True
+    limit = np.where(linear, linear_mps, angular_radps)
     steps_still = 0
     need = int(round(still_s / model.opt.timestep))
+    elapsed = max_s
     for step in range(int(round(max_s / model.opt.timestep))):
         mujoco.mj_step(model, data)
-        if np.max(np.abs(data.qvel), initial=0.0) < 2e-3:
-            steps_still += 1
-            if steps_still >= need:
-                return (step + 1) * model.opt.timestep
-        else:
-            steps_still = 0
+        steps_still = steps_still + 1 if np.all(np.abs(data.qvel) < limit) else 0
+        if steps_still >= need:
+            elapsed = (step + 1) * model.opt.timestep
+            break
     data.qvel[:] = 0.0
     mujoco.mj_forward(model, data)
-    return max_s
+    return elapsed
 
 
 def geoms_of(model: mujoco.MjModel, prefix: str, group: int | None = None) -> list[int]:
@@ -293,19 +308,34 @@ def _add_hinges(body: mujoco.MjsBody, joint: JointSpec, name: str, pose: dict[st
         )
 
 
-def _add_visuals(spec: mujoco.MjSpec, body: mujoco.MjsBody, parts: tuple[VisualPart, ...], name: str) -> None:
+def _add_visuals(
+    spec: mujoco.MjSpec,
+    body: mujoco.MjsBody,
+    parts: tuple[VisualPart, ...],
+    name: str,
+    textures: dict[int, str],
+) -> None:
+    """Add one textured mesh geom per part; ``textures`` maps ``id(array)`` to a texture
+    already in the spec, so parts sharing an image share one MuJoCo texture."""
     for i, part in enumerate(parts):
         key = f"{name}/{part.label}#{i}"
         mesh = spec.add_mesh(name=key)
+        # Visual parts may be open surfaces (a box's printed face); they carry no mass.
+        mesh.inertia = mujoco.mjtMeshInertia.mjMESH_INERTIA_SHELL
         mesh.uservert = part.vertices.astype(np.float32).ravel().tolist()
         mesh.userface = part.faces.astype(np.int32).ravel().tolist()
+        # Smooth normals shared across texture seams (duplicated vertices) avoid shading creases.
+        mesh.usernormal = smooth_vertex_normals(part.vertices, part.faces).astype(np.float32).ravel().tolist()
         material = spec.add_material(name=key, rgba=list(part.rgba), specular=0.15, shininess=0.2)
         if part.texture is not None and part.uv is not None:
             mesh.usertexcoord = part.uv.astype(np.float32).ravel().tolist()
-            h, w = part.texture.shape[:2]
-            tex = spec.add_texture(name=key, type=mujoco.mjtTexture.mjTEXTURE_2D, width=w, height=h, nchannel=3)
-            tex.data = np.ascontiguousarray(part.texture, dtype=np.uint8).tobytes()
-            material.textures[mujoco.mjtTextureRole.mjTEXROLE_RGB] = key
+            if id(part.texture) not in textures:
+                h, w = part.texture.shape[:2]
+                tex = spec.add_texture(name=key, type=mujoco.mjtTexture.mjTEXTURE_2D, width=w, height=h, nchannel=3)
+                # MuJoCo puts texture row 0 at v = 0; VisualPart's row 0 is the top (v = 1).
+                tex.data = np.ascontiguousarray(part.texture[::-1], dtype=np.uint8).tobytes()
+                textures[id(part.texture)] = key
+            material.textures[mujoco.mjtTextureRole.mjTEXROLE_RGB] = textures[id(part.texture)]
         body.add_geom(
             name=key,
             type=mujoco.mjtGeom.mjGEOM_MESH,

@@ -74,7 +74,7 @@ class DepthNoise:
 
     * axial noise: Gaussian with σ(z) = ``sigma_at_1m`` · z², slightly spatially correlated
       (a 1-pixel Gaussian blur of white noise, rescaled to keep σ);
-    * missing readings at depth discontinuities: where the 5×5 depth range exceeds
+    * missing readings at depth discontinuities: where the 3×3 depth range exceeds
       ``edge_jump_m``, readings drop out with probability ``edge_dropout``;
     * random dropout of ``dropout`` of the remaining pixels.
 
@@ -82,7 +82,7 @@ class DepthNoise:
     """
 
     sigma_at_1m: float = 0.0015
-    edge_jump_m: float = 0.02
+    edge_jump_m: float = 0.03
     edge_dropout: float = 0.5
     dropout: float = 0.002
 
@@ -96,7 +96,7 @@ class DepthNoise:
         noisy = depth_m + white * self.sigma_at_1m * depth_m**2
         filled = np.where(valid, depth_m, 0.0)
         far = np.where(valid, depth_m, np.inf)
-        jump = maximum_filter(filled, size=5) - minimum_filter(far, size=5)
+        jump = maximum_filter(filled, size=3) - minimum_filter(far, size=3)
         edge = valid & (jump > self.edge_jump_m)
         drop = (edge & (rng.random(depth_m.shape) < self.edge_dropout)) | (rng.random(depth_m.shape) < self.dropout)
         return np.where(valid & ~drop, noisy, 0.0)

@@ -8,6 +8,7 @@ exact same simulation later (the grasp test does).
 
 from __future__ import annotations
 
+import io
 import json
 import time
 from dataclasses import dataclass
@@ -20,7 +21,6 @@ from PIL import Image
 from pydantic import BaseModel, ConfigDict, Field, field_validator
 
 from sparsedff import __version__
-from sparsedff.atomic import atomic_directory
 from sparsedff.errors import InputError
 from sparsedff.scene.io import write_scene
 from sparsedff.scene.types import RGBDView, Scene, Workspace
@@ -203,16 +203,18 @@ def render_scene(request: SceneRequest, out: Path, rig: CameraRig | None = None,
 
 
 def _write(scene: Scene, gt: dict[str, Any], parts: list[np.ndarray], bodies: list[np.ndarray], out: Path) -> None:
-    with atomic_directory(out) as tmp:
-        write_scene(scene, tmp / "scene")
-        for child in (tmp / "scene").iterdir():
-            child.rename(tmp / child.name)
-        (tmp / "scene").rmdir()
-        (tmp / "gt").mkdir()
-        for view, part, body in zip(gt["views"], parts, bodies, strict=True):
-            Image.fromarray(part).save(tmp / view["part_labels"])
-            Image.fromarray(body).save(tmp / view["body_labels"])
-        (tmp / "gt.json").write_text(json.dumps(gt, indent=1))
+    """Write the scene with gt.json and the label images, all in one atomic directory write."""
+    extra = {"gt.json": json.dumps(gt, indent=1).encode()}
+    for view, part, body in zip(gt["views"], parts, bodies, strict=True):
+        extra[view["part_labels"]] = _png_bytes(part)
+        extra[view["body_labels"]] = _png_bytes(body)
+    write_scene(scene, out, extra_files=extra)
+
+
+def _png_bytes(image: np.ndarray) -> bytes:
+    buffer = io.BytesIO()
+    Image.fromarray(image).save(buffer, format="PNG")
+    return buffer.getvalue()
 
 
 def _label_tables(model: mujoco.MjModel, object_geoms: list[int], body_names: list[str]) -> tuple[np.ndarray, np.ndarray]:

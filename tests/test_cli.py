@@ -1,0 +1,73 @@
+"""The command line: commands run end to end, and bad input gives one line and exit code 2."""
+
+from __future__ import annotations
+
+import json
+import subprocess
+import sys
+from pathlib import Path
+
+import numpy as np
+import pytest
+import trimesh
+
+from sparsedff.cli import main
+
+
+def run_cli(args: list[str], capsys) -> tuple[int, str, str]:
+    code = main(args)
+    captured = capsys.readouterr()
+    return code, captured.out, captured.err
+
+
+def test_sim_scene_then_fuse(tmp_path, capsys):
+    code, out, err = run_cli(
+        ["sim", "scene", "--object", "box1", "--out", str(tmp_path / "s"), "--width", "160", "--height", "120", "--yaw", "30"],
+        capsys,
+    )
+    assert code == 0, err
+    assert "wrote" in out and (tmp_path / "s" / "scene.json").is_file() and (tmp_path / "s" / "gt.json").is_file()
+    code, out, err = run_cli(["scene", "fuse", str(tmp_path / "s"), "--out", str(tmp_path / "c.ply")], capsys)
+    assert code == 0, err
+    cloud = trimesh.load(tmp_path / "c.ply")
+    assert len(cloud.vertices) > 500
+    assert np.median(cloud.vertices[:, 2]) > 0.01, "the table was removed"
+
+
+@pytest.mark.parametrize(
+    ("args", "names"),
+    [
+        (["sim", "scene", "--object", "teapot", "--out", "{tmp}/s"], "teapot"),
+        (["sim", "scene", "--object", "{tmp}/missing.obj", "--out", "{tmp}/s"], "missing.obj"),
+        (["sim", "scene", "--object", "box1", "--scale", "-1", "--out", "{tmp}/s"], "--scale"),
+        (["sim", "scene", "--object", "box1", "--quaternion", "0", "0", "0", "0", "--out", "{tmp}/s"], "--quaternion"),
+        (["sim", "scene", "--object", "box1", "--out", "{tmp}/nodir/sub/s", "--clutter", "-2"], "--clutter"),
+        (["scene", "fuse", "{tmp}/nothing", "--out", "{tmp}/c.ply"], "nothing"),
+        (["sim", "scene", "--out", "{tmp}/s"], "--object"),
+        (["bogus-command"], "bogus-command"),
+    ],
+)
+def test_bad_input_is_one_line_exit_2_and_writes_nothing(tmp_path, capsys, args, names):
+    args = [a.replace("{tmp}", str(tmp_path)) for a in args]
+    code, out, err = run_cli(args, capsys)
+    assert code == 2
+    lines = err.strip().splitlines()
+    assert len(lines) == 1 and lines[0].startswith("sparsedff: error: "), err
+    assert names in lines[0]
+    assert not (tmp_path / "s").exists() and not (tmp_path / "c.ply").exists()
+
+
+def test_console_script_exit_code(tmp_path):
+    exe = Path(sys.executable).parent / "sparsedff"
+    proc = subprocess.run([str(exe), "sim", "scene", "--object", "teapot", "--out", str(tmp_path / "s")], capture_output=True, text=True)
+    assert proc.returncode == 2
+    assert proc.stderr.count("\n") == 1 and "Traceback" not in proc.stderr
+    proc = subprocess.run([str(exe), "--help"], capture_output=True, text=True)
+    assert proc.returncode == 0 and "sim" in proc.stdout
+
+
+def test_gt_json_is_not_part_of_the_scene(tmp_path, capsys):
+    code, _, err = run_cli(["sim", "scene", "--object", "mug", "--out", str(tmp_path / "s"), "--width", "64", "--height", "48", "--quiet"], capsys)
+    assert code == 0, err
+    scene_json = (tmp_path / "s" / "scene.json").read_text()
+    assert "gt" not in json.loads(scene_json) and "part" not in scene_json
