@@ -18,13 +18,21 @@ def test_zero_noise_is_identity(rng):
 
 
 def test_noise_grows_with_depth_squared(rng):
-    noise = DepthNoise(sigma_at_1m=0.002, dropout=0.0)
+    noise = DepthNoise(sigma_at_1m=0.002, dropout=0.0, bias_per_sigma=0.0)
     stds = []
     for z in (0.5, 1.0, 2.0):
         depth = np.full((200, 200), z)
         noisy = noise.apply(depth, rng)
         stds.append((noisy - depth).std())
     np.testing.assert_allclose(stds, [0.002 * 0.25, 0.002, 0.002 * 4], rtol=0.1)
+
+
+def test_each_image_gets_its_own_depth_offset(rng):
+    noise = DepthNoise(sigma_at_1m=0.002, dropout=0.0, bias_per_sigma=1.0)
+    depth = np.full((100, 100), 1.0)
+    offsets = [np.mean(noise.apply(depth, rng) - depth) for _ in range(200)]
+    assert np.std(offsets) == pytest.approx(0.002, rel=0.15)
+    assert abs(np.mean(offsets)) < 0.0005
 
 
 def test_noise_drops_readings_at_depth_edges_and_keeps_invalid_pixels_invalid(rng):

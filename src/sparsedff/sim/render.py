@@ -76,7 +76,10 @@ class DepthNoise:
       (a 1-pixel Gaussian blur of white noise, rescaled to keep σ);
     * missing readings at depth discontinuities: where the 3×3 depth range exceeds
       ``edge_jump_m``, readings drop out with probability ``edge_dropout``;
-    * random dropout of ``dropout`` of the remaining pixels.
+    * random dropout of ``dropout`` of the remaining pixels;
+    * a per-image depth offset, Gaussian with σ = ``bias_per_sigma`` · ``sigma_at_1m``: the
+      residual of each sensor's calibration, which makes overlapping views disagree slightly,
+      as real multi-camera captures do.
 
     ``sigma_at_1m == 0`` turns every effect off and returns the depth unchanged.
     """
@@ -85,6 +88,7 @@ class DepthNoise:
     edge_jump_m: float = 0.03
     edge_dropout: float = 0.5
     dropout: float = 0.002
+    bias_per_sigma: float = 1.0
 
     def apply(self, depth_m: npt.NDArray[np.float64], rng: np.random.Generator) -> npt.NDArray[np.float64]:
         """(H, W) clean depth (0 = none) → (H, W) noisy depth (0 = none)."""
@@ -93,7 +97,8 @@ class DepthNoise:
         valid = depth_m > 0
         white = gaussian_filter(rng.standard_normal(depth_m.shape), sigma=1.0)
         white /= white.std() + 1e-12
-        noisy = depth_m + white * self.sigma_at_1m * depth_m**2
+        bias = rng.normal(0.0, self.bias_per_sigma * self.sigma_at_1m)
+        noisy = depth_m + bias + white * self.sigma_at_1m * depth_m**2
         filled = np.where(valid, depth_m, 0.0)
         far = np.where(valid, depth_m, np.inf)
         jump = maximum_filter(filled, size=3) - minimum_filter(far, size=3)
