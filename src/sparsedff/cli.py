@@ -30,7 +30,7 @@ scene_app = typer.Typer(no_args_is_help=True, help="Scene directories: import, f
 app.add_typer(sim_app, name="sim")
 app.add_typer(scene_app, name="scene")
 
-_out = Console(stderr=False, highlight=False)
+_out = Console(highlight=False, soft_wrap=True)
 
 
 def _say(quiet: bool, message: str) -> None:

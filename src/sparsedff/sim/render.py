@@ -34,7 +34,13 @@ class ViewRenderer:
     """Renders named cameras of a model; only visual geoms (group 1) and the table are drawn."""
 
     def __init__(self, model: mujoco.MjModel, width: int, height: int, shadows: bool = True) -> None:
-        self._renderer = mujoco.Renderer(model, height=height, width=width)
+        try:
+            self._renderer = mujoco.Renderer(model, height=height, width=width)
+        except mujoco.FatalError as exc:
+            raise RuntimeError(
+                f"MuJoCo could not create an OpenGL context ({exc}); without a display, set "
+                "MUJOCO_GL=egl before mujoco is first imported (importing sparsedff first does)"
+            ) from None
         self._option = mujoco.MjvOption()
         self._option.geomgroup[:] = 0
         self._option.geomgroup[0] = 1
