@@ -1,0 +1,62 @@
+"""The hand: kinematics from a MuJoCo-compiled MJCF, query points, energies and pose files.
+
+* :mod:`~sparsedff.hand.model` — :class:`HandModel` (batched torch FK ``T_world_link``
+  ``(B, L, 4, 4)``, joints, limits, tendon couplings, collision primitives, visual meshes,
+  keypoints); :func:`shadow_hand` is the default Shadow Hand rooted at ``palm``.
+* :mod:`~sparsedff.hand.surface` — query points on the hand's surface, denser on the fingers.
+* :mod:`~sparsedff.hand.energy` — the optimisation's energy terms and their paper weights.
+* :mod:`~sparsedff.hand.pose` — :class:`HandPose` and the ``sparsedff-hand-pose/1`` JSON file.
+
+See ``docs/hand.md``.
+"""
+
+from sparsedff.hand.energy import (
+    EnergyTerms,
+    EnergyWeights,
+    e_feature,
+    e_joint_limits,
+    e_penetration,
+    e_self_penetration,
+    energy_terms,
+    signed_distance,
+)
+from sparsedff.hand.model import (
+    PRIMITIVE_TYPES,
+    CollisionPrimitives,
+    Coupling,
+    HandModel,
+    JointInfo,
+    LinkMesh,
+    LinkPoints,
+    PosedPrimitives,
+    shadow_hand,
+    shadow_hand_mjcf,
+)
+from sparsedff.hand.pose import POSE_FORMAT, HandPose, read_pose
+from sparsedff.hand.surface import SurfaceSamplingConfig, sample_query_points
+
+__all__ = [
+    "PRIMITIVE_TYPES",
+    "POSE_FORMAT",
+    "CollisionPrimitives",
+    "Coupling",
+    "EnergyTerms",
+    "EnergyWeights",
+    "HandModel",
+    "HandPose",
+    "JointInfo",
+    "LinkMesh",
+    "LinkPoints",
+    "PosedPrimitives",
+    "SurfaceSamplingConfig",
+    "e_feature",
+    "e_joint_limits",
+    "e_penetration",
+    "e_self_penetration",
+    "energy_terms",
+    "read_pose",
+    "sample_query_points",
+    "shadow_hand",
+    "shadow_hand_mjcf",
+    "signed_distance",
+]

@@ -1,0 +1,315 @@
+"""Energy terms: exact signed distances, gradients, zeros at valid poses."""
+
+from __future__ import annotations
+
+import math
+
+import numpy as np
+import pytest
+import torch
+
+from sparsedff.hand.energy import (
+    EnergyWeights,
+    e_feature,
+    e_joint_limits,
+    e_penetration,
+    e_self_penetration,
+    energy_terms,
+    sdf_box,
+    sdf_capsule,
+    sdf_cylinder,
+    sdf_ellipsoid,
+    sdf_sphere,
+    self_penetration_pairs,
+    signed_distance,
+)
+from sparsedff.hand.model import PRIMITIVE_TYPES, CollisionPrimitives, HandModel, PosedPrimitives
+from sparsedff.hand.transforms import make_transform, quat_to_matrix
+
+F64 = torch.float64
+
+
+def t(*values: float) -> torch.Tensor:
+    return torch.tensor(values, dtype=F64)
+
+
+def single(kind: str, size: tuple[float, float, float]) -> CollisionPrimitives:
+    """One primitive of a kind on link 0 at the link origin."""
+    s = np.asarray(size, dtype=np.float64)
+    half = {"sphere": [s[0]] * 3, "capsule": [s[0], s[0], s[1] + s[0]], "cylinder": [s[0], s[0], s[1]]}
+    return CollisionPrimitives(
+        names=(kind,),
+        types=np.asarray([PRIMITIVE_TYPES.index(kind)]),
+        links=np.zeros(1, dtype=np.int64),
+        sizes=s[None],
+        T_link_geom=np.eye(4)[None],
+        half_extents=np.asarray(half.get(kind, s), dtype=np.float64)[None],
+    )
+
+
+def posed(prims: CollisionPrimitives, T: torch.Tensor) -> PosedPrimitives:
+    """Primitives at world poses T (B, P, 4, 4)."""
+    return PosedPrimitives(prims, T)
+
+
+def random_pose(rng: np.random.Generator, B: int = 1, P: int = 1) -> torch.Tensor:
+    R = quat_to_matrix(torch.tensor(rng.normal(size=(B, P, 4)), dtype=F64))
+    return make_transform(R, torch.tensor(rng.normal(size=(B, P, 3)) * 0.1, dtype=F64))
+
+
+def to_world(T: torch.Tensor, local: torch.Tensor) -> torch.Tensor:
+    return local @ T[:3, :3].T + T[:3, 3]
+
+
+# ----------------------------------------------------------------------------- signed distances
+
+
+@pytest.mark.parametrize(
+    ("kind", "size", "point", "expected"),
+    [
+        ("sphere", (0.02, 0, 0), (0.005, 0, 0), -0.015),
+        ("sphere", (0.02, 0, 0), (0, 0.03, 0), 0.01),
+        ("capsule", (0.01, 0.02, 0), (0.004, 0, 0.015), -0.006),
+        ("capsule", (0.01, 0.02, 0), (0, 0, 0.026), -0.004),
+        ("capsule", (0.01, 0.02, 0), (0, 0.013, -0.02), 0.003),
+        ("capsule", (0.01, 0.02, 0), (0, 0, -0.035), 0.005),
+        ("box", (0.03, 0.01, 0.02), (0.01, 0.007, 0.0), -0.003),
+        ("box", (0.03, 0.01, 0.02), (0.0, 0.0, 0.0), -0.01),
+        ("box", (0.03, 0.01, 0.02), (0.033, 0.014, 0.0), 0.005),
+        ("cylinder", (0.01, 0.02, 0), (0.006, 0, 0.0), -0.004),
+        ("cylinder", (0.01, 0.02, 0), (0.0, 0.0, 0.018), -0.002),
+        ("cylinder", (0.01, 0.02, 0), (0.013, 0.0, 0.024), 0.005),
+        ("ellipsoid", (0.03, 0.02, 0.015), (0, 0, 0.014), -0.001),
+        ("ellipsoid", (0.03, 0.02, 0.015), (0.029, 0, 0), -0.001),
+        ("ellipsoid", (0.03, 0.02, 0.015), (0, 0.0185, 0), -0.0015),
+        ("ellipsoid", (0.03, 0.02, 0.015), (0, 0, 0), -0.015),
+        ("ellipsoid", (0.03, 0.02, 0.015), (0, 0, 0.017), 0.002),
+    ],
+)
+def test_signed_distance_values(kind: str, size: tuple[float, float, float], point: tuple[float, ...], expected: float) -> None:
+    fn = {"sphere": sdf_sphere, "capsule": sdf_capsule, "box": sdf_box, "cylinder": sdf_cylinder,
+          "ellipsoid": sdf_ellipsoid}[kind]
+    assert float(fn(t(*point), t(*size))) == pytest.approx(expected, abs=1e-9)
+
+
+def test_ellipsoid_depth_is_bounded_by_the_smallest_axis(rng: np.random.Generator) -> None:
+    size = t(0.04, 0.02, 0.01)
+    p = torch.tensor(rng.uniform(-1, 1, (2000, 3)), dtype=F64) * size
+    d = sdf_ellipsoid(p, size.expand_as(p))
+    inside = ((p / size) ** 2).sum(-1) < 1
+    assert (d[inside] <= 0).all() and (d[~inside] >= 0).all()
+    assert (d >= -0.01 - 1e-12).all()
+
+
+# ----------------------------------------------------------------------------- penetration
+
+
+@pytest.mark.parametrize("kind", PRIMITIVE_TYPES)
+def test_penetration_exact_depth_in_a_posed_primitive(kind: str, rng: np.random.Generator) -> None:
+    size = {"sphere": (0.02, 0, 0), "capsule": (0.01, 0.02, 0), "box": (0.03, 0.01, 0.02),
+            "cylinder": (0.01, 0.02, 0), "ellipsoid": (0.03, 0.02, 0.015)}[kind]
+    inside_local = {"sphere": (0.005, 0, 0), "capsule": (0.004, 0, 0.015), "box": (0.01, 0.007, 0),
+                    "cylinder": (0.006, 0, 0), "ellipsoid": (0, 0, 0.014)}[kind]
+    depth = {"sphere": 0.015, "capsule": 0.006, "box": 0.003, "cylinder": 0.004, "ellipsoid": 0.001}[kind]
+    T = random_pose(rng)
+    inside = to_world(T[0, 0], t(*inside_local))
+    outside = to_world(T[0, 0], t(0.0, 0.0, 0.08))
+    cloud = torch.stack([inside, outside])
+    e = e_penetration(cloud, posed(single(kind, size), T))
+    assert e.shape == (1,)
+    assert float(e[0]) == pytest.approx(depth, abs=1e-9)
+    assert float(e_penetration(outside[None], posed(single(kind, size), T))[0]) == 0.0
+
+
+def test_penetration_agrees_with_dense_signed_distance(shadow: HandModel, rng: np.random.Generator) -> None:
+    B = 4
+    q = torch.tensor(rng.uniform(0, 1, (B, 22)) * (shadow.joint_limits[:, 1] - shadow.joint_limits[:, 0])
+                     + shadow.joint_limits[:, 0])
+    pos = torch.tensor(rng.normal(size=(B, 3)) * 0.01)
+    rot = quat_to_matrix(torch.tensor(rng.normal(size=(B, 4))))
+    T = shadow.forward(pos, rot, q)
+    cloud = torch.tensor(rng.uniform(-0.12, 0.12, (3000, 3)) + [0, 0, 0.08])
+    pp = shadow.posed_primitives(T)
+    dense = signed_distance(cloud, pp)
+    expected_max = torch.relu(-dense.min(dim=-1).values).sum(-1)
+    expected_sum = torch.relu(-dense).sum(dim=(-2, -1))
+    assert (expected_max > 0).all()
+    assert torch.allclose(e_penetration(cloud, pp), expected_max, atol=1e-12)
+    assert torch.allclose(e_penetration(cloud, pp, combine="sum"), expected_sum, atol=1e-12)
+    batched = cloud.expand(B, -1, -1)
+    assert torch.allclose(e_penetration(batched, pp), expected_max, atol=1e-12)
+
+
+def test_overlapping_primitives_count_a_point_once() -> None:
+    prims = CollisionPrimitives(
+        names=("a", "b"),
+        types=np.asarray([PRIMITIVE_TYPES.index("sphere")] * 2),
+        links=np.zeros(2, dtype=np.int64),
+        sizes=np.asarray([[0.02, 0, 0], [0.02, 0, 0]]),
+        T_link_geom=np.stack([np.eye(4)] * 2),
+        half_extents=np.full((2, 3), 0.02),
+    )
+    T = torch.eye(4, dtype=F64).repeat(1, 2, 1, 1)
+    T[0, 1, 0, 3] = 0.01
+    point = t(0.005, 0.0, 0.0)[None]
+    pp = posed(prims, T)
+    assert float(e_penetration(point, pp)[0]) == pytest.approx(0.015)
+    assert float(e_penetration(point, pp, combine="sum")[0]) == pytest.approx(0.015 + 0.015)
+
+
+def test_penetration_gradcheck(rng: np.random.Generator) -> None:
+    prims = CollisionPrimitives(
+        names=tuple(PRIMITIVE_TYPES),
+        types=np.arange(len(PRIMITIVE_TYPES)),
+        links=np.zeros(len(PRIMITIVE_TYPES), dtype=np.int64),
+        sizes=np.asarray([[0.03, 0, 0], [0.02, 0.03, 0], [0.04, 0.03, 0.025], [0.02, 0.03, 0], [0.03, 0.02, 0.025]]),
+        T_link_geom=np.stack([np.eye(4)] * len(PRIMITIVE_TYPES)),
+        half_extents=np.asarray([[0.03] * 3, [0.02, 0.02, 0.05], [0.04, 0.03, 0.025], [0.02, 0.02, 0.03], [0.03, 0.02, 0.025]]),
+    )
+    T = random_pose(rng, B=2, P=len(PRIMITIVE_TYPES))
+    centres = T[0, :, :3, 3]
+    cloud = (centres[:, None, :] + torch.tensor(rng.normal(size=(5, 3, 3)) * 0.006)).reshape(-1, 3)
+    rot = T[..., :3, :3].clone().requires_grad_()
+    trans = T[..., :3, 3].clone().requires_grad_()
+    cloud.requires_grad_()
+
+    def energy(points: torch.Tensor, r: torch.Tensor, p: torch.Tensor) -> torch.Tensor:
+        return e_penetration(points, posed(prims, make_transform(r, p)))
+
+    assert float(energy(cloud, rot, trans).detach()[0]) > 0
+    assert torch.autograd.gradcheck(energy, (cloud, rot, trans))
+
+
+def test_penetration_gradcheck_through_fk(shadow: HandModel, rng: np.random.Generator) -> None:
+    base = torch.tensor(shadow.default_q())[None] + 0.3
+    q0 = torch.clamp(base, torch.tensor(shadow.joint_limits[:, 0]), torch.tensor(shadow.joint_limits[:, 1]))
+    eye = torch.eye(3, dtype=F64)[None]
+    T0 = shadow.forward(torch.zeros(1, 3, dtype=F64), eye, q0)
+    keypoints = shadow.keypoints_world(T0)[0].detach()
+    cloud = keypoints + torch.tensor(rng.normal(size=keypoints.shape) * 0.002)
+    q = q0.clone().requires_grad_()
+    pos = torch.zeros(1, 3, dtype=F64, requires_grad=True)
+
+    def energy(p: torch.Tensor, j: torch.Tensor) -> torch.Tensor:
+        return e_penetration(cloud, shadow.posed_primitives(shadow.forward(p, eye, j)))
+
+    assert float(energy(pos, q).detach()[0]) > 0
+    assert torch.autograd.gradcheck(energy, (pos, q))
+
+
+def test_open_hand_far_from_a_small_cloud_has_zero_energy(shadow: HandModel, rng: np.random.Generator) -> None:
+    B = 3
+    q = torch.tensor(shadow.default_q()).repeat(B, 1)
+    T = shadow.forward(torch.zeros(B, 3, dtype=F64), torch.eye(3, dtype=F64).repeat(B, 1, 1), q)
+    cloud = torch.tensor(rng.normal(size=(500, 3)) * 0.02 + [0.0, -0.15, 0.1])
+    terms = energy_terms(shadow, T, q, cloud, torch.zeros(10, 4, dtype=F64), torch.zeros(B, 10, 4, dtype=F64))
+    for value in (terms.penetration, terms.self_penetration, terms.joint_limits, terms.feature, terms.total()):
+        assert torch.equal(value, torch.zeros(B, dtype=F64))
+
+
+# ----------------------------------------------------------------------------- self-penetration
+
+
+def test_default_open_hand_has_zero_self_penetration(shadow: HandModel) -> None:
+    q = torch.tensor(shadow.default_q())[None]
+    T = shadow.forward(torch.zeros(1, 3, dtype=F64), torch.eye(3, dtype=F64)[None], q)
+    e = e_self_penetration(shadow.keypoints_world(T), shadow.keypoints.links, link_parents=shadow.link_parents)
+    assert float(e[0]) == 0.0
+
+
+def test_fist_has_self_penetration(shadow: HandModel) -> None:
+    """Fingers curled into the palm and the thumb across them cost something."""
+    q = torch.tensor(shadow.joint_limits[:, 1].copy())[None]
+    q[0, shadow.joint_index("THJ0")] = -1.0
+    T = shadow.forward(torch.zeros(1, 3, dtype=F64), torch.eye(3, dtype=F64)[None], q)
+    e = e_self_penetration(shadow.keypoints_world(T), shadow.keypoints.links, link_parents=shadow.link_parents)
+    assert float(e[0]) > 0.01
+
+
+def test_self_penetration_value_and_exclusions() -> None:
+    parents = np.asarray([-1, 0, 1, 0])
+    links = np.asarray([0, 1, 2, 3])
+    # links 1 and 3 are children of 0 (adjacent to it); 2 is a grandchild of 0.
+    points = t(0, 0, 0, 0.005, 0, 0, 0.01, 0, 0, 0.0, 0.012, 0).reshape(1, 4, 3)
+    i, j = self_penetration_pairs(links, parents)
+    assert set(zip(i.tolist(), j.tolist(), strict=True)) == {(0, 2), (1, 3), (2, 3)}
+    d = {pair: float(torch.linalg.vector_norm(points[0, pair[0]] - points[0, pair[1]])) for pair in zip(i, j, strict=True)}
+    expected = 2 * sum(max(0.02 - v, 0.0) for v in d.values())
+    assert float(e_self_penetration(points, links, link_parents=parents)[0]) == pytest.approx(expected)
+    same_link = e_self_penetration(points, np.zeros(4, dtype=np.int64))
+    assert float(same_link[0]) == 0.0
+    assert float(e_self_penetration(points, links, 0.001, link_parents=parents)[0]) == 0.0
+
+
+def test_adjacency_skips_links_without_keypoints() -> None:
+    """A proximal phalanx is adjacent to the palm across the geometry-less knuckle."""
+    parents = np.asarray([-1, 0, 1, 2])
+    links = np.asarray([0, 2, 3])
+    i, j = self_penetration_pairs(links, parents)
+    assert set(zip(i.tolist(), j.tolist(), strict=True)) == {(0, 2)}
+
+
+def test_self_penetration_gradcheck(rng: np.random.Generator) -> None:
+    links = np.asarray([0, 1, 2, 3, 4, 5])
+    kp = torch.tensor(rng.normal(size=(2, 6, 3)) * 0.008, requires_grad=True)
+    assert torch.autograd.gradcheck(lambda k: e_self_penetration(k, links), (kp,))
+
+
+# ----------------------------------------------------------------------------- joint limits, features
+
+
+def test_joint_limits_zero_inside_and_exact_outside() -> None:
+    lo, hi = t(0.0, -1.0, -math.inf), t(1.0, 1.0, math.inf)
+    inside = t(0.5, 0.0, 100.0)[None]
+    outside = t(1.25, -1.5, -100.0)[None]
+    assert float(e_joint_limits(inside, lo, hi)[0]) == 0.0
+    assert float(e_joint_limits(outside, lo, hi)[0]) == pytest.approx(0.25 + 0.5)
+    q = t(1.25, -1.5, 0.3, 0.5, 0.2, -0.5).reshape(2, 3).requires_grad_()
+    assert torch.autograd.gradcheck(lambda x: e_joint_limits(x, lo, hi), (q,))
+
+
+def test_shadow_limits_energy(shadow: HandModel) -> None:
+    lo, hi = shadow.limits(F64)
+    q = torch.tensor(shadow.default_q())[None]
+    assert float(e_joint_limits(q, lo, hi)[0]) == 0.0
+    q[0, shadow.joint_index("FFJ2")] = -0.1
+    q[0, shadow.joint_index("THJ4")] = 1.147
+    assert float(e_joint_limits(q, lo, hi)[0]) == pytest.approx(0.2)
+
+
+def test_feature_term(rng: np.random.Generator) -> None:
+    f_src = torch.tensor(rng.normal(size=(7, 5)), requires_grad=True)
+    f_tgt = torch.tensor(rng.normal(size=(3, 7, 5)), requires_grad=True)
+    e = e_feature(f_src, f_tgt)
+    assert e.shape == (3,)
+    assert torch.allclose(e, (f_src[None] - f_tgt).abs().mean(dim=(1, 2)))
+    assert torch.allclose(e_feature(f_tgt, f_tgt), torch.zeros(3, dtype=F64))
+    assert torch.allclose(e_feature(f_src.expand(3, -1, -1), f_tgt), e)
+    assert torch.autograd.gradcheck(e_feature, (f_src, f_tgt))
+
+
+def test_weights_are_the_papers() -> None:
+    w = EnergyWeights()
+    assert (w.feature, w.penetration, w.self_penetration, w.joint_limits) == (1.0, 0.1, 0.01, 0.01)
+    assert w.self_penetration_delta_m == 0.02
+    with pytest.raises(ValueError):
+        EnergyWeights(penetration=-1.0)
+
+
+def test_energy_terms_total_and_dict(shadow: HandModel, rng: np.random.Generator) -> None:
+    B = 2
+    q = torch.tensor(shadow.default_q()).repeat(B, 1)
+    q[:, shadow.joint_index("FFJ2")] = -0.5
+    T = shadow.forward(torch.zeros(B, 3, dtype=F64), torch.eye(3, dtype=F64).repeat(B, 1, 1), q)
+    cloud = shadow.keypoints_world(T)[0].detach()
+    f_src = torch.zeros(4, 3, dtype=F64)
+    f_tgt = torch.ones(B, 4, 3, dtype=F64)
+    terms = energy_terms(shadow, T, q, cloud, f_src, f_tgt)
+    w = EnergyWeights()
+    expected = terms.feature + 0.1 * terms.penetration + 0.01 * terms.self_penetration + 0.01 * terms.joint_limits
+    assert torch.allclose(terms.total(w), expected)
+    record = terms.as_dict(0)
+    assert set(record) == {"total", "feature", "penetration", "self_penetration", "joint_limits"}
+    assert record["joint_limits"] == pytest.approx(0.5)
+    assert record["feature"] == pytest.approx(1.0)
+    assert record["penetration"] > 0
