@@ -120,6 +120,121 @@ def scene_import_reference(
     _say(quiet, f"wrote {out} ({len(scene.views)} views)")
 
 
+@app.command("fit")
+def fit_command(
+    scene: Annotated[Path, typer.Option("--scene", help="Source scene directory.")],
+    demo: Annotated[Path, typer.Option("--demo", help="Demo hand pose JSON on the source scene.")],
+    out: Annotated[Path, typer.Option("--out", help="Model directory to write.")],
+    backbone: Annotated[str | None, typer.Option(help="2D backbone name or a local DINOv2 directory.")] = None,
+    iterations: Annotated[int | None, typer.Option(help="Refinement training iterations.", min=1)] = None,
+    seed: Annotated[int | None, typer.Option(help="Training seed.")] = None,
+    no_refine: Annotated[bool, typer.Option("--no-refine", help="Skip the refinement network φ.")] = False,
+    no_prune: Annotated[bool, typer.Option("--no-prune", help="Skip feature-voting pruning.")] = False,
+    quiet: Annotated[bool, typer.Option("--quiet", help="Print nothing.")] = False,
+) -> None:
+    """Build the source feature field and train the refinement network; write the model directory."""
+    from sparsedff.hand import shadow_hand
+    from sparsedff.hand.pose import read_pose
+    from sparsedff.model import FitConfig, save_model
+    from sparsedff.pipeline import fit
+    from sparsedff.scene.io import read_scene
+
+    config = FitConfig()
+    updates: dict[str, object] = {}
+    if backbone is not None:
+        updates["backbone"] = backbone
+    if no_refine:
+        updates["refine"] = None
+    elif config.refine is not None and (iterations is not None or seed is not None):
+        refine_updates = {k: v for k, v in (("iterations", iterations), ("seed", seed)) if v is not None}
+        updates["refine"] = config.refine.model_copy(update=refine_updates)
+    if no_prune:
+        updates["prune"] = config.prune.model_copy(update={"enabled": False})
+    config = config.model_copy(update=updates)
+
+    pose, warnings = read_pose(demo, shadow_hand())
+    for w in warnings:
+        print(f"sparsedff: warning: {demo}: {w}", file=sys.stderr)
+    source = read_scene(scene)
+    with _progress(quiet, "training φ", config.refine.iterations if config.refine else 0) as advance:
+        model = fit(source, pose, config, progress=advance)
+    save_model(model, out)
+    t = model.info["timing_s"]
+    _say(
+        quiet,
+        f"wrote {out}: {model.info['points']} points, features {t['features']:.1f} s, "
+        f"refine {t['refine']:.1f} s, prune {t['prune']:.1f} s",
+    )
+
+
+@app.command("corr")
+def corr_command(
+    model: Annotated[Path, typer.Option("--model", help="Model directory from `fit`.")],
+    scene: Annotated[Path, typer.Option("--scene", help="Target scene directory.")],
+    points: Annotated[Path, typer.Option("--points", help="(N, 3) float .npy of source-scene world points.")],
+    out: Annotated[Path, typer.Option("--out", help="(N, 3) .npy of matched target points.")],
+    quiet: Annotated[bool, typer.Option("--quiet", help="Print nothing.")] = False,
+) -> None:
+    """For each source point, the target-cloud point whose feature is nearest to the source field's."""
+    import numpy as np
+
+    from sparsedff.atomic import atomic_file
+    from sparsedff.model import load_model
+    from sparsedff.pipeline import correspond, scene_features
+    from sparsedff.scene.io import read_scene
+
+    queries = _read_points(points)
+    fitted = load_model(model)
+    target = scene_features(fitted, read_scene(scene))
+    matched = correspond(fitted, target, queries)
+    with atomic_file(out) as tmp:
+        np.save(tmp, matched)
+    _say(quiet, f"wrote {out}: {len(matched)} correspondences")
+
+
+def _read_points(path: Path):
+    """(N, 3) finite float points from a .npy file, never unpickling."""
+    import numpy as np
+
+    try:
+        array = np.load(path, allow_pickle=False)
+    except FileNotFoundError:
+        raise InputError(path, "file not found") from None
+    except (ValueError, OSError) as exc:
+        raise InputError(path, f"not a readable .npy array ({exc})") from None
+    if array.ndim != 2 or array.shape[1] != 3 or len(array) == 0 or not np.issubdtype(array.dtype, np.number):
+        raise InputError(path, f"expected a non-empty (N, 3) numeric array, got {array.dtype} {array.shape}")
+    if not np.isfinite(array).all():
+        raise InputError(path, "non-finite values")
+    return array.astype(np.float64)
+
+
+class _progress:
+    """A rich progress bar on a TTY (unless quiet); yields an ``advance(step, loss)`` callback."""
+
+    def __init__(self, quiet: bool, label: str, total: int) -> None:
+        self._enabled = not quiet and total > 0 and sys.stderr.isatty()
+        self._label, self._total = label, total
+
+    def __enter__(self):
+        if not self._enabled:
+            return None
+        from rich.progress import Progress
+
+        self._bar = Progress(console=Console(stderr=True), transient=True)
+        self._bar.__enter__()
+        task = self._bar.add_task(self._label, total=self._total)
+
+        def advance(step: int, loss: float) -> None:
+            self._bar.update(task, completed=step, description=f"{self._label} (loss {loss:.3f})")
+
+        return advance
+
+    def __exit__(self, *exc: object) -> None:
+        if self._enabled:
+            self._bar.__exit__(*exc)
+
+
 def main(argv: list[str] | None = None) -> int:
     """Run the CLI; returns (and, as a console script, exits with) the exit code."""
     try:

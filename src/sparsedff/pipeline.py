@@ -1,0 +1,157 @@
+"""The method's stages on scenes: build the source field (``fit``), apply the trained model to a
+new scene, and dense correspondence (``corr``).
+
+Data flow: scene → cloud (fuse, crop, mask, table removal, voxels) → per-point 2D features
+(lifted through the pixel ↔ point correspondence) → φ (trained on the source only, applied
+unchanged elsewhere) → feature-voting pruning → kNN field. Nothing here reads ground truth.
+"""
+
+from __future__ import annotations
+
+import time
+from collections.abc import Callable
+from dataclasses import dataclass
+
+import numpy as np
+import numpy.typing as npt
+
+from sparsedff.errors import InputError
+from sparsedff.features import Backbone, backbone_options, lift, make_backbone
+from sparsedff.field.field import FeatureField
+from sparsedff.field.prune import calibrate_delta, prune
+from sparsedff.field.refine import train_refiner
+from sparsedff.hand.pose import HandPose
+from sparsedff.model import FieldModel, FitConfig, SourceCloud
+from sparsedff.scene.clean import prepare_cloud
+from sparsedff.scene.geometry import PointCloud
+from sparsedff.scene.types import Scene
+
+
+@dataclass(frozen=True)
+class SceneFeatures:
+    """A scene's cleaned cloud with its final per-point features.
+
+    Attributes:
+        cloud: the kept points (after pruning), with view ids and pixels.
+        features: (N, D) float32 features aligned with ``cloud``.
+        timing_s: seconds per stage: ``features`` (2D backbone and lifting), ``refine``, ``prune``.
+    """
+
+    cloud: PointCloud
+    features: npt.NDArray[np.float32]
+    timing_s: dict[str, float]
+
+
+def _cloud(scene: Scene, config: FitConfig) -> PointCloud:
+    """The cleaned cloud; the object mask is used only if every view has one."""
+    has_masks = all(v.mask is not None for v in scene.views)
+    cloud_config = config.cloud.model_copy(update={"use_mask": config.cloud.use_mask and has_masks})
+    return prepare_cloud(scene, cloud_config)
+
+
+def _raw_features(scene: Scene, config: FitConfig, backbone: Backbone) -> tuple[PointCloud, npt.NDArray[np.float32], float]:
+    t = time.perf_counter()
+    cloud = _cloud(scene, config)
+    features = lift(scene, cloud, backbone)
+    return cloud, features, time.perf_counter() - t
+
+
+def fit(
+    scene: Scene,
+    demo: HandPose,
+    config: FitConfig,
+    progress: Callable[[int, float], None] | None = None,
+) -> FieldModel:
+    """Build the source field: lift features, train φ on cross-view pairs, prune.
+
+    Raises:
+        InputError: for an empty cloud or views that do not overlap (no contrastive positives).
+    """
+    backbone = make_backbone(config.backbone, **config.backbone_options)
+    config = config.model_copy(update={"backbone_options": backbone_options(backbone)})
+    cloud, raw, t_features = _raw_features(scene, config, backbone)
+
+    t = time.perf_counter()
+    refiner = None
+    features = raw
+    if config.refine is not None:
+        refiner = train_refiner(raw, cloud.points, cloud.view_id, config.refine, progress, source=scene.label)
+        features = refiner.apply(raw)
+    t_refine = time.perf_counter() - t
+
+    t = time.perf_counter()
+    delta = None
+    if config.prune.enabled:
+        delta = calibrate_delta(cloud.points, features, config.prune.radius_m, config.prune.delta_quantile)
+        keep = _prune(cloud, features, config, delta)
+        cloud, features = cloud.select(keep), features[keep]
+    t_prune = time.perf_counter() - t
+
+    info = {
+        "scene": scene.label,
+        "points": len(cloud),
+        "positive_pairs": None if refiner is None else refiner.n_pairs,
+        "positive_radius_m": None if refiner is None else refiner.positive_radius,
+        "timing_s": {"features": t_features, "refine": t_refine, "prune": t_prune},
+    }
+    source = SourceCloud(cloud.points, np.ascontiguousarray(features, dtype=np.float32), cloud.view_id.astype(np.int64))
+    return FieldModel(config, int(raw.shape[1]), delta, refiner, source, demo, info)
+
+
+def scene_features(model: FieldModel, scene: Scene) -> SceneFeatures:
+    """Apply a fitted model to a (new) scene: same cloud pipeline, same backbone, φ unchanged,
+    same pruning parameters and δ."""
+    backbone = make_backbone(model.config.backbone, **model.config.backbone_options)
+    cloud, raw, t_features = _raw_features(scene, model.config, backbone)
+    if raw.shape[1] != model.feature_dim:
+        raise InputError(scene.label, f"backbone gives {raw.shape[1]} features, the model expects {model.feature_dim}")
+    t = time.perf_counter()
+    features = raw if model.refiner is None else model.refiner.apply(raw)
+    t_refine = time.perf_counter() - t
+    t = time.perf_counter()
+    if model.delta is not None:
+        keep = _prune(cloud, features, model.config, model.delta)
+        cloud, features = cloud.select(keep), features[keep]
+    t_prune = time.perf_counter() - t
+    return SceneFeatures(cloud, np.ascontiguousarray(features, dtype=np.float32), {"features": t_features, "refine": t_refine, "prune": t_prune})
+
+
+def source_field(model: FieldModel) -> FeatureField:
+    """The kNN field over the model's pruned source cloud."""
+    return FeatureField(model.source.points, model.source.features, k=model.config.field.k, cutoff_m=model.config.field.cutoff_m)
+
+
+def target_field(model: FieldModel, target: SceneFeatures) -> FeatureField:
+    """The kNN field over a target scene's pruned cloud."""
+    return FeatureField(target.cloud.points, target.features, k=model.config.field.k, cutoff_m=model.config.field.cutoff_m)
+
+
+def correspond(model: FieldModel, target: SceneFeatures, query_points: npt.NDArray[np.float64]) -> npt.NDArray[np.float64]:
+    """Dense correspondence: for each (N, 3) source-scene query point, the target-cloud point whose
+    feature is nearest (Euclidean distance) to the source field's feature at the query.
+
+    Returns (N, 3) target world points.
+    """
+    import torch
+
+    with torch.no_grad():
+        f_src = source_field(model)(torch.as_tensor(query_points, dtype=torch.float32))
+    return target.cloud.points[nearest_feature(f_src.numpy(), target.features)]
+
+
+def nearest_feature(queries: npt.NDArray[np.float32], features: npt.NDArray[np.float32], block: int = 1024) -> npt.NDArray[np.int64]:
+    """(Q, C) queries, (N, C) features → (Q,) index of the feature nearest each query (L2)."""
+    import torch
+
+    f = torch.as_tensor(np.ascontiguousarray(features, dtype=np.float32))
+    f_sq = (f * f).sum(1)
+    out = []
+    for s in range(0, len(queries), block):
+        q = torch.as_tensor(np.ascontiguousarray(queries[s : s + block], dtype=np.float32))
+        out.append(torch.argmin(f_sq[None, :] - 2.0 * q @ f.T, dim=1))
+    return torch.cat(out).numpy().astype(np.int64) if out else np.zeros(0, np.int64)
+
+
+def _prune(cloud: PointCloud, features: npt.NDArray[np.float32], config: FitConfig, delta: float) -> npt.NDArray[np.bool_]:
+    p = config.prune
+    return prune(cloud.points, features, p.keep_fraction, p.radius_m, delta, p.delta_quantile, p.mode)

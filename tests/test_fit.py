@@ -1,0 +1,117 @@
+"""End to end: render a source and a target scene, fit a model, save/load it, find correspondences."""
+
+from __future__ import annotations
+
+import json
+import shutil
+from pathlib import Path
+
+import numpy as np
+import pytest
+
+from sparsedff.cli import main
+from sparsedff.hand import shadow_hand
+from sparsedff.hand.pose import HandPose
+from sparsedff.model import load_model
+from sparsedff.scene.io import read_scene
+from sparsedff.sim.tabletop import SceneRequest, render_scene
+
+ITERATIONS = "150"
+
+
+def side_grasp_demo(path: Path) -> None:
+    """A plausible demo: the palm 9 cm in front of box1's −y face, facing it, fingers up.
+
+    Palm frame (docs/hand.md): +z along the fingers, −y the palm normal, +x the thumb side.
+    """
+    hand = shadow_hand()
+    x, y, z = [-1.0, 0.0, 0.0], [0.0, -1.0, 0.0], [0.0, 0.0, 1.0]
+    R = np.array([x, y, z]).T  # columns: palm axes in the world
+    HandPose.from_arrays(hand, [0.0, -0.09, 0.08], R, hand.default_q()).write(path)
+
+
+@pytest.fixture(scope="module")
+def scenes(tmp_path_factory) -> Path:
+    root = tmp_path_factory.mktemp("fit")
+    render_scene(SceneRequest(object="box1", yaw_deg=0.0, width=320, height=240), root / "src")
+    render_scene(SceneRequest(object="box1", yaw_deg=90.0, position=(0.04, -0.03, 0.0), width=320, height=240, seed=1), root / "tgt")
+    side_grasp_demo(root / "demo.json")
+    return root
+
+
+@pytest.fixture(scope="module")
+def model_dir(scenes) -> Path:
+    out = scenes / "model"
+    code = main(["fit", "--scene", str(scenes / "src"), "--demo", str(scenes / "demo.json"), "--out", str(out), "--iterations", ITERATIONS, "--quiet"])
+    assert code == 0
+    return out
+
+
+def test_fit_writes_the_model_directory(model_dir):
+    assert (model_dir / "config.json").is_file()
+    assert (model_dir / "refine.safetensors").is_file()
+    assert (model_dir / "source" / "cloud.safetensors").is_file()
+    assert (model_dir / "demo.json").is_file()
+    meta = json.loads((model_dir / "config.json").read_text())
+    assert meta["format"] == "sparsedff-model/1" and meta["config"]["backbone"]
+    model = load_model(model_dir)
+    n = len(model.source.points)
+    assert n > 500 and model.source.features.shape == (n, meta["refined_dim"])
+    assert model.delta is not None and model.delta > 0
+    np.testing.assert_allclose(np.linalg.norm(model.source.features, axis=1), 1.0, atol=1e-4)
+
+
+def test_corr_follows_the_rigid_motion_without_ground_truth(scenes, model_dir, tmp_path):
+    """Correspondence on a target whose gt.json was removed (the method never reads it)."""
+    from sparsedff.sim.groundtruth import load_ground_truth
+
+    src_gt, tgt_gt = load_ground_truth(scenes / "src"), load_ground_truth(scenes / "tgt")
+    blind = tmp_path / "tgt"
+    shutil.copytree(scenes / "tgt", blind)
+    (blind / "gt.json").unlink()
+    shutil.rmtree(blind / "gt")
+
+    model = load_model(model_dir)
+    rng = np.random.default_rng(0)
+    queries = model.source.points[rng.choice(len(model.source.points), 300, replace=False)]
+    np.save(tmp_path / "q.npy", queries)
+    code = main(["corr", "--model", str(model_dir), "--scene", str(blind), "--points", str(tmp_path / "q.npy"), "--out", str(tmp_path / "m.npy"), "--quiet"])
+    assert code == 0
+    matched = np.load(tmp_path / "m.npy", allow_pickle=False)
+    motion = tgt_gt.world_from_object @ np.linalg.inv(src_gt.world_from_object)
+    truth = queries @ motion[:3, :3].T + motion[:3, 3]
+    err = np.linalg.norm(matched - truth, axis=1)
+    assert np.median(err) < 0.03, f"median correspondence error {100 * np.median(err):.1f} cm"
+
+
+def test_no_refine_no_prune_is_the_naive_field(scenes, tmp_path):
+    out = tmp_path / "naive"
+    code = main(["fit", "--scene", str(scenes / "src"), "--demo", str(scenes / "demo.json"), "--out", str(out), "--no-refine", "--no-prune", "--quiet"])
+    assert code == 0
+    model = load_model(out)
+    assert model.refiner is None and model.delta is None and not (out / "refine.safetensors").exists()
+    assert model.source.features.shape[1] == model.feature_dim
+
+
+@pytest.mark.parametrize("damage", ["config", "weights", "cloud", "demo"])
+def test_damaged_model_is_refused_with_one_line(model_dir, tmp_path, capsys, damage, scenes):
+    broken = tmp_path / "m"
+    shutil.copytree(model_dir, broken)
+    target = {"config": "config.json", "weights": "refine.safetensors", "cloud": "source/cloud.safetensors", "demo": "demo.json"}[damage]
+    data = (broken / target).read_bytes()
+    (broken / target).write_bytes(data[: len(data) // 2])
+    np.save(tmp_path / "q.npy", np.zeros((2, 3)))
+    code = main(["corr", "--model", str(broken), "--scene", str(scenes / "tgt"), "--points", str(tmp_path / "q.npy"), "--out", str(tmp_path / "o.npy")])
+    err = capsys.readouterr().err.strip().splitlines()
+    assert code == 2 and len(err) == 1 and target.split("/")[-1] in err[0]
+    assert not (tmp_path / "o.npy").exists()
+
+
+def test_fit_refuses_a_bad_demo(scenes, tmp_path, capsys):
+    pose = json.loads((scenes / "demo.json").read_text())
+    pose["joints"]["FFJ9"] = 0.0
+    (tmp_path / "bad.json").write_text(json.dumps(pose))
+    code = main(["fit", "--scene", str(scenes / "src"), "--demo", str(tmp_path / "bad.json"), "--out", str(tmp_path / "m"), "--quiet"])
+    err = capsys.readouterr().err
+    assert code == 2 and "bad.json" in err and "FFJ9" in err
+    assert not (tmp_path / "m").exists()
