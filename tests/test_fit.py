@@ -13,7 +13,6 @@ from sparsedff.cli import main
 from sparsedff.hand import shadow_hand
 from sparsedff.hand.pose import HandPose
 from sparsedff.model import load_model
-from sparsedff.scene.io import read_scene
 from sparsedff.sim.tabletop import SceneRequest, render_scene
 
 ITERATIONS = "150"

@@ -60,7 +60,6 @@ def test_sample_midpoints_are_averages(rng: np.random.Generator) -> None:
     fmap = random_map(rng)
     f = fmap.features.astype(np.float64)
     c = fmap.cell_centers()
-    mid_u = (c[:, :-1] + c[:, 1:]) / 2
     c_dim = fmap.dim
 
     def check(points: np.ndarray, expected: np.ndarray) -> None:

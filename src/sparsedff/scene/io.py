@@ -25,8 +25,6 @@ import json
 import math
 import os
 import re
-import shutil
-import tempfile
 from collections.abc import Mapping, Sequence
 from pathlib import Path, PurePosixPath
 from typing import Any
@@ -36,6 +34,7 @@ import numpy as np
 import numpy.typing as npt
 from pydantic import BaseModel, ConfigDict, ValidationError
 
+from sparsedff.atomic import atomic_directory
 from sparsedff.errors import InputError
 from sparsedff.scene.types import FloatArray, RGBDView, Scene, Workspace
 
@@ -611,13 +610,6 @@ def _check_target(path: Path) -> None:
         )
 
 
-def _umask() -> int:
-    """The process umask (mkdtemp creates 0700 directories; the scene gets normal modes)."""
-    mask = os.umask(0o022)
-    os.umask(mask)
-    return mask
-
-
 def _write_files(root: Path, files: Mapping[str, bytes]) -> None:
     for rel, data in files.items():
         target = root / rel
@@ -659,29 +651,5 @@ def write_scene(
     if extra_files:
         files.update(_check_extra_files(extra_files, files, path))
     _check_target(path)
-    parent = path.parent
-    try:
-        parent.mkdir(parents=True, exist_ok=True)
-        tmp = Path(tempfile.mkdtemp(prefix=f".{path.name}.tmp-", dir=parent))
-        os.chmod(tmp, 0o777 & ~_umask())
-    except OSError as exc:
-        raise InputError(path, f"cannot create output directory: {exc.strerror or exc}") from None
-    try:
+    with atomic_directory(path) as tmp:
         _write_files(tmp, files)
-        if path.exists():
-            backup = Path(tempfile.mkdtemp(prefix=f".{path.name}.old-", dir=parent))
-            os.rename(path, backup / "scene")
-            try:
-                os.rename(tmp, path)
-            except OSError:
-                os.rename(backup / "scene", path)
-                raise
-            shutil.rmtree(backup, ignore_errors=True)
-        else:
-            os.rename(tmp, path)
-    except OSError as exc:
-        shutil.rmtree(tmp, ignore_errors=True)
-        raise InputError(path, f"cannot write scene: {exc.strerror or exc}") from None
-    except BaseException:
-        shutil.rmtree(tmp, ignore_errors=True)
-        raise

@@ -49,11 +49,12 @@ class Camera:
     height: int
 
 
-def look_at(eye: np.ndarray, target: np.ndarray, up: np.ndarray = np.array([0.0, 0.0, 1.0])) -> np.ndarray:
-    """(4, 4) OpenCV cam_to_world for a camera at ``eye`` looking at ``target`` (world frame)."""
+def look_at(eye: np.ndarray, target: np.ndarray, up: tuple[float, float, float] = (0.0, 0.0, 1.0)) -> np.ndarray:
+    """(4, 4) OpenCV cam_to_world for a camera at ``eye`` looking at ``target`` (world frame),
+    with image rows running down along ``−up``."""
     z = target - eye
     z = z / np.linalg.norm(z)
-    x = np.cross(z, up)
+    x = np.cross(z, np.asarray(up, dtype=float))
     x = x / np.linalg.norm(x)
     y = np.cross(z, x)
     T = np.eye(4)

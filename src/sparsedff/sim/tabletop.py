@@ -106,8 +106,9 @@ def load_asset(request: SceneRequest) -> tuple[ObjectAsset, float]:
     return load_mesh_object(path, request.scale), 1.0
 
 
-def build(request: SceneRequest, rig: CameraRig, physics: builder.PhysicsConfig = builder.PhysicsConfig()) -> Tabletop:
+def build(request: SceneRequest, rig: CameraRig, physics: builder.PhysicsConfig | None = None) -> Tabletop:
     """Compile the request's tabletop with the rig's cameras; the objects are placed, unsettled."""
+    physics = physics or builder.PhysicsConfig()
     asset, scale = load_asset(request)
     quat = request.quaternion_wxyz or (1.0, 0.0, 0.0, 0.0)
     quat = builder.quat_mul(builder.yaw_quaternion(request.yaw_deg), quat)
