@@ -114,3 +114,28 @@ def test_fit_refuses_a_bad_demo(scenes, tmp_path, capsys):
     err = capsys.readouterr().err
     assert code == 2 and "bad.json" in err and "FFJ9" in err
     assert not (tmp_path / "m").exists()
+
+
+def test_transfer_follows_the_rigid_motion(scenes, model_dir, tmp_path, capsys):
+    """The demo grasp, transferred to the box moved and turned by 90°, lands where the motion puts it."""
+    from scipy.spatial.transform import Rotation
+
+    from sparsedff.hand.pose import read_pose
+    from sparsedff.sim.groundtruth import load_ground_truth
+
+    out = tmp_path / "result.json"
+    code = main(["transfer", "--model", str(model_dir), "--scene", str(scenes / "tgt"), "--out", str(out),
+                 "--restarts", "8", "--iterations", "120", "--quiet"])
+    assert code == 0, capsys.readouterr().err
+    result, _ = read_pose(out, shadow_hand())
+    demo, _ = read_pose(scenes / "demo.json")
+    motion = load_ground_truth(scenes / "tgt").world_from_object @ np.linalg.inv(load_ground_truth(scenes / "src").world_from_object)
+    expected_pos = motion[:3, :3] @ demo.position + motion[:3, 3]
+    expected_rot = Rotation.from_matrix(motion[:3, :3]) * Rotation.from_quat(demo.quaternion_wxyz, scalar_first=True)
+    got_rot = Rotation.from_quat(result.quaternion_wxyz, scalar_first=True)
+    assert np.linalg.norm(result.position - expected_pos) < 0.02
+    assert np.rad2deg((got_rot.inv() * expected_rot).magnitude()) < 15.0
+    raw = json.loads(out.read_text())
+    assert set(raw["energy"]) >= {"total", "feature", "penetration", "self_penetration", "joint_limits"}
+    assert len(raw["restarts"]) == 8 and raw["iterations"] == 120
+    assert raw["inputs"]["model"] == str(model_dir) and "optimize" in raw["timing_s"]

@@ -10,6 +10,7 @@ from __future__ import annotations
 import os
 import sys
 import traceback
+from dataclasses import replace
 from pathlib import Path
 from typing import Annotated
 
@@ -120,6 +121,24 @@ def scene_import_reference(
     _say(quiet, f"wrote {out} ({len(scene.views)} views)")
 
 
+HandOption = Annotated[Path | None, typer.Option("--hand", help="Another hand's MJCF (default: the Shadow Hand).")]
+HandRootOption = Annotated[str | None, typer.Option("--hand-root", help="Root body of --hand (its wrist frame).")]
+
+
+def _hand(path: Path | None, root: str | None):
+    """The Shadow Hand, or the MJCF hand given by ``--hand`` rooted at ``--hand-root``."""
+    from sparsedff.hand import shadow_hand
+    from sparsedff.hand.model import HandModel
+
+    if path is None:
+        if root is not None:
+            raise InputError("--hand-root", "needs --hand")
+        return shadow_hand()
+    if root is None:
+        raise InputError("--hand", "needs --hand-root, the name of the hand's root body")
+    return HandModel.from_mjcf(path, root_body=root)
+
+
 @app.command("fit")
 def fit_command(
     scene: Annotated[Path, typer.Option("--scene", help="Source scene directory.")],
@@ -130,10 +149,11 @@ def fit_command(
     seed: Annotated[int | None, typer.Option(help="Training seed.")] = None,
     no_refine: Annotated[bool, typer.Option("--no-refine", help="Skip the refinement network φ.")] = False,
     no_prune: Annotated[bool, typer.Option("--no-prune", help="Skip feature-voting pruning.")] = False,
+    hand: HandOption = None,
+    hand_root: HandRootOption = None,
     quiet: Annotated[bool, typer.Option("--quiet", help="Print nothing.")] = False,
 ) -> None:
     """Build the source feature field and train the refinement network; write the model directory."""
-    from sparsedff.hand import shadow_hand
     from sparsedff.hand.pose import read_pose
     from sparsedff.model import FitConfig, save_model
     from sparsedff.pipeline import fit
@@ -152,7 +172,7 @@ def fit_command(
         updates["prune"] = config.prune.model_copy(update={"enabled": False})
     config = config.model_copy(update=updates)
 
-    pose, warnings = read_pose(demo, shadow_hand())
+    pose, warnings = read_pose(demo, _hand(hand, hand_root))
     for w in warnings:
         print(f"sparsedff: warning: {demo}: {w}", file=sys.stderr)
     source = read_scene(scene)
@@ -190,6 +210,55 @@ def corr_command(
     with atomic_file(out) as tmp:
         np.save(tmp, matched)
     _say(quiet, f"wrote {out}: {len(matched)} correspondences")
+
+
+@app.command("transfer")
+def transfer_command(
+    model: Annotated[Path, typer.Option("--model", help="Model directory from `fit`.")],
+    scene: Annotated[Path, typer.Option("--scene", help="Target scene directory.")],
+    out: Annotated[Path, typer.Option("--out", help="Result hand pose JSON to write.")],
+    restarts: Annotated[int | None, typer.Option(help="Restarts optimised as one batch.", min=1)] = None,
+    iterations: Annotated[int | None, typer.Option(help="Adam iterations (paper: 300).", min=0)] = None,
+    seed: Annotated[int | None, typer.Option(help="Seed of the initialisation and sampling.")] = None,
+    no_feature_init: Annotated[
+        bool, typer.Option("--no-feature-init", help="Skip the feature-guided rigid initial guess.")
+    ] = False,
+    hand: HandOption = None,
+    hand_root: HandRootOption = None,
+    quiet: Annotated[bool, typer.Option("--quiet", help="Print nothing.")] = False,
+) -> None:
+    """Transfer the model's demo grasp to a new scene by optimising the hand on the feature field."""
+    from sparsedff.hand.init import InitConfig
+    from sparsedff.hand.optimize import OptimizeConfig
+    from sparsedff.model import load_model
+    from sparsedff.scene.io import read_scene
+    from sparsedff.transfer import transfer
+
+    fitted = load_model(model)
+    hand_model = _hand(hand, hand_root)
+    fitted_demo, _ = fitted.demo.validate(hand_model, model / "demo.json")
+    fitted = replace(fitted, demo=fitted_demo)
+    target = read_scene(scene)
+    opt_updates = {k: v for k, v in (("restarts", restarts), ("iterations", iterations), ("seed", seed)) if v is not None}
+    init_updates: dict[str, object] = {"feature_guided": not no_feature_init}
+    if seed is not None:
+        init_updates["seed"] = seed
+    result = transfer(
+        fitted,
+        target,
+        hand_model,
+        OptimizeConfig().model_copy(update=opt_updates),
+        InitConfig().model_copy(update=init_updates),
+        inputs={"model": str(model), "scene": str(scene)},
+    )
+    result.pose.write(out)
+    e = result.pose.energy or {}
+    t = result.pose.timing_s or {}
+    _say(
+        quiet,
+        f"wrote {out}: energy {e.get('total', float('nan')):.4f} (feature {e.get('feature', float('nan')):.4f}), "
+        f"optimise {t.get('optimize', float('nan')):.1f} s, total {t.get('total', float('nan')):.1f} s",
+    )
 
 
 def _read_points(path: Path):

@@ -43,10 +43,15 @@ class SceneFeatures:
 
 
 def _cloud(scene: Scene, config: FitConfig) -> PointCloud:
-    """The cleaned cloud; the object mask is used only if every view has one."""
-    has_masks = all(v.mask is not None for v in scene.views)
-    cloud_config = config.cloud.model_copy(update={"use_mask": config.cloud.use_mask and has_masks})
-    return prepare_cloud(scene, cloud_config)
+    """The cleaned cloud.
+
+    The object mask is used only if every view has one; then the table is not in the cloud and
+    RANSAC table removal is skipped, as in the paper (SAM masks for single objects, RANSAC for
+    multi-object scenes).
+    """
+    use_mask = config.cloud.use_mask and all(v.mask is not None for v in scene.views)
+    update = {"use_mask": use_mask, "remove_table": config.cloud.remove_table and not use_mask}
+    return prepare_cloud(scene, config.cloud.model_copy(update=update))
 
 
 def _raw_features(scene: Scene, config: FitConfig, backbone: Backbone) -> tuple[PointCloud, npt.NDArray[np.float32], float]:

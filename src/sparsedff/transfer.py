@@ -1,0 +1,82 @@
+"""Grasp transfer: a fitted model and a new scene in, an optimised hand pose out (paper §3.3).
+
+Stages: target features (the model's cloud pipeline, backbone, φ and pruning, unchanged) →
+target field → demo features ``f(Q|β̂, X̂)`` on the source field → initial poses (feature-guided
+rigid guess + restarts around the target cloud) → batched optimisation of the energy
+``E_feat + λpen·E_pen + λspen·E_spen + λpose·E_pose``. Nothing here reads ground truth.
+"""
+
+from __future__ import annotations
+
+import time
+from dataclasses import dataclass, replace
+from pathlib import Path
+
+from sparsedff.hand.init import InitConfig, initial_poses
+from sparsedff.hand.model import HandModel
+from sparsedff.hand.optimize import OptimizeConfig, OptimizeResult, optimize_grasp, query_points, source_features
+from sparsedff.hand.pose import HandPose
+from sparsedff.model import FieldModel
+from sparsedff.pipeline import SceneFeatures, scene_features, source_field, target_field
+from sparsedff.scene.types import Scene
+
+
+@dataclass(frozen=True)
+class TransferResult:
+    """The optimised pose (a DESIGN §3.3 result) with the optimiser's full outcome."""
+
+    pose: HandPose
+    optimization: OptimizeResult
+    target: SceneFeatures
+    used_feature_guess: bool
+
+
+def transfer(
+    model: FieldModel,
+    scene: Scene,
+    hand: HandModel,
+    optimize: OptimizeConfig | None = None,
+    init: InitConfig | None = None,
+    inputs: dict[str, str] | None = None,
+) -> TransferResult:
+    """Optimise the demo's grasp on ``scene`` with the model's fields.
+
+    Args:
+        model: from ``fit``; its demo pose is the grasp to transfer.
+        scene: the target scene (never its ground truth).
+        hand: the hand the demo was recorded with.
+        optimize: optimiser settings (restarts, iterations, weights, seed).
+        init: initialisation settings (``use_features=False`` for the ablation).
+        inputs: paths to record in the result (``model``, ``scene``).
+    """
+    optimize = optimize or OptimizeConfig()
+    timing: dict[str, float] = {}
+
+    target = scene_features(model, scene)
+    timing.update(target.timing_s)
+
+    t = time.perf_counter()
+    src = source_field(model)
+    tgt = target_field(model, target)
+    query = query_points(hand, optimize)
+    f_src = source_features(hand, src, model.demo, query)
+    timing["field"] = time.perf_counter() - t
+
+    t = time.perf_counter()
+    starts = initial_poses(
+        hand,
+        model.demo,
+        optimize.restarts,
+        src_points=model.source.points,
+        tgt_points=target.cloud.points,
+        src_features=model.source.features,
+        tgt_features=target.features,
+        config=init,
+    )
+    timing["init"] = time.perf_counter() - t
+
+    result = optimize_grasp(hand, tgt, f_src, query, target.cloud.points, starts.poses, optimize)
+    timing["optimize"] = result.timing_s["total"]
+    timing["total"] = sum(timing[k] for k in ("features", "refine", "prune", "field", "init", "optimize"))
+    pose = replace(result.pose, timing_s=timing, inputs={k: str(Path(v)) for k, v in (inputs or {}).items()})
+    return TransferResult(pose, result, target, starts.used_guess)
