@@ -117,14 +117,17 @@ def test_fit_refuses_a_bad_demo(scenes, tmp_path, capsys):
 
 
 def test_transfer_follows_the_rigid_motion(scenes, model_dir, tmp_path, capsys):
-    """The demo grasp, transferred to the box moved and turned by 90°, lands where the motion puts it."""
+    """The demo grasp, transferred to the box moved and turned by 90°, lands where the motion puts
+    it; the target scene has no gt.json (the method never reads it)."""
     from scipy.spatial.transform import Rotation
 
     from sparsedff.hand.pose import read_pose
     from sparsedff.sim.groundtruth import load_ground_truth
 
+    blind = tmp_path / "tgt"
+    shutil.copytree(scenes / "tgt", blind, ignore=shutil.ignore_patterns("gt.json", "gt"))
     out = tmp_path / "result.json"
-    code = main(["transfer", "--model", str(model_dir), "--scene", str(scenes / "tgt"), "--out", str(out),
+    code = main(["transfer", "--model", str(model_dir), "--scene", str(blind), "--out", str(out),
                  "--restarts", "8", "--iterations", "120", "--quiet"])
     assert code == 0, capsys.readouterr().err
     result, _ = read_pose(out, shadow_hand())
