@@ -74,8 +74,11 @@ def test_write_is_atomic(shadow: HandModel, tmp_path: Path) -> None:
         bad.write(out)
     assert out.read_text() == "old"
     assert [p.name for p in tmp_path.iterdir()] == ["pose.json"]
-    with pytest.raises(InputError, match="does not exist"):
-        HandPose.from_arrays(shadow, [0, 0, 0], np.eye(3), shadow.default_q()).write(tmp_path / "no" / "p.json")
+    good = HandPose.from_arrays(shadow, [0, 0, 0], np.eye(3), shadow.default_q())
+    good.write(tmp_path / "new" / "p.json")  # missing parent directories are created
+    assert read_pose(tmp_path / "new" / "p.json", shadow)[0].joints == good.joints
+    with pytest.raises(InputError, match="cannot create the output directory"):
+        good.write(out / "p.json")  # below a file: cannot be created
 
 
 def test_non_unit_quaternion_is_normalised(shadow: HandModel, tmp_path: Path) -> None:
