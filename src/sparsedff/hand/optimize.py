@@ -29,9 +29,11 @@ object points); the lowest total wins.
   deterministic random subset, seed ``config.seed``); their summed depth is scaled by
   ``N / N_sub`` so that it estimates the full sum; the final evaluation uses every point;
 * a :class:`~sparsedff.field.field.FeatureField` target is evaluated by :class:`FastFieldQuery`
-  (the field's formula; exact nearest neighbours reused between iterations while provably
-  unchanged, weighted sums by ``embedding_bag``; equal to ``field.query`` up to float rounding,
-  tested). Any other callable ``(…, 3) → (…, C)`` is called as it is;
+  (the field's formula and neighbours; weighted sums by ``embedding_bag``, the far blend and
+  the L1 fused into one autograd node; optionally, ``knn_candidates``, exact nearest
+  neighbours reused between iterations while provably unchanged; equal to ``field.query`` and
+  ``e_feature`` up to float rounding, tested). Any other callable ``(…, 3) → (…, C)`` is
+  called as it is, with :func:`~sparsedff.hand.energy.e_feature`;
 * float32 and one intra-op thread by default (``config.threads``); a small Adam of our own
   (:class:`_Adam`, the same update as ``torch.optim.Adam``);
 * optionally, successive halving (``prune_at``): at the given fractions of the iterations the
@@ -107,7 +109,10 @@ class OptimizeConfig(BaseModel):
         2048, ge=1, description="Object points used by E_pen during the iterations (rescaled subset)."
     )
     knn_candidates: int | None = Field(
-        16, ge=1, description="K' neighbours kept per query point for exact kNN reuse (None = search every step)."
+        None,
+        ge=1,
+        description="K' neighbours kept per query point for exact kNN reuse between steps (None = "
+        "search every step; reuse measured no reliable gain, see docs/hand.md).",
     )
     seed: int = Field(0, description="Seed of the penetration subset.")
     threads: int | None = Field(
@@ -187,7 +192,7 @@ class FastFieldQuery:
     #: Slack of the reuse test, metres (float32 distances at ~1 m are good to ~1e-7 m).
     TOLERANCE = 1e-6
 
-    def __init__(self, target: FeatureField, candidates: int | None = 16) -> None:
+    def __init__(self, target: FeatureField, candidates: int | None = None) -> None:
         self.field = target
         self.k = target.k
         n = len(target)
@@ -210,17 +215,15 @@ class FastFieldQuery:
         return table
 
     def _search(self, q: torch.Tensor) -> tuple[torch.Tensor, torch.Tensor]:
-        """K' nearest points of (S, 3) queries: indices (S, K') and K'-th distances (S,)."""
+        """K' nearest points of (S, 3) queries: indices (S, K') and the K'-th distances (S,)."""
         if self._tree is None or self.candidates is None:
             raise RuntimeError("neighbour reuse is off")
         self.searched += int(q.shape[0])
-        if q.shape[0] == 0:
-            return torch.zeros(0, self.candidates, dtype=torch.int64), torch.zeros(0)
         d, idx = self._tree.query(q.numpy().astype(np.float64), k=self.candidates)
-        radius = torch.from_numpy(d[:, -1].astype(np.float32))
+        radius = torch.from_numpy(d.reshape(-1, self.candidates)[:, -1].astype(np.float32))
         if self.candidates == len(self.field):
-            radius = torch.full_like(radius, float("inf"))
-        return torch.from_numpy(idx.astype(np.int64)), radius
+            radius.fill_(float("inf"))
+        return torch.from_numpy(idx.reshape(-1, self.candidates).astype(np.int64)), radius
 
     @torch.no_grad()
     def neighbors(self, q: torch.Tensor) -> torch.Tensor:
@@ -235,42 +238,104 @@ class FastFieldQuery:
             return self._cand[:, : self.k].clone()
         nb = self._points32.index_select(0, self._cand.reshape(-1)).view(*self._cand.shape, 3)
         d2 = (q[:, None, :] - nb).square().sum(-1).numpy()
-        pos = torch.from_numpy(np.argsort(d2, axis=1)[:, : self.k])
-        kth = torch.from_numpy(np.take_along_axis(d2, pos[:, -1:].numpy(), axis=1)[:, 0])
+        order = np.argsort(d2, axis=1)[:, : self.k]
+        kth = torch.from_numpy(np.sqrt(np.take_along_axis(d2, order[:, -1:], axis=1)[:, 0]))
         reach = torch.linalg.vector_norm(q - self._q0, dim=-1)
-        stale = kth.sqrt() + reach + self.TOLERANCE >= self._radius
-        idx = self._cand.gather(1, pos)
-        rows = stale.nonzero().squeeze(1)
-        if rows.numel():
-            cand, radius = self._search(q.index_select(0, rows))
-            self._cand[rows] = cand
-            self._radius[rows] = radius
-            self._q0[rows] = q.index_select(0, rows)
-            idx[rows] = cand[:, : self.k]
+        stale = (kth + reach + self.TOLERANCE >= self._radius).nonzero().squeeze(1)
+        idx = self._cand.gather(1, torch.from_numpy(order))
+        if stale.numel():
+            cand, radius = self._search(q.index_select(0, stale))
+            self._cand[stale] = cand
+            self._radius[stale] = radius
+            self._q0[stale] = q.index_select(0, stale)
+            idx[stale] = cand[:, : self.k]
         return idx
+
+    def blend_parts(self, q: torch.Tensor) -> tuple[torch.Tensor, torch.Tensor | None]:
+        """The field at (M, 3) queries in two parts: the IDW sum ``f_IDW`` (M, C) and the far
+        blend ``s`` (M,), so that ``f = (1 − s)·f_IDW + s·neutral`` (``s`` is ``None`` when no
+        query is far). Differentiable in ``q``."""
+        f = self.field
+        idx = self.neighbors(q)
+        points = self._points32 if q.dtype == torch.float32 else f.points.to(q.dtype)
+        nb = points.index_select(0, idx.reshape(-1)).view(*idx.shape, 3)
+        d2 = (q[:, None, :] - nb).square().sum(-1)
+        inv = 1.0 / (d2 + f.eps)
+        w = inv / inv.sum(-1, keepdim=True)
+        base = torch.nn.functional.embedding_bag(idx, self._table(q.dtype), per_sample_weights=w, mode="sum")
+        if f.cutoff_m is None:
+            return base, None
+        c = f.cutoff_m
+        d2min = d2.min(-1).values
+        if not bool((d2min > c * c).any()):  # s = 0 and ∂s/∂q = 0 everywhere
+            return base, None
+        t = (torch.sqrt(torch.clamp(d2min, min=c * c)) - c) / c
+        return base, t * t / (1.0 + t * t)
 
     def __call__(self, q: torch.Tensor) -> torch.Tensor:
         """(…, 3) world points → (…, C) features in ``q``'s dtype."""
-        f = self.field
-        lead = q.shape[:-1]
-        flat = q.reshape(-1, 3)
-        idx = self.neighbors(flat)
-        points = self._points32 if flat.dtype == torch.float32 else f.points.to(flat.dtype)
-        nb = points.index_select(0, idx.reshape(-1)).view(*idx.shape, 3)
-        d2 = (flat[:, None, :] - nb).square().sum(-1)
-        inv = 1.0 / (d2 + f.eps)
-        w = inv / inv.sum(-1, keepdim=True)
-        out = torch.nn.functional.embedding_bag(
-            idx, self._table(flat.dtype), per_sample_weights=w, mode="sum"
+        base, s = self.blend_parts(q.reshape(-1, 3))
+        if s is not None:
+            base = base + s[:, None] * (self.field.neutral.to(q.dtype) - base)
+        return base.reshape(*q.shape[:-1], self.field.dim)
+
+    def feature_energy(self, f_src: torch.Tensor, q: torch.Tensor) -> torch.Tensor:
+        """``e_feature(f_src, self(q))`` (mean L1 over points and channels) for (B, Q, 3)
+        queries and (Q, C) ``f_src`` → (B,), with the blend and the L1 fused into one autograd
+        node (:class:`_BlendL1`): a few passes over the (B, Q, C) features instead of a dozen."""
+        B, Q = q.shape[:2]
+        base, s = self.blend_parts(q.reshape(-1, 3))
+        return _BlendL1.apply(
+            base.view(B, Q, self.field.dim),
+            None if s is None else s.view(B, Q, 1),
+            self.field.neutral.to(q.dtype),
+            f_src.to(q.dtype),
         )
-        if f.cutoff_m is not None:
-            c = f.cutoff_m
-            d2min = d2.min(-1).values
-            if bool((d2min > c * c).any()):
-                t = (torch.sqrt(torch.clamp(d2min, min=c * c)) - c) / c
-                s = (t * t / (1.0 + t * t))[:, None]
-                out = out + s * (f.neutral.to(flat.dtype) - out)
-        return out.reshape(*lead, f.dim)
+
+
+class _BlendL1(torch.autograd.Function):
+    """``mean_{q,c} |(1 − s)·f_IDW + s·neutral − f_src|`` per batch element, fused.
+
+    Inputs: ``base`` (B, Q, C) = f_IDW, ``s`` (B, Q, 1) or ``None`` (no far point),
+    ``neutral`` (C,), ``f_src`` (Q, C); output (B,). Gradients flow to ``base`` and ``s`` only;
+    the L1's subgradient at 0 is 0, as for ``torch.abs``. Forward: ``r = (1 − s)·base −
+    f_src + s·neutral`` (two passes), its L1 norm, its sign in place, and ``∂E/∂s =
+    Σ_c sign·(neutral − base)`` (two passes, only with far points); backward: one pass.
+    """
+
+    @staticmethod
+    def forward(  # type: ignore[override]
+        ctx: torch.autograd.function.FunctionCtx,
+        base: torch.Tensor,
+        s: torch.Tensor | None,
+        neutral: torch.Tensor,
+        f_src: torch.Tensor,
+    ) -> torch.Tensor:
+        Q, C = base.shape[1], base.shape[2]
+        if s is None:
+            r = base - f_src
+        else:
+            r = torch.addcmul(-f_src, 1.0 - s, base).addcmul_(s, neutral)
+        energy = torch.linalg.vector_norm(r, ord=1, dim=(1, 2)) / (Q * C)
+        sign = r.sign_()
+        if s is None:
+            ctx.save_for_backward(sign)
+        else:
+            ds = (sign @ neutral - torch.linalg.vecdot(sign, base)) / (Q * C)
+            ctx.save_for_backward(sign, (1.0 - s) / (Q * C), ds)
+        ctx.scale = 1.0 / (Q * C)  # type: ignore[attr-defined]
+        return energy
+
+    @staticmethod
+    def backward(  # type: ignore[override]
+        ctx: torch.autograd.function.FunctionCtx, grad: torch.Tensor
+    ) -> tuple[torch.Tensor, torch.Tensor | None, None, None]:
+        saved = ctx.saved_tensors  # type: ignore[attr-defined]
+        g = grad[:, None, None]
+        if len(saved) == 1:
+            return saved[0] * (g * ctx.scale), None, None, None  # type: ignore[attr-defined]
+        sign, keep, ds = saved
+        return sign * (keep * g), (ds * grad[:, None])[..., None], None, None
 
 
 def _field_function(
@@ -323,9 +388,9 @@ def free_joint_limits(hand: HandModel) -> tuple[FloatArray, FloatArray]:
     :meth:`HandModel.expand`, which is linear).
     """
     F = len(hand.free_joint_names)
-    eye = torch.eye(F, dtype=torch.float64)
-    offset = hand.expand(torch.zeros(1, F, dtype=torch.float64))[0].numpy()
-    E = (hand.expand(eye) - hand.expand(torch.zeros(1, F, dtype=torch.float64))).numpy()  # (F, J)
+    zero = hand.expand(torch.zeros(1, F, dtype=torch.float64))
+    offset = zero[0].numpy()
+    E = (hand.expand(torch.eye(F, dtype=torch.float64)) - zero).numpy()  # (F, J): row i = ∂q/∂q_free_i
     lo = np.full(F, -np.inf)
     hi = np.full(F, np.inf)
     for j in range(hand.num_joints):
@@ -441,7 +506,11 @@ class _Energy:
     ) -> EnergyTerms:
         hand = self.hand
         T = hand.forward(t, R, q)
-        feature = e_feature(self.f_src, self.field(self.query.points_world(T)))
+        points = self.query.points_world(T)
+        if isinstance(self.field, FastFieldQuery):
+            feature = self.field.feature_energy(self.f_src, points)
+        else:
+            feature = e_feature(self.f_src, self.field(points))
         pen = e_penetration(objects, hand.posed_primitives(T))
         spen = e_self_penetration(
             hand.keypoints_world(T),
@@ -723,6 +792,7 @@ def benchmark(
     channels: int = 64,
     threads: int | None = 1,
     prune_at: tuple[float, ...] = (),
+    knn_candidates: int | None = None,
     seed: int = 0,
 ) -> dict[str, float | int | str | None]:
     """Time :func:`optimize_grasp` on a synthetic workload and return the figures.
@@ -762,6 +832,7 @@ def benchmark(
         surface=SurfaceSamplingConfig(num_points=num_points),
         threads=threads,
         prune_at=prune_at,
+        knn_candidates=knn_candidates,
         seed=seed,
     )
     query = query_points(hand, cfg)
@@ -781,6 +852,7 @@ def benchmark(
         "channels": channels,
         "threads": threads,
         "prune_at": ",".join(f"{f:g}" for f in prune_at) or None,
+        "knn_candidates": knn_candidates,
         "optimize_s": result.timing_s["optimize"],
         "total_s": result.timing_s["total"],
         "cpu_s": cpu,
@@ -801,9 +873,10 @@ if __name__ == "__main__":
     parser.add_argument("--channels", type=int, default=64)
     parser.add_argument("--threads", type=int, default=1)
     parser.add_argument("--prune-at", type=float, nargs="*", default=())
+    parser.add_argument("--knn-candidates", type=int, default=0, help="K' for kNN reuse; 0 = off")
     args = parser.parse_args()
     print(json.dumps(benchmark(
         restarts=args.restarts, iterations=args.iterations, num_points=args.num_points,
         object_points=args.object_points, channels=args.channels, threads=args.threads,
-        prune_at=tuple(args.prune_at),
+        prune_at=tuple(args.prune_at), knn_candidates=args.knn_candidates or None,
     ), indent=2))

@@ -1,0 +1,357 @@
+"""The batched end-effector optimisation: rotations, the fast field, Adam, clamping, transfer."""
+
+from __future__ import annotations
+
+from dataclasses import dataclass
+
+import numpy as np
+import pytest
+import torch
+
+from sparsedff.field.field import FeatureField
+from sparsedff.hand.energy import e_feature
+from sparsedff.hand.init import InitConfig, InitialPoses, initial_poses, rotation_about
+from sparsedff.hand.model import HandModel
+from sparsedff.hand.optimize import (
+    FastFieldQuery,
+    OptimizeConfig,
+    _Adam,
+    _BlendL1,
+    free_joint_limits,
+    matrix_to_rotation_6d,
+    optimize_grasp,
+    query_points,
+    rotation_6d_to_matrix,
+    source_features,
+    subsample_points,
+)
+from sparsedff.hand.pose import HandPose
+from sparsedff.hand.surface import SurfaceSamplingConfig
+
+# ----------------------------------------------------------------------------- synthetic task
+
+#: Box object (x, y, z extents, metres) standing on the table z = 0.
+BOX = np.array([0.07, 0.05, 0.14])
+
+
+def box_surface(rng: np.random.Generator, n: int) -> np.ndarray:
+    """(n, 3) points on the box's sides and lid (no bottom), object frame, area-uniform."""
+    hx, hy, hz = BOX / 2
+    faces = [  # (axis, sign) of the five visible faces
+        (0, 1), (0, -1), (1, 1), (1, -1), (2, 1),
+    ]
+    area = np.array([BOX[(a + 1) % 3] * BOX[(a + 2) % 3] for a, _ in faces])
+    counts = rng.multinomial(n, area / area.sum())
+    parts = []
+    for (axis, sign), m in zip(faces, counts, strict=True):
+        p = rng.uniform(-1, 1, size=(m, 3)) * np.array([hx, hy, hz])
+        p[:, axis] = sign * BOX[axis] / 2
+        parts.append(p)
+    return np.concatenate(parts) + np.array([0.0, 0.0, hz])
+
+
+def object_features(x_obj: np.ndarray, C: int = 32, length: float = 0.03) -> np.ndarray:
+    """A fixed smooth random function of object-frame coordinates (random Fourier features),
+    so the features are pose-invariant."""
+    r = np.random.default_rng(1234)
+    W = r.normal(size=(3, C)) / length
+    return np.cos(x_obj @ W + r.uniform(0, 2 * np.pi, C)).astype(np.float32)
+
+
+def rigid(yaw: float, shift: np.ndarray) -> np.ndarray:
+    T = np.eye(4)
+    T[:3, :3] = rotation_about([0, 0, 1], yaw)
+    T[:3, 3] = shift
+    return T
+
+
+def demo_in_object(hand: HandModel) -> tuple[np.ndarray, np.ndarray, np.ndarray]:
+    """The demo grasp in the object frame: palm centre 5 cm from the +x face, palm normal
+    towards the box, fingers up, mildly flexed (couplings applied)."""
+    R = np.array([[0.0, 1.0, 0.0], [-1.0, 0.0, 0.0], [0.0, 0.0, 1.0]])
+    palm_centre = np.array([0.011, 0.0, 0.038])  # C_palm0 in the palm frame
+    p = np.array([BOX[0] / 2 + 0.05, 0.0, 0.05]) - R @ palm_centre
+    q = hand.default_q()
+    flex = {"FFJ2": 0.5, "FFJ1": 0.4, "MFJ2": 0.5, "MFJ1": 0.4, "RFJ2": 0.5, "RFJ1": 0.4,
+            "LFJ2": 0.5, "LFJ1": 0.4, "THJ4": 0.6, "THJ3": 0.3, "THJ1": 0.2}
+    for name, value in flex.items():
+        q[hand.joint_index(name)] = value
+    return p, R, hand.expand(hand.reduce(torch.as_tensor(q))).numpy()
+
+
+@dataclass
+class Task:
+    src: np.ndarray
+    tgt: np.ndarray
+    f_src_points: np.ndarray
+    f_tgt_points: np.ndarray
+    demo: HandPose
+    truth: HandPose
+
+
+def make_task(hand: HandModel, seed: int, n: int = 3000, noise: float = 0.05) -> Task:
+    """Source: the box at pose A with the demo; target: the box at pose B (yaw 0–360°, ±8 cm);
+    the truth is the demo moved with the box."""
+    rng = np.random.default_rng(seed)
+    xs, xt = box_surface(rng, n), box_surface(rng, n)
+    TA = rigid(rng.uniform(0, 2 * np.pi), np.r_[rng.uniform(-0.08, 0.08, 2), 0.0])
+    TB = rigid(rng.uniform(0, 2 * np.pi), np.r_[rng.uniform(-0.08, 0.08, 2), 0.0])
+    p, R, q = demo_in_object(hand)
+
+    def moved(T: np.ndarray) -> HandPose:
+        return HandPose.from_arrays(hand, T[:3, :3] @ p + T[:3, 3], T[:3, :3] @ R, q)
+
+    f_tgt = object_features(xt) + rng.normal(scale=noise, size=(n, 32)).astype(np.float32)
+    return Task(
+        src=xs @ TA[:3, :3].T + TA[:3, 3],
+        tgt=xt @ TB[:3, :3].T + TB[:3, 3],
+        f_src_points=object_features(xs),
+        f_tgt_points=f_tgt,
+        demo=moved(TA),
+        truth=moved(TB),
+    )
+
+
+def pose_error(a: HandPose, b: HandPose) -> tuple[float, float]:
+    """(metres, degrees) between two wrist poses."""
+    dR = a.rotation.T @ b.rotation
+    angle = np.degrees(np.arccos(np.clip((np.trace(dR) - 1) / 2, -1, 1)))
+    return float(np.linalg.norm(a.position - b.position)), float(angle)
+
+
+def transfer(hand: HandModel, task: Task, cfg: OptimizeConfig, init_cfg: InitConfig):
+    source = FeatureField(task.src, task.f_src_points)
+    target = FeatureField(task.tgt, task.f_tgt_points)
+    query = query_points(hand, cfg)
+    f_src = source_features(hand, source, task.demo, query)
+    init = initial_poses(
+        hand, task.demo, cfg.restarts, src_points=task.src, tgt_points=task.tgt,
+        src_features=task.f_src_points, tgt_features=task.f_tgt_points, config=init_cfg,
+    )
+    return optimize_grasp(hand, target, f_src, query, task.tgt, init.poses, cfg), init
+
+
+# ----------------------------------------------------------------------------- rotations
+
+
+def test_rotation_6d_is_a_rotation_and_differentiable(rng: np.random.Generator) -> None:
+    d6 = torch.tensor(rng.normal(size=(64, 6)), dtype=torch.float64, requires_grad=True)
+    R = rotation_6d_to_matrix(d6)
+    eye = torch.eye(3, dtype=torch.float64)
+    assert torch.allclose(R @ R.transpose(-1, -2), eye.expand(64, 3, 3), atol=1e-12)
+    assert torch.allclose(torch.linalg.det(R), torch.ones(64, dtype=torch.float64))
+    # The first column is a1's direction; the second lies in the a1–a2 plane.
+    a1 = d6[:, :3] / d6[:, :3].norm(dim=1, keepdim=True)
+    assert torch.allclose(R[:, :, 0], a1)
+    R.sum().backward()
+    assert d6.grad is not None and torch.isfinite(d6.grad).all() and d6.grad.abs().sum() > 0
+    assert torch.autograd.gradcheck(rotation_6d_to_matrix, (d6[:4].detach().requires_grad_(),))
+    # Round trip on rotations.
+    assert torch.allclose(rotation_6d_to_matrix(matrix_to_rotation_6d(R)), R, atol=1e-12)
+
+
+# ----------------------------------------------------------------------------- fast field
+
+
+def test_fast_field_query_equals_field(rng: np.random.Generator) -> None:
+    x = rng.uniform(-0.05, 0.05, size=(1500, 3))
+    f = rng.normal(size=(1500, 16)).astype(np.float32)
+    field = FeatureField(x, f, k=8, cutoff_m=0.03)
+    fast = FastFieldQuery(field, candidates=16)
+    q = torch.tensor(rng.uniform(-0.12, 0.12, size=(4, 300, 3)), dtype=torch.float32)
+    for step in range(12):  # a moving batch: small steps reuse neighbours, large ones search
+        scale = 0.0005 if step % 4 else 0.02
+        q = q + torch.tensor(rng.normal(scale=scale, size=q.shape), dtype=torch.float32)
+        qa = q.clone().requires_grad_(True)
+        qb = q.clone().requires_grad_(True)
+        got, want = fast(qa), field(qb)
+        assert torch.allclose(got, want, atol=2e-6, rtol=1e-5)
+        weights = torch.tensor(rng.normal(size=got.shape), dtype=torch.float32)
+        (got * weights).sum().backward()
+        (want * weights).sum().backward()
+        assert torch.allclose(qa.grad, qb.grad, atol=1e-3, rtol=1e-4)
+        assert np.array_equal(np.sort(fast.neighbors(q.reshape(-1, 3)).numpy(), 1),
+                              np.sort(field.neighbors(q.reshape(-1, 3)), 1))
+    assert fast.searched < fast.queried  # neighbours were reused
+    exact = FastFieldQuery(field, candidates=None)
+    assert torch.allclose(exact(q), field(q), atol=2e-6, rtol=1e-5)
+    small = FeatureField(x[:10], f[:10], k=8)  # K' clamps to N: never searched again
+    tiny = FastFieldQuery(small, candidates=16)
+    for _ in range(3):
+        q = q + 0.01
+        assert torch.allclose(tiny(q), small(q), atol=2e-6, rtol=1e-5)
+    assert tiny.searched == q.numel() // 3
+
+
+@pytest.mark.parametrize("cutoff", [0.02, None])
+def test_fused_feature_energy_equals_e_feature(rng: np.random.Generator, cutoff: float | None) -> None:
+    x = rng.uniform(-0.05, 0.05, size=(800, 3))
+    field = FeatureField(x, rng.normal(size=(800, 12)), k=8, cutoff_m=cutoff)
+    q = torch.tensor(rng.uniform(-0.1, 0.1, size=(3, 50, 3)), requires_grad=True)
+    f_src = torch.tensor(rng.normal(size=(50, 12)))
+    fused = FastFieldQuery(field).feature_energy(f_src, q)
+    reference = e_feature(f_src, field(q))
+    assert torch.allclose(fused, reference, atol=1e-12)
+    weights = torch.tensor([1.0, -2.0, 0.5], dtype=torch.float64)
+    (g_fused,) = torch.autograd.grad((fused * weights).sum(), q)
+    (g_ref,) = torch.autograd.grad((reference * weights).sum(), q)
+    assert torch.allclose(g_fused, g_ref, atol=1e-10)
+
+
+def test_blend_l1_gradcheck(rng: np.random.Generator) -> None:
+    base = torch.tensor(rng.normal(size=(2, 5, 4)), requires_grad=True)
+    s = torch.tensor(rng.uniform(0.1, 0.9, size=(2, 5, 1)), requires_grad=True)
+    neutral = torch.tensor(rng.normal(size=4))
+    f_src = torch.tensor(rng.normal(size=(5, 4)))
+    assert torch.autograd.gradcheck(lambda b, w: _BlendL1.apply(b, w, neutral, f_src), (base, s))
+    assert torch.autograd.gradcheck(lambda b: _BlendL1.apply(b, None, neutral, f_src), (base,))
+
+
+def test_adam_matches_torch(rng: np.random.Generator) -> None:
+    target = torch.tensor(rng.normal(size=(5, 3)), dtype=torch.float32)
+    a = torch.zeros(5, 3, requires_grad=True)
+    b = torch.zeros(5, 3, requires_grad=True)
+    ours = _Adam((a,), (0.05,))
+    ref = torch.optim.Adam([b], lr=0.05)
+    for _ in range(20):
+        ours.zero_grad()
+        ref.zero_grad()
+        ((a - target) ** 3).abs().sum().backward()
+        ((b - target) ** 3).abs().sum().backward()
+        ours.step()
+        ref.step()
+    assert torch.allclose(a, b, atol=1e-6)
+    ours.keep(torch.tensor([1, 3]))
+    assert ours.params[0].shape == (2, 3) and ours.m[0].shape == (2, 3)
+
+
+# ----------------------------------------------------------------------------- limits
+
+
+def test_free_joint_limits_keep_couplings_and_limits(shadow: HandModel, rng: np.random.Generator) -> None:
+    lo, hi = free_joint_limits(shadow)
+    j1 = shadow.free_joint_names.index("FFJ1")
+    ffj0_upper = shadow.joint_limits[shadow.joint_index("FFJ0"), 1]
+    assert np.isclose(hi[j1], ffj0_upper / 1.141844, atol=1e-5)  # FFJ0 = 1.1418·FFJ1 ≤ its upper limit
+    q_free = torch.tensor(rng.uniform(-3, 3, size=(200, len(lo))))
+    q = shadow.expand(torch.clamp(q_free, torch.tensor(lo), torch.tensor(hi))).numpy()
+    assert np.all(q >= shadow.joint_limits[:, 0] - 1e-12) and np.all(q <= shadow.joint_limits[:, 1] + 1e-12)
+    assert np.abs(shadow.coupling_residual(torch.as_tensor(q)).numpy()).max() < 1e-12
+
+
+def test_subsample_points(rng: np.random.Generator) -> None:
+    x = rng.normal(size=(5000, 3))
+    a, b = subsample_points(x, 2048, 1), subsample_points(x, 2048, 1)
+    assert a.shape == (2048, 3) and np.array_equal(a, b)
+    assert subsample_points(x[:100], 2048, 1).shape == (100, 3)
+
+
+# ----------------------------------------------------------------------------- optimisation
+
+
+@pytest.fixture(scope="module")
+def small_problem(shadow: HandModel):
+    """A target field, demo features and 4 restarts, one with joints far out of range."""
+    task = make_task(shadow, 11)
+    cfg = OptimizeConfig(restarts=4, iterations=40, surface=SurfaceSamplingConfig(num_points=200))
+    query = query_points(shadow, cfg)
+    f_src = source_features(shadow, FeatureField(task.src, task.f_src_points), task.demo, query)
+    target = FeatureField(task.tgt, task.f_tgt_points)
+    init = initial_poses(shadow, task.demo, 4, src_points=task.src, tgt_points=task.tgt,
+                         config=InitConfig(feature_guided=False)).poses
+    q = init.q.copy()
+    q[:, shadow.joint_index("FFJ1")] = 1.55  # FFJ0 = 1.77 > π/2: the coupled joint is out of range
+    q[:, shadow.joint_index("FFJ0")] = 1.1418438 * 1.55
+    q[:, shadow.joint_index("THJ2")] = 0.9  # above 0.262
+    init = InitialPoses(init.positions, init.rotations, q, init.labels)
+    return task, cfg, query, f_src, target, init
+
+
+def test_optimize_respects_couplings_limits_and_reports_clamping(shadow: HandModel, small_problem) -> None:
+    task, cfg, query, f_src, target, init = small_problem
+    calls: list[tuple[int, int]] = []
+    result = optimize_grasp(shadow, target, f_src, query, task.tgt, init,
+                            cfg.model_copy(update={"lr_joints": 1e-4}),
+                            progress=lambda done, total: calls.append((done, total)))
+    assert calls == [(i + 1, 40) for i in range(40)]
+    q = result.final.q
+    assert np.all(q >= shadow.joint_limits[:, 0]) and np.all(q <= shadow.joint_limits[:, 1])
+    assert np.abs(shadow.coupling_residual(torch.as_tensor(q)).numpy()).max() < 1e-12
+    assert {"FFJ1", "FFJ0", "THJ2"} <= set(result.clamped)
+    before, after = result.clamped["THJ2"]
+    upper = shadow.joint_limits[shadow.joint_index("THJ2"), 1]
+    assert before > upper and after == upper
+    assert result.clamp_max.shape == (4,) and np.all(result.clamp_max > 0.5)
+    pose = result.pose
+    assert set(pose.joints) == set(shadow.joint_names) and len(pose.joints) == 22
+    _, warnings = pose.validate(shadow)
+    assert warnings == []
+    assert np.isclose(np.linalg.norm(pose.quaternion_wxyz), 1.0)
+    assert pose.energy == result.energy and pose.restarts == pytest.approx(list(result.restart_totals))
+    assert pose.iterations == 40 and "optimize" in pose.timing_s
+    unclamped = optimize_grasp(shadow, target, f_src, query, task.tgt, init,
+                               cfg.model_copy(update={"clamp": False, "iterations": 2}))
+    assert unclamped.clamped == {} and np.all(unclamped.clamp_max == 0)
+    assert unclamped.energy["joint_limits"] > 0
+
+
+def test_energy_decreases_best_selected_and_deterministic(shadow: HandModel, small_problem) -> None:
+    task, cfg, query, f_src, target, init = small_problem
+    a = optimize_grasp(shadow, target, f_src, query, task.tgt, init, cfg)
+    assert a.history.shape == (40, 4)
+    assert np.all(a.history[-1] < a.history[0])
+    assert np.all(np.diff(a.history.mean(1)[::10]) < 0)
+    totals = a.restart_totals
+    assert a.best_index == int(np.argmin(totals)) and a.energy["total"] == pytest.approx(totals.min())
+    terms = a.restart_energies
+    w = cfg.weights
+    recomposed = (terms["feature"] + w.penetration * terms["penetration"]
+                  + w.self_penetration * terms["self_penetration"] + w.joint_limits * terms["joint_limits"])
+    assert np.allclose(recomposed, totals)
+    assert np.allclose(a.pose.position, a.final.positions[a.best_index])
+    b = optimize_grasp(shadow, target, f_src, query, task.tgt, init, cfg)
+    assert np.array_equal(a.history, b.history)
+    assert np.array_equal(a.pose.position, b.pose.position) and a.pose.joints == b.pose.joints
+    traj = a.trajectory
+    assert traj is not None and list(traj.iterations) == [0, 10, 20, 30, 40]
+    assert np.allclose(traj.positions[0], init.positions[a.best_index], atol=1e-6)
+    assert np.isnan(traj.total[-1]) and traj.total[0] == pytest.approx(a.history[0, a.best_index])
+
+
+def test_successive_halving(shadow: HandModel, small_problem) -> None:
+    task, cfg, query, f_src, target, init = small_problem
+    r = optimize_grasp(shadow, target, f_src, query, task.tgt, init,
+                       cfg.model_copy(update={"prune_at": (0.25, 0.5)}))
+    assert sorted(r.restart_iterations.tolist()) == [10, 10, 20, 40]
+    running = np.isfinite(r.history).sum(1)
+    assert running[0] == 4 and running[10] == 2 and running[20] == 1
+    assert r.best_index == int(np.argmin(r.restart_totals)) and r.restart_totals.shape == (4,)
+    stopped = int(np.flatnonzero(r.restart_iterations == 10)[0])
+    assert np.isnan(r.history[10:, stopped]).all() and np.isfinite(r.history[:10, stopped]).all()
+
+
+def test_optimize_rejects_bad_inputs(shadow: HandModel, small_problem) -> None:
+    task, cfg, query, f_src, target, init = small_problem
+    with pytest.raises(ValueError, match="restarts"):
+        optimize_grasp(shadow, target, f_src, query, task.tgt, init, cfg.model_copy(update={"restarts": 5}))
+    with pytest.raises(ValueError, match="f_src"):
+        optimize_grasp(shadow, target, f_src[:10], query, task.tgt, init, cfg)
+    with pytest.raises(ValueError):
+        OptimizeConfig(prune_at=(1.5,))
+
+
+# ----------------------------------------------------------------------------- transfer
+
+
+@pytest.mark.parametrize("seed", [0, 1])
+def test_synthetic_transfer_recovers_the_grasp(shadow: HandModel, seed: int) -> None:
+    """The demo moved with the object is found again on the target field (feature-guided init)."""
+    task = make_task(shadow, seed)
+    cfg = OptimizeConfig(restarts=8, iterations=150)
+    result, init = transfer(shadow, task, cfg, InitConfig())
+    assert init.used_guess and init.guess is not None and init.guess.inlier_fraction > 0.5
+    guess_dp, guess_da = pose_error(init.guess.pose, task.truth)
+    assert guess_dp < 0.01 and guess_da < 5
+    dp, da = pose_error(result.pose, task.truth)
+    assert dp < 0.02 and da < 15
+    assert result.energy["feature"] < 0.1
