@@ -1,0 +1,122 @@
+"""Demo synthesis and the stored demos of the benchmark's source objects."""
+
+from __future__ import annotations
+
+import numpy as np
+import pytest
+
+from sparsedff.errors import InputError
+from sparsedff.hand.model import shadow_hand
+from sparsedff.hand.pose import HandPose
+from sparsedff.sim.demo import (
+    DEMO_OBJECTS,
+    DemoConfig,
+    canonical_source_request,
+    close_until_contact,
+    perturb,
+    region_prior,
+    replace_demo,
+    replacement_trials,
+    stored_demo,
+    synthesize_demo,
+)
+from sparsedff.sim.grasp import build_grasp_sim, run_trial, settled_gt
+from sparsedff.sim.objects import make_object
+
+#: A small search that finds a box grasp quickly (seeded, so the test is stable).
+QUICK = DemoConfig(max_candidates=1500, keep=1, perturbations=2, allowed_failures=0)
+
+
+@pytest.fixture(scope="module")
+def box_gt():
+    return settled_gt(canonical_source_request("box1"))
+
+
+@pytest.mark.parametrize("name", DEMO_OBJECTS)
+def test_stored_demo_lifts_its_object_by_the_right_region(name):
+    demo = stored_demo(name)
+    record = demo.extra["demo"]
+    assert record["object"] == name and record["replacement"]["successes"] == record["replacement"]["trials"] == 10
+    sim = build_grasp_sim(settled_gt(canonical_source_request(name)))
+    outcome = run_trial(sim, demo)
+    assert outcome.success, outcome.reason
+    prior = region_prior(name, sim.asset.category)
+    force = {}
+    for c in outcome.contacts_grasped:
+        if c.other == "object" and c.hand_link != "palm":
+            force[c.part] = force.get(c.part, 0.0) + c.normal_force_n
+    on_region = sum(v for k, v in force.items() if k in prior.allowed_parts)
+    assert on_region >= prior.min_allowed_fraction * sum(force.values()), force
+
+
+def test_demo_moves_with_its_re_placed_object():
+    outcomes = replacement_trials(canonical_source_request("box1"), stored_demo("box1"), trials=2, seed=7)
+    assert all(o.success for o in outcomes)
+
+
+def test_synthesize_demo_finds_a_robust_grasp(box_gt):
+    demo = synthesize_demo(box_gt, seed=0, config=QUICK)
+    record = demo.extra["demo"]
+    assert record["counts"]["robust"] == 1 and record["perturbation_passes"] == "2/2"
+    assert set(record["contact_parts"]) & {"large_face", "narrow_side"}
+    assert run_trial(build_grasp_sim(box_gt), demo).success
+    demo.validate(shadow_hand())
+
+
+def test_no_grasp_found_is_a_clear_error(box_gt):
+    with pytest.raises(InputError, match="no stable grasp found after 3 candidates"):
+        synthesize_demo(box_gt, seed=0, config=DemoConfig(max_candidates=3))
+
+
+def test_closing_stops_at_contact(box_gt):
+    """Fingers that touch the box keep their angles; the hand does not push into it."""
+    sim = build_grasp_sim(box_gt)
+    demo = stored_demo("box1")
+    hand = sim.hand
+    fist = hand.joint_limits[:, 1].copy()
+    fist[hand.joint_index("THJ0")] = -0.5
+    q, touched = close_until_contact(sim, demo.position, demo.rotation, fist, 0.8)
+    assert len(touched) >= 2
+    q_open = hand.default_q()
+    assert np.all(q >= np.minimum(q_open, fist) - 0.02) and np.all(q <= np.maximum(q_open, fist) + 0.02)
+    flexed = q[hand.joint_index("FFJ2")]
+    assert flexed < fist[hand.joint_index("FFJ2")] - 0.2, "the index finger stopped on the box"
+    obj, _ = sim.penetration()
+    assert obj < 0.005
+
+
+def test_canonical_source_requests():
+    assert canonical_source_request("box1").articulation is None
+    assert canonical_source_request("monkey").articulation == 0
+    req = canonical_source_request("big_bear")
+    assert req.position is None and req.yaw_deg == 0.0 and req.seed == 0
+    with pytest.raises(InputError):
+        canonical_source_request("teapot")
+
+
+def test_region_priors_name_real_parts():
+    for name in ("box1", "bowl1", "drill", "mug", "monkey", "big_bear"):
+        asset = make_object(name)
+        prior = region_prior(name, asset.category)
+        labels = {p.label for b in asset.bodies for p in b.visuals}
+        assert set(prior.target_parts) <= labels and set(prior.target_parts) <= set(prior.allowed_parts)
+    assert region_prior("big_bear", "toy").target_parts == ("head", "nose")
+
+
+def test_replace_and_perturb_are_rigid(rng):
+    demo = stored_demo("box1")
+    T0 = np.eye(4)
+    T1 = np.eye(4)
+    T1[:3, :3] = np.linalg.qr(rng.normal(size=(3, 3)))[0] * np.array([1, 1, 1])
+    T1[:3, :3] *= np.sign(np.linalg.det(T1[:3, :3]))
+    T1[:3, 3] = [0.05, -0.02, 0.0]
+    moved = replace_demo(demo, T0, T1)
+    back = replace_demo(moved, T1, T0)
+    np.testing.assert_allclose(back.position, demo.position, atol=1e-12)
+    np.testing.assert_allclose(back.rotation, demo.rotation, atol=1e-12)
+    assert moved.joints == demo.joints
+    p = perturb(demo, rng, 0.005, 5.0)
+    assert np.linalg.norm(p.position - demo.position) == pytest.approx(0.005)
+    angle = np.degrees(np.arccos((np.trace(demo.rotation.T @ p.rotation) - 1) / 2))
+    assert angle == pytest.approx(5.0, abs=1e-6)
+    assert isinstance(p, HandPose)
