@@ -116,3 +116,17 @@ def test_import_reference_round_trip_from_a_rendered_scene(tmp_path, capsys):
         np.testing.assert_allclose(a.depth_m, b.depth_m, atol=1e-9)
         np.testing.assert_allclose(a.K, b.K, atol=1e-12)
         np.testing.assert_allclose(a.cam_to_world, b.cam_to_world, atol=1e-9)
+
+
+def test_sim_grasp_reports_a_far_hand_as_a_failure(tmp_path, capsys):
+    from sparsedff.hand import shadow_hand
+    from sparsedff.hand.pose import HandPose
+
+    code, _, err = run_cli(["sim", "scene", "--object", "box1", "--out", str(tmp_path / "s"), "--width", "64", "--height", "48", "--quiet"], capsys)
+    assert code == 0, err
+    hand = shadow_hand()
+    HandPose.from_arrays(hand, [0.0, -0.4, 0.3], np.eye(3), hand.default_q()).write(tmp_path / "far.json")
+    code, out, err = run_cli(["sim", "grasp", "--scene", str(tmp_path / "s"), "--pose", str(tmp_path / "far.json"), "--out", str(tmp_path / "o.json")], capsys)
+    assert code == 0, err
+    outcome = json.loads((tmp_path / "o.json").read_text())
+    assert outcome["success"] is False and outcome["lift_m"] < 0.01 and "failure" in out

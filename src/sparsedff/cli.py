@@ -85,6 +85,42 @@ def sim_scene(
     )
 
 
+@sim_app.command("grasp")
+def sim_grasp(
+    scene: Annotated[Path, typer.Option("--scene", help="Simulated scene directory (with gt.json).")],
+    pose: Annotated[Path, typer.Option("--pose", help="Hand pose or transfer result JSON.")],
+    out: Annotated[Path | None, typer.Option("--out", help="Outcome JSON to write.")] = None,
+    quiet: Annotated[bool, typer.Option("--quiet", help="Print nothing.")] = False,
+) -> None:
+    """Execute a hand pose in the scene's simulation: approach, close, lift, hold; report success."""
+    from sparsedff.hand import shadow_hand
+    from sparsedff.hand.pose import read_pose
+    from sparsedff.sim.grasp import execute_grasp
+
+    hand = shadow_hand()
+    grasp_pose, warnings = read_pose(pose, hand, clamp=True)
+    for w in warnings:
+        print(f"sparsedff: warning: {pose}: {w}", file=sys.stderr)
+    outcome = execute_grasp(scene, grasp_pose, hand=hand, out=out, source=pose)
+    where = f", wrote {out}" if out is not None else ""
+    _say(quiet, f"{'success' if outcome.success else 'failure'}: {outcome.reason}; lift {outcome.lift_m:.3f} m{where}")
+
+
+@sim_app.command("demo")
+def sim_demo(
+    scene: Annotated[Path, typer.Option("--scene", help="Simulated scene directory (with gt.json).")],
+    out: Annotated[Path, typer.Option("--out", help="Demo hand pose JSON to write.")],
+    seed: Annotated[int, typer.Option(help="Seed of the candidate search.")] = 0,
+    quiet: Annotated[bool, typer.Option("--quiet", help="Print nothing.")] = False,
+) -> None:
+    """Search a demonstration grasp on the scene's object that passes the lift test robustly."""
+    from sparsedff.sim.demo import synthesize_demo
+
+    demo = synthesize_demo(scene, seed=seed)
+    demo.write(out)
+    _say(quiet, f"wrote {out}")
+
+
 @scene_app.command("fuse")
 def scene_fuse(
     scene: Annotated[Path, typer.Argument(help="Scene directory.")],
