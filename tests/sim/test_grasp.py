@@ -26,7 +26,7 @@ from sparsedff.sim.grasp import (
     settled_gt,
     squeezed_joints,
 )
-from sparsedff.sim.tabletop import SceneRequest, render_scene
+from sparsedff.sim.tabletop import SceneRequest, render_scene, simulate
 
 
 @pytest.fixture(scope="module")
@@ -218,3 +218,22 @@ def test_render_trial_pictures_the_phases(box):
     assert outcome.success
     assert image.shape == (3 * 48, 2 * 64, 3) and image.dtype == np.uint8
     assert image.std() > 5, "something is drawn"
+
+
+def test_rebuilt_scene_matches_the_tabletop_with_clutter_and_articulation():
+    """The grasp simulation is the scene's: same geoms, same settled poses (monkey among clutter)."""
+    request = SceneRequest(object="monkey_scene", articulation=1, seed=3)
+    table = simulate(request)
+    gt = settled_gt(request)
+    sim = build_grasp_sim(gt)
+    names = [table.model.geom(g).name for g in range(table.model.ngeom)]
+    scene_names = [n for n in names if n.startswith(("object/", "clutter", "table/"))]
+    assert any(n.startswith("clutter3/") for n in scene_names)
+    for name in scene_names:
+        a, b = table.model.geom(name), sim.model.geom(name)
+        assert a.type[0] == b.type[0] and np.array_equal(a.size, b.size), name
+        np.testing.assert_allclose(table.data.geom(name).xpos, sim.data.geom(name).xpos, atol=1e-9, err_msg=name)
+    np.testing.assert_array_equal(table.model.jnt_stiffness, sim.model.jnt_stiffness[: table.model.njnt])
+    hinges = table.model.jnt_qposadr[table.model.jnt_type == mujoco.mjtJoint.mjJNT_HINGE]
+    assert hinges.size > 10
+    np.testing.assert_array_equal(table.model.qpos_spring[hinges], sim.model.qpos_spring[hinges])

@@ -35,8 +35,8 @@ import argparse
 import importlib.resources
 import json
 import time
-from concurrent.futures import ProcessPoolExecutor
 from collections.abc import Callable, Iterable, Sequence
+from concurrent.futures import ProcessPoolExecutor
 from dataclasses import dataclass
 from pathlib import Path
 from typing import Any
@@ -44,6 +44,7 @@ from typing import Any
 import mujoco
 import numpy as np
 import numpy.typing as npt
+import torch
 from pydantic import BaseModel, ConfigDict, Field
 from scipy.spatial.transform import Rotation
 
@@ -52,6 +53,7 @@ from sparsedff.hand.model import HandModel, shadow_hand
 from sparsedff.hand.pose import HandPose, read_pose
 from sparsedff.hand.transforms import matrix_to_quat_np
 from sparsedff.sim.grasp import (
+    HAND_PREFIX,
     Contact,
     GraspConfig,
     GraspOutcome,
@@ -61,6 +63,7 @@ from sparsedff.sim.grasp import (
     load_gt,
     open_joints,
     run_trial,
+    sample_triangles,
     settled_gt,
 )
 from sparsedff.sim.objects import LIBRARY_NAMES, make_object
@@ -169,7 +172,8 @@ class _HandChains:
 
     ``finger`` indexes the root's child links (the Shadow Hand's knuckles, ``lfmetacarpal`` and
     ``thbase``); ``stop[l]`` lists the joints to freeze when link ``l`` touches something (the
-    joints from the finger's base down to ``l``).
+    joints from the finger's base down to ``l``). The thumb is the finger whose base lies
+    farthest toward the root frame's +x (the thumb side of the Shadow Hand's palm).
     """
 
     fingers: tuple[str, ...]
@@ -200,9 +204,10 @@ def _chains(sim: GraspSim) -> _HandChains:
             a = int(parents[a])
         stop[link] = np.flatnonzero(np.isin(joint_link, list(path)))
     names = {n: i for i, n in enumerate(hand.link_names)}
-    prefix = "hand/"
-    geom_link = {int(g): names[m.body(m.geom_bodyid[g]).name.removeprefix(prefix)] for g in sim.hand_geoms}
-    thumb = max(range(len(fingers)), key=lambda f: "th" in fingers[f])
+    geom_link = {int(g): names[m.body(m.geom_bodyid[g]).name.removeprefix(HAND_PREFIX)] for g in sim.hand_geoms}
+    identity = torch.eye(3, dtype=torch.float64)[None]
+    T = hand.forward(torch.zeros(1, 3, dtype=torch.float64), identity, torch.as_tensor(hand.default_q())[None])[0]
+    thumb = max(range(len(fingers)), key=lambda f: float(T[names[fingers[f]], 0, 3]))
     return _HandChains(fingers, joint_finger, geom_link, stop, thumb)
 
 
@@ -250,13 +255,8 @@ def _aim_points(sim: GraspSim, parts: Sequence[str], rng: np.random.Generator, n
     if not tris:
         raise InputError(sim.asset.name, f"the object has no part labelled {', '.join(parts)}")
     tri, nrm = np.concatenate(tris), np.concatenate(nrms)
-    w = np.concatenate(weights)
-    idx = rng.choice(len(tri), size=n, p=w / w.sum())
-    u, v = rng.random((2, n))
-    flip = u + v > 1
-    u[flip], v[flip] = 1 - u[flip], 1 - v[flip]
-    t = tri[idx]
-    return t[:, 0] + u[:, None] * (t[:, 1] - t[:, 0]) + v[:, None] * (t[:, 2] - t[:, 0]), nrm[idx]
+    points, face = sample_triangles(tri, n, rng, np.concatenate(weights))
+    return points, nrm[face]
 
 
 def _sample_palm(
@@ -303,15 +303,21 @@ def _open_hand_clear(sim: GraspSim, position: FloatArray, R: FloatArray, config:
 
 
 def close_until_contact(
-    sim: GraspSim, position: FloatArray, R: FloatArray, q_closed: FloatArray, sweep_s: float
+    sim: GraspSim,
+    position: FloatArray,
+    R: FloatArray,
+    q_closed: FloatArray,
+    sweep_s: float,
+    chains: _HandChains | None = None,
 ) -> tuple[FloatArray, set[int]]:
     """Close the hand held at ``T_world_palm`` from open toward ``q_closed``, link by link.
 
     Each servo target moves linearly from the open hand to ``q_closed`` over ``sweep_s``; when a
     link touches anything but the hand, the joints from its finger's base to it keep the angles
-    they have. Returns the joint angles at the end (J,) and the fingers that touched the object.
+    they have. Returns the joint angles at the end (J,) and the fingers that touched the object
+    (indices into the root's child links). ``chains`` caches :func:`_chains` of ``sim``.
     """
-    chains = _chains(sim)
+    chains = chains or _chains(sim)
     m, d = sim.model, sim.data
     q_open = open_joints(sim.hand)
     sim.reset()
@@ -472,7 +478,7 @@ def synthesize_demo(
             continue
         counts["clear"] += 1
         position, R = sampled
-        q, touched = close_until_contact(sim, position, R, q_closed, config.sweep_s)
+        q, touched = close_until_contact(sim, position, R, q_closed, config.sweep_s, chains)
         if len(touched) < config.min_fingers or (config.require_thumb and chains.thumb not in touched):
             continue
         counts["swept"] += 1
@@ -490,6 +496,9 @@ def synthesize_demo(
         if robust is None:
             continue
         pose, outcome, passes, slip, lift = robust
+        fraction, _ = _finger_fraction(outcome.contacts_grasped, prior, hand.root_body)
+        if fraction < prior.min_allowed_fraction:
+            continue
         counts["robust"] += 1
         found.append(_Candidate(pose, outcome, passes, slip, lift, fraction))
         if len(found) >= config.keep:

@@ -38,7 +38,6 @@ from __future__ import annotations
 import functools
 import json
 import time
-import warnings
 from collections.abc import Callable, Sequence
 from dataclasses import dataclass, field
 from pathlib import Path
@@ -57,7 +56,7 @@ from sparsedff.hand.model import HandModel, shadow_hand
 from sparsedff.hand.pose import HandPose
 from sparsedff.hand.transforms import matrix_to_quat_np
 from sparsedff.sim import builder
-from sparsedff.sim.assets import ObjectAsset
+from sparsedff.sim.assets import ObjectAsset, VisualPart
 from sparsedff.sim.objects import DEFAULT_CLUTTER, make_clutter, make_object
 from sparsedff.sim.tabletop import GT_FORMAT, OBJECT_PREFIX, SceneRequest, load_asset, simulate
 
@@ -173,22 +172,36 @@ class GraspOutcome(BaseModel):
     reason: str
     """``lifted`` on success; else ``penetration``, ``not lifted`` or ``touching table``."""
     lift_m: float
+    """Rise of the object's centre of mass from rest to the end of the hold."""
     hand_lift_m: float
+    """Rise of the palm over the same time (the commanded ``lift_height_m``, less weld lag)."""
     initial_penetration_m: float
     """Deepest penetration of the hand into the object at the grasp pose (0 if none)."""
     table_penetration_m: float
     """Deepest penetration of the hand into the table at the grasp pose (recorded only)."""
     slip_m: float | None
+    """Displacement of the object's centre of mass in the palm frame during the hold
+    (``None`` when the trial did not run)."""
     table_distance_m: float | None
+    """Object–table distance at the end, exact up to 1 cm (0.01 beyond)."""
     joint_error_rad: float | None
+    """Largest |pose joint − hand joint| at the end of the closing."""
     contacts: list[Contact]
+    """The hand's contacts at the end of the hold."""
     contacts_grasped: list[Contact]
+    """The hand's contacts at the end of the squeeze, before the lift."""
     object: str
+    """The scene object's name."""
     timing_s: dict[str, float]
+    """``build`` (scene and hand compiled) and ``simulate`` (the trial) wall seconds."""
     config: dict[str, Any]
+    """The protocol (``grasp``) and the physics (``physics``) that produced the outcome."""
     software: dict[str, str]
+    """Versions of sparsedff and MuJoCo."""
     warnings: list[str] = Field(default_factory=list)
+    """What validating the pose changed (clamped joints) or noticed (couplings)."""
     inputs: dict[str, str] = Field(default_factory=dict)
+    """The scene directory and pose file, where known."""
 
     def write(self, path: str | Path) -> None:
         """Write ``OUTCOME.json`` atomically (a temporary sibling, then a rename)."""
@@ -370,34 +383,44 @@ class GraspSim:
             body = next((x for x in self.asset.bodies if x.name == name), None)
             if body is None or not body.visuals:
                 return None
-            points = np.concatenate([p.vertices for p in body.visuals])
-            labels = [p.label for p in body.visuals for _ in range(len(p.vertices))]
-            points, labels = _densify(body.visuals, points, labels)
+            points, labels = _labelled_samples(body.visuals)
             self._parts[b] = (cKDTree(points), labels)
         tree, labels = self._parts[b]
         local = self.data.xmat[b].reshape(3, 3).T @ (point - self.data.xpos[b])
         return labels[int(tree.query(local)[1])]
 
 
-def _densify(visuals: tuple, points: FloatArray, labels: list[str], spacing_m: float = 0.004) -> tuple[FloatArray, list[str]]:
-    """Add area-uniform samples (about ``spacing_m`` apart) to each part's vertices, so the
-    nearest sample's label is right on large flat faces too."""
-    extra_p, extra_l = [points], list(labels)
+def sample_triangles(
+    triangles: FloatArray, n: int, rng: np.random.Generator, weights: FloatArray | None = None
+) -> tuple[FloatArray, npt.NDArray[np.int64]]:
+    """``n`` random points on (F, 3, 3) triangles → points (n, 3) and the face of each (n,).
+
+    Faces are drawn in proportion to ``weights`` (default: their areas), points uniformly
+    within each face.
+    """
+    edges1, edges2 = triangles[:, 1] - triangles[:, 0], triangles[:, 2] - triangles[:, 0]
+    if weights is None:
+        weights = 0.5 * np.linalg.norm(np.cross(edges1, edges2), axis=1)
+    face = rng.choice(len(triangles), size=n, p=weights / weights.sum())
+    u, v = rng.random((2, n))
+    flip = u + v > 1
+    u[flip], v[flip] = 1 - u[flip], 1 - v[flip]
+    return triangles[face, 0] + u[:, None] * edges1[face] + v[:, None] * edges2[face], face
+
+
+def _labelled_samples(visuals: Sequence[VisualPart], spacing_m: float = 0.004) -> tuple[FloatArray, list[str]]:
+    """Each part's vertices plus area-uniform samples about ``spacing_m`` apart, with the
+    part label of each point (so the nearest point's label is right on large flat faces)."""
     rng = np.random.default_rng(0)
+    points, labels = [], []
     for part in visuals:
         tri = part.vertices[part.faces]
         area = 0.5 * np.linalg.norm(np.cross(tri[:, 1] - tri[:, 0], tri[:, 2] - tri[:, 0]), axis=1)
         n = int(min(20000, area.sum() / spacing_m**2))
-        if n == 0 or area.sum() <= 0:
-            continue
-        idx = rng.choice(len(tri), size=n, p=area / area.sum())
-        u, v = rng.random((2, n))
-        flip = u + v > 1
-        u[flip], v[flip] = 1 - u[flip], 1 - v[flip]
-        t = tri[idx]
-        extra_p.append(t[:, 0] + u[:, None] * (t[:, 1] - t[:, 0]) + v[:, None] * (t[:, 2] - t[:, 0]))
-        extra_l += [part.label] * n
-    return np.concatenate(extra_p), extra_l
+        samples = sample_triangles(tri, n, rng)[0] if n > 0 else np.zeros((0, 3))
+        points += [part.vertices, samples]
+        labels += [part.label] * (len(part.vertices) + n)
+    return np.concatenate(points), labels
 
 
 # ---------------------------------------------------------------------- assembly
@@ -467,8 +490,8 @@ def mount_hand(spec: mujoco.MjSpec, hand: HandModel, config: GraspConfig, physic
         name2=f"{HAND_PREFIX}{hand.root_body}",
         solref=list(config.weld_solref),
         # anchor (3), relative position (3), relative quaternion (4), torque scale, unused:
-        # the palm frame coincides with the mocap frame. Left unset, the spec's default data
-        # would weld the palm 1 m away from the mocap body.
+        # the palm frame coincides with the mocap frame. The spec's default data (anchor at
+        # (0, 1, 0), zero quaternion) does not hold the palm on the mocap body.
         data=[0.0, 0.0, 0.0, 0.0, 0.0, 0.0, 1.0, 0.0, 0.0, 0.0, 1.0, 0.0],
     )
 
@@ -539,9 +562,7 @@ def build_grasp_sim(
     request = SceneRequest.model_validate(gt["request"])
     spec, asset = _scene_spec(request, physics)
     mount_hand(spec, hand, config, physics)
-    with warnings.catch_warnings():
-        warnings.simplefilter("ignore")
-        model = spec.compile()
+    model = spec.compile()
     data = mujoco.MjData(model)
 
     def jid(name: str) -> int:
@@ -738,12 +759,14 @@ def render_trial(
     azimuths_deg: Sequence[float] = (0.0, 90.0),
     size: tuple[int, int] = (320, 240),
     config: GraspConfig | None = None,
+    distance_m: float = 0.45,
+    elevation_deg: float = -30.0,
 ) -> tuple[GraspOutcome, npt.NDArray[np.uint8]]:
     """Run a trial and picture it: one row per phase end, one column per view.
 
-    The views look at the object's centre of mass from 45 cm, 30° above the horizon, at the
-    given azimuths (MuJoCo's free camera). Only visual geoms are drawn. Returns the outcome
-    and the (rows·H, columns·W, 3) RGB image.
+    The views look at the object's centre of mass from ``distance_m`` at ``elevation_deg``
+    (negative: from above) and the given azimuths (MuJoCo's free camera). Only visual geoms
+    are drawn. Returns the outcome and the (rows·H, columns·W, 3) RGB image.
     """
     width, height = size
     renderer = mujoco.Renderer(sim.model, height=height, width=width)
@@ -759,7 +782,7 @@ def render_trial(
         for azimuth in azimuths_deg:
             camera = mujoco.MjvCamera()
             camera.lookat[:] = sim.object_centre()
-            camera.distance, camera.azimuth, camera.elevation = 0.45, azimuth, -30.0
+            camera.distance, camera.azimuth, camera.elevation = distance_m, azimuth, elevation_deg
             renderer.update_scene(sim.data, camera=camera, scene_option=option)
             views.append(renderer.render().copy())
         rows.append(np.concatenate(views, axis=1))
