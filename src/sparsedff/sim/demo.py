@@ -19,9 +19,9 @@ simulator side (it reads ``gt.json``; the method never does):
    preferred region;
 5. re-run it under ``perturbations`` random pose errors of ``perturb_translation_m`` and
    ``perturb_rotation_deg``; a candidate that fails at most ``allowed_failures`` of them is
-   robust. One that passes at
-   least ``refine_min_passes`` is re-centred on the perturbed poses it passed (their mean palm
-   pose) and tested again with fresh perturbations, up to ``refine_steps`` times.
+   robust. One that passes at least ``refine_min_passes`` is re-centred on the perturbed
+   poses it passed (their mean palm pose) and tested again with fresh perturbations, up to
+   ``refine_steps`` times.
 
 The best robust candidate (most perturbation passes, then least slip, then most lift) among
 the first ``keep`` found is the demo. None within ``max_candidates`` is an :class:`InputError`.
