@@ -28,8 +28,10 @@ app = typer.Typer(
 )
 sim_app = typer.Typer(no_args_is_help=True, help="The simulated tabletop: render scenes.")
 scene_app = typer.Typer(no_args_is_help=True, help="Scene directories: import, fuse, inspect.")
+bench_app = typer.Typer(no_args_is_help=True, help="Benchmarks with figures: correspondence, grasping.")
 app.add_typer(sim_app, name="sim")
 app.add_typer(scene_app, name="scene")
+app.add_typer(bench_app, name="bench")
 
 _out = Console(highlight=False, soft_wrap=True)
 
@@ -295,6 +297,48 @@ def transfer_command(
         f"wrote {out}: energy {e.get('total', float('nan')):.4f} (feature {e.get('feature', float('nan')):.4f}), "
         f"optimise {t.get('optimize', float('nan')):.1f} s, total {t.get('total', float('nan')):.1f} s",
     )
+
+
+def _csv(value: str | None, option: str, kind: type = str) -> list | None:
+    """``"a,b"`` → ``["a", "b"]`` (converted by ``kind``); ``None`` stays ``None``."""
+    if value is None:
+        return None
+    items = [v.strip() for v in value.split(",") if v.strip()]
+    try:
+        return [kind(v) for v in items]
+    except ValueError:
+        raise InputError(option, f"expected a comma-separated list of {kind.__name__}, got {value!r}") from None
+
+
+@bench_app.command("corr")
+def bench_corr(
+    out: Annotated[Path, typer.Option("--out", help="Output directory (results.json, report.md).")],
+    quick: Annotated[bool, typer.Option("--quick", help="Small smoke run: box1 and bowl1_to_bowl2, 2 poses, 320×240.")] = False,
+    tasks: Annotated[str | None, typer.Option(help="Comma-separated task names (default: all).")] = None,
+    backbones: Annotated[str | None, typer.Option(help="Comma-separated backbones (default: the fit default).")] = None,
+    variants: Annotated[str | None, typer.Option(help="Comma-separated of full,no-refine,no-prune,neither.")] = None,
+    noise: Annotated[str | None, typer.Option(help="Comma-separated depth-noise σ at 1 m, metres.")] = None,
+    seeds: Annotated[str | None, typer.Option(help="Comma-separated training seeds.")] = None,
+    split: Annotated[str, typer.Option(help="test (report) or val (choose defaults).")] = "test",
+    poses: Annotated[int | None, typer.Option(help="Target scenes per task.", min=1)] = None,
+    width: Annotated[int | None, typer.Option(help="Render width, pixels.", min=16)] = None,
+    height: Annotated[int | None, typer.Option(help="Render height, pixels.", min=16)] = None,
+    iterations: Annotated[int | None, typer.Option(help="φ training iterations.", min=1)] = None,
+    cache: Annotated[Path | None, typer.Option(help="Cache of scenes, features and trained φ.")] = None,
+    refine: Annotated[list[str] | None, typer.Option(help="Override a RefineConfig field: KEY=VALUE (repeatable).")] = None,
+    prune: Annotated[list[str] | None, typer.Option(help="Override a PruneConfig field: KEY=VALUE (repeatable).")] = None,
+    quiet: Annotated[bool, typer.Option("--quiet", help="Print nothing.")] = False,
+) -> None:
+    """Dense correspondence against the simulation's ground truth, per backbone and ablation."""
+    from sparsedff.bench.corr import main_corr, parse_overrides
+
+    main_corr(
+        out, quick=quick, tasks=_csv(tasks, "--tasks"), backbones=_csv(backbones, "--backbones"),
+        variants=_csv(variants, "--variants"), noise=_csv(noise, "--noise", float), seeds=_csv(seeds, "--seeds", int),
+        split=split, poses=poses, width=width, height=height, iterations=iterations, cache=cache, quiet=quiet,
+        refine=parse_overrides(refine or [], "--refine"), prune=parse_overrides(prune or [], "--prune"),
+    )
+    _say(quiet, f"wrote {out}/results.json and {out}/report.md")
 
 
 def _read_points(path: Path):

@@ -74,7 +74,7 @@ class FitConfig(BaseModel):
 
     model_config = ConfigDict(frozen=True, extra="forbid")
 
-    backbone: str = "lab-daisy"
+    backbone: str = "combined"
     """2D backbone name (``sparsedff.features.BACKBONE_NAMES``) or a local DINOv2 directory."""
     backbone_options: dict[str, Any] = Field(default_factory=dict)
     """Options of the backbone's config (see ``sparsedff.features.make_backbone``)."""

@@ -918,6 +918,27 @@ def format_markdown(results: Sequence[Mapping[str, Any]], title: str | None = No
 # The command
 
 
+def parse_overrides(items: Iterable[str], option: str = "--refine") -> dict[str, Any]:
+    """``["temperature=0.1", "hidden=[128]", "positive_radius=auto"]`` → a dict of config
+    overrides; values are JSON where they parse as JSON, else strings.
+
+    Raises:
+        InputError: for an item without ``=``.
+    """
+    from sparsedff.errors import InputError
+
+    out: dict[str, Any] = {}
+    for item in items:
+        key, sep, value = item.partition("=")
+        if not sep or not key.strip():
+            raise InputError(option, f"expected KEY=VALUE, got {item!r}")
+        try:
+            out[key.strip()] = json.loads(value)
+        except json.JSONDecodeError:
+            out[key.strip()] = value
+    return out
+
+
 def _versions() -> dict[str, str]:
     import mujoco
     import torch
@@ -941,6 +962,8 @@ def main_corr(
     iterations: int | None = None,
     cache: Path | None = None,
     quiet: bool = False,
+    refine: Mapping[str, Any] | None = None,
+    prune: Mapping[str, Any] | None = None,
 ) -> None:
     """Everything ``sparsedff bench corr`` does: run the benchmark and write
     ``OUT/results.json`` and ``OUT/report.md`` (atomically: a failed run leaves no partial
@@ -960,14 +983,21 @@ def main_corr(
         poses: target scenes per task (default 5).
         width, height: render resolution (default 640 × 480).
         iterations: φ training iterations (default the configured default).
-        cache: where scenes and features are cached (default ``OUT/../.corr-cache``... see
-            below: ``OUT.parent / ".sparsedff-corr-cache"``), reused across runs.
+        cache: where scenes, clouds, raw features and trained φ are cached, reused across runs
+            (default ``OUT.parent / ".sparsedff-corr-cache"``).
         quiet: no progress output (progress is shown only on a TTY anyway).
+        refine: overrides of :class:`~sparsedff.field.refine.RefineConfig` fields for the
+            variants with φ (e.g. ``{"temperature": 0.1}``; see :func:`parse_overrides`).
+        prune: overrides of :class:`~sparsedff.model.PruneConfig` fields for the variants
+            with pruning.
     """
+    from pydantic import ValidationError
+
     from sparsedff.atomic import atomic_directory
+    from sparsedff.errors import InputError
 
     out = Path(out)
-    base_seed = SPLIT_SEEDS[split] if split in SPLIT_SEEDS else 0
+    base_seed = SPLIT_SEEDS.get(split, 0)
     task_names = list(tasks) if tasks else (["box1", "bowl1_to_bowl2"] if quick else None)
     poses = poses or (2 if quick else 5)
     width = width or (320 if quick else 640)
@@ -975,8 +1005,27 @@ def main_corr(
     seeds = list(seeds) if seeds else ([base_seed] if quick else [base_seed, base_seed + 1])
     noise = list(noise) if noise is not None and len(noise) else [0.0, DEFAULT_NOISE]
     base = FitConfig()
+    refine_update = dict(refine or {})
     if iterations or quick:
-        base = base.model_copy(update={"refine": base.refine.model_copy(update={"iterations": iterations or 300})})
+        refine_update["iterations"] = iterations or 300
+    try:
+        base = FitConfig.model_validate({
+            **base.model_dump(),
+            "refine": {**base.refine.model_dump(), **refine_update},
+            "prune": {**base.prune.model_dump(), **dict(prune or {})},
+        })
+    except ValidationError as exc:
+        first = exc.errors()[0]
+        where = ".".join(str(p) for p in first["loc"])
+        raise InputError("--refine/--prune", f"invalid override {where}: {first['msg']}") from None
+    if split not in SPLIT_SEEDS:
+        raise InputError("--split", f"must be one of {', '.join(SPLIT_SEEDS)}, got {split!r}")
+    if tasks:
+        known = {t.name for t in default_tasks(split, 1)}
+        if unknown := [t for t in tasks if t not in known]:
+            raise InputError("--tasks", f"unknown task(s) {', '.join(unknown)}; known: {', '.join(sorted(known))}")
+    if variants and (bad := [v for v in variants if v not in VARIANTS]):
+        raise InputError("--variants", f"unknown variant(s) {', '.join(bad)}; valid: {', '.join(VARIANTS)}")
     methods = method_configs(list(backbones) if backbones else [base.backbone], list(variants) if variants else VARIANTS, base)
     task_list = default_tasks(split, poses, task_names)
     cache_dir = Path(cache) if cache else out.parent / ".sparsedff-corr-cache"
