@@ -45,6 +45,12 @@ def test_sim_scene_then_fuse(tmp_path, capsys):
         (["scene", "fuse", "{tmp}/nothing", "--out", "{tmp}/c.ply"], "nothing"),
         (["sim", "scene", "--out", "{tmp}/s"], "--object"),
         (["bogus-command"], "bogus-command"),
+        (["bench", "run", "--suite", "{tmp}/none.yaml", "--out", "{tmp}/s"], "none.yaml"),
+        (["bench", "run", "--methods", "sparsedff,oracle", "--out", "{tmp}/s"], "oracle"),
+        (["bench", "run", "--trials", "0", "--out", "{tmp}/s"], "--trials"),
+        (["bench", "corr", "--tasks", "box9", "--out", "{tmp}/s"], "box9"),
+        (["bench", "corr", "--refine", "temperature", "--out", "{tmp}/s"], "--refine"),
+        (["bench", "corr", "--noise", "loud", "--out", "{tmp}/s"], "--noise"),
     ],
 )
 def test_bad_input_is_one_line_exit_2_and_writes_nothing(tmp_path, capsys, args, names):

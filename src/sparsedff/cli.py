@@ -41,6 +41,26 @@ def _say(quiet: bool, message: str) -> None:
         _out.print(message)
 
 
+@app.command("demo")
+def demo_command(
+    out: Annotated[Path, typer.Option("--out", help="Directory for the scenes, model, result and outcome.")] = Path("out/demo"),
+    quick: Annotated[bool, typer.Option("--quick", help="Small version (320×240, short training and optimisation).")] = False,
+    trial: Annotated[int, typer.Option(help="Which target placement of the bowl1_to_mug task.", min=0)] = 0,
+    quiet: Annotated[bool, typer.Option("--quiet", help="Print nothing.")] = False,
+) -> None:
+    """The whole pipeline on Bowl1 → Mug: render, demo, fit, transfer, execute; print success."""
+    from sparsedff.demo import DemoSettings, run_demo
+
+    settings = DemoSettings.quick(trial) if quick else DemoSettings(trial=trial)
+    summary = run_demo(out, settings, log=lambda m: _say(quiet, m))
+    p = summary["paths"]
+    verdict = "success" if summary["success"] else "failure"
+    _say(quiet, f"{summary['task']}: {verdict} ({summary['reason']}, lift {100 * summary['lift_m']:.1f} cm) "
+               f"in {sum(summary['timing_s'].values()):.0f} s")
+    for key in ("source", "target", "model", "result", "outcome", "summary"):
+        _say(quiet, f"  {key:8s} {p[key]}")
+
+
 @sim_app.command("scene")
 def sim_scene(
     object: Annotated[str, typer.Option("--object", help="Library object name or a mesh path (.obj, .stl, .ply).")],
@@ -339,6 +359,44 @@ def bench_corr(
         refine=parse_overrides(refine or [], "--refine"), prune=parse_overrides(prune or [], "--prune"),
     )
     _say(quiet, f"wrote {out}/results.json and {out}/report.md")
+
+
+@bench_app.command("run")
+def bench_run(
+    out: Annotated[Path, typer.Option("--out", help="Output directory (results.json, report.md, work/).")],
+    suite: Annotated[str, typer.Option(help="paper, paper-rigid, paper-deformable, or a suite YAML file.")] = "paper",
+    methods: Annotated[str | None, typer.Option(help="Comma-separated of sparsedff,dff,no-refine,no-prune (default all).")] = None,
+    trials: Annotated[int | None, typer.Option(help="Trials per task instead of the suite's.")] = None,
+    tasks: Annotated[str | None, typer.Option(help="Comma-separated task names of the suite (default all).")] = None,
+    workers: Annotated[int, typer.Option(help="Parallel worker processes.")] = 1,
+    width: Annotated[int, typer.Option(help="Render width, pixels.", min=16)] = 640,
+    height: Annotated[int, typer.Option(help="Render height, pixels.", min=16)] = 480,
+    depth_noise_m: Annotated[float | None, typer.Option(help="Target depth noise σ at 1 m (default: the simulator's).")] = None,
+    fit_iterations: Annotated[int | None, typer.Option(help="φ training iterations (default: fit's).", min=1)] = None,
+    restarts: Annotated[int | None, typer.Option(help="Optimiser restarts (default: transfer's).", min=1)] = None,
+    iterations: Annotated[int | None, typer.Option(help="Optimiser iterations (default: transfer's).", min=0)] = None,
+    quiet: Annotated[bool, typer.Option("--quiet", help="Print nothing.")] = False,
+) -> None:
+    """Run a grasp-transfer suite in simulation: fit, transfer and execute every trial and method."""
+    from pydantic import ValidationError
+
+    from sparsedff.bench.grasp import RunSettings, main_run
+
+    try:
+        settings = RunSettings(width=width, height=height, depth_noise_m=depth_noise_m, fit_iterations=fit_iterations,
+                               restarts=restarts, iterations=iterations)
+    except ValidationError as exc:
+        first = exc.errors()[0]
+        raise InputError("--" + str(first["loc"][0]).replace("_", "-"), first["msg"].lower()) from None
+    command = "sparsedff " + " ".join(sys.argv[1:]) if sys.argv[1:3] == ["bench", "run"] else None
+    results = main_run(out, suite, _csv(methods, "--methods"), trials, _csv(tasks, "--tasks"), workers, settings,
+                       quiet=quiet, command=command)
+    rates = {}
+    for row in results["rows"]:
+        if row["success_rate"] is not None:
+            rates.setdefault(row["method"], []).append(row["success_rate"])
+    summary = ", ".join(f"{m} {100 * sum(v) / len(v):.0f} %" for m, v in rates.items())
+    _say(quiet, f"wrote {out}/results.json and {out}/report.md (mean success: {summary})")
 
 
 def _read_points(path: Path):

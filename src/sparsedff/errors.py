@@ -19,3 +19,7 @@ class InputError(Exception):
         self.source = str(source)
         self.problem = problem
         super().__init__(f"{self.source}: {problem}")
+
+    def __reduce__(self) -> tuple[type[InputError], tuple[str, str]]:
+        """Pickle as ``InputError(source, problem)`` (so it crosses process pools intact)."""
+        return (type(self), (self.source, self.problem))

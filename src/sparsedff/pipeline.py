@@ -9,8 +9,8 @@ unchanged elsewhere) → feature-voting pruning → kNN field. Nothing here read
 from __future__ import annotations
 
 import time
-from collections.abc import Callable
-from dataclasses import dataclass
+from collections.abc import Callable, Mapping
+from dataclasses import dataclass, replace
 
 import numpy as np
 import numpy.typing as npt
@@ -19,7 +19,7 @@ from sparsedff.errors import InputError
 from sparsedff.features import Backbone, backbone_options, lift, make_backbone
 from sparsedff.field.field import FeatureField
 from sparsedff.field.prune import calibrate_delta, prune
-from sparsedff.field.refine import train_refiner
+from sparsedff.field.refine import TrainedRefiner, train_refiner
 from sparsedff.hand.pose import HandPose
 from sparsedff.model import FieldModel, FitConfig, SourceCloud
 from sparsedff.scene.clean import prepare_cloud
@@ -61,6 +61,15 @@ def _raw_features(scene: Scene, config: FitConfig, backbone: Backbone) -> tuple[
     return cloud, features, time.perf_counter() - t
 
 
+def raw_features(scene: Scene, config: FitConfig) -> tuple[PointCloud, npt.NDArray[np.float32], dict[str, object], float]:
+    """A scene's cleaned cloud and its (N, C) raw backbone features, the backbone's resolved
+    options and the seconds it took: the part of :func:`fit` and :func:`scene_features` that
+    methods with the same backbone and cloud settings share."""
+    backbone = make_backbone(config.backbone, **config.backbone_options)
+    cloud, raw, seconds = _raw_features(scene, config, backbone)
+    return cloud, np.ascontiguousarray(raw, dtype=np.float32), backbone_options(backbone), seconds
+
+
 def fit(
     scene: Scene,
     demo: HandPose,
@@ -72,15 +81,43 @@ def fit(
     Raises:
         InputError: for an empty cloud or views that do not overlap (no contrastive positives).
     """
-    backbone = make_backbone(config.backbone, **config.backbone_options)
-    config = config.model_copy(update={"backbone_options": backbone_options(backbone)})
-    cloud, raw, t_features = _raw_features(scene, config, backbone)
+    cloud, raw, options, t_features = raw_features(scene, config)
+    model = fit_features(cloud, raw, config, demo, options, label=scene.label, progress=progress)
+    model.info["timing_s"] = {"features": t_features, **model.info["timing_s"]}
+    return model
 
+
+def fit_features(
+    cloud: PointCloud,
+    raw: npt.NDArray[np.float32],
+    config: FitConfig,
+    demo: HandPose,
+    backbone_opts: Mapping[str, object],
+    *,
+    label: str = "scene",
+    refiner: TrainedRefiner | None = None,
+    progress: Callable[[int, float], None] | None = None,
+) -> FieldModel:
+    """:func:`fit` from the source's cleaned cloud and (N, C) raw backbone features.
+
+    Args:
+        cloud, raw: the source's cleaned cloud and its raw features (:func:`raw_features`).
+        config: the method.
+        demo: the demo hand pose (stored only).
+        backbone_opts: the backbone's resolved options (stored in the model's config).
+        label: the scene's name in error messages.
+        refiner: an already trained φ for ``config.refine`` on this cloud (methods that differ
+            only in pruning share it), or ``None`` to train one.
+        progress: ``progress(step, loss)`` during φ training.
+    """
+    config = config.model_copy(update={"backbone_options": dict(backbone_opts)})
     t = time.perf_counter()
-    refiner = None
     features = raw
-    if config.refine is not None:
-        refiner = train_refiner(raw, cloud.points, cloud.view_id, config.refine, progress, source=scene.label)
+    if config.refine is None:
+        refiner = None
+    else:
+        if refiner is None:
+            refiner = train_refiner(raw, cloud.points, cloud.view_id, config.refine, progress, source=label)
         features = refiner.apply(raw)
     t_refine = time.perf_counter() - t
 
@@ -93,11 +130,11 @@ def fit(
     t_prune = time.perf_counter() - t
 
     info = {
-        "scene": scene.label,
+        "scene": label,
         "points": len(cloud),
         "positive_pairs": None if refiner is None else refiner.n_pairs,
         "positive_radius_m": None if refiner is None else refiner.positive_radius,
-        "timing_s": {"features": t_features, "refine": t_refine, "prune": t_prune},
+        "timing_s": {"refine": t_refine, "prune": t_prune},
     }
     source = SourceCloud(cloud.points, np.ascontiguousarray(features, dtype=np.float32), cloud.view_id.astype(np.int64))
     return FieldModel(config, int(raw.shape[1]), delta, refiner, source, demo, info)
@@ -106,10 +143,20 @@ def fit(
 def scene_features(model: FieldModel, scene: Scene) -> SceneFeatures:
     """Apply a fitted model to a (new) scene: same cloud pipeline, same backbone, φ unchanged,
     same pruning parameters and δ."""
-    backbone = make_backbone(model.config.backbone, **model.config.backbone_options)
-    cloud, raw, t_features = _raw_features(scene, model.config, backbone)
+    cloud, raw, _, t_features = raw_features(scene, model.config)
+    target = apply_features(model, cloud, raw, label=scene.label)
+    return replace(target, timing_s={"features": t_features, **target.timing_s})
+
+
+def apply_features(model: FieldModel, cloud: PointCloud, raw: npt.NDArray[np.float32], label: str = "scene") -> SceneFeatures:
+    """:func:`scene_features` from a scene's cleaned cloud and (N, C) raw features: φ
+    unchanged, the same pruning parameters and δ. ``timing_s`` has ``refine`` and ``prune``.
+
+    Raises:
+        InputError: when ``C`` is not the model's feature dimension.
+    """
     if raw.shape[1] != model.feature_dim:
-        raise InputError(scene.label, f"backbone gives {raw.shape[1]} features, the model expects {model.feature_dim}")
+        raise InputError(label, f"backbone gives {raw.shape[1]} features, the model expects {model.feature_dim}")
     t = time.perf_counter()
     features = raw if model.refiner is None else model.refiner.apply(raw)
     t_refine = time.perf_counter() - t
@@ -118,7 +165,7 @@ def scene_features(model: FieldModel, scene: Scene) -> SceneFeatures:
         keep = _prune(cloud, features, model.config, model.delta)
         cloud, features = cloud.select(keep), features[keep]
     t_prune = time.perf_counter() - t
-    return SceneFeatures(cloud, np.ascontiguousarray(features, dtype=np.float32), {"features": t_features, "refine": t_refine, "prune": t_prune})
+    return SceneFeatures(cloud, np.ascontiguousarray(features, dtype=np.float32), {"refine": t_refine, "prune": t_prune})
 
 
 def source_field(model: FieldModel) -> FeatureField:

@@ -46,14 +46,26 @@ def transfer(
         scene: the target scene (never its ground truth).
         hand: the hand the demo was recorded with.
         optimize: optimiser settings (restarts, iterations, weights, seed).
-        init: initialisation settings (``use_features=False`` for the ablation).
+        init: initialisation settings (``feature_guided=False`` for the ablation).
         inputs: paths to record in the result (``model``, ``scene``).
     """
-    optimize = optimize or OptimizeConfig()
-    timing: dict[str, float] = {}
+    return transfer_features(model, scene_features(model, scene), hand, optimize, init, inputs)
 
-    target = scene_features(model, scene)
-    timing.update(target.timing_s)
+
+def transfer_features(
+    model: FieldModel,
+    target: SceneFeatures,
+    hand: HandModel,
+    optimize: OptimizeConfig | None = None,
+    init: InitConfig | None = None,
+    inputs: dict[str, str] | None = None,
+) -> TransferResult:
+    """:func:`transfer` on a target whose features are already computed
+    (:func:`sparsedff.pipeline.scene_features`, or :func:`~sparsedff.pipeline.apply_features`
+    on raw features that several models share). ``target.timing_s`` is counted in the result's
+    ``timing_s`` (a missing ``features`` stage counts as 0)."""
+    optimize = optimize or OptimizeConfig()
+    timing: dict[str, float] = {"features": 0.0, **target.timing_s}
 
     t = time.perf_counter()
     src = source_field(model)

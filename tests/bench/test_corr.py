@@ -157,10 +157,10 @@ def test_bench_fit_and_apply_equal_the_pipeline_on_a_scene_without_ground_truth(
     np.testing.assert_allclose(mine.source.features, model.source.features, atol=1e-6)
     assert mine.delta == pytest.approx(model.delta)
     ref = scene_features(model, read_scene(tgt.scene_dir))
-    kept, feats = corr.apply_features(mine, *cache.features(tgt, config)[:2])
-    np.testing.assert_array_equal(kept.points, ref.cloud.points)
-    np.testing.assert_array_equal(kept.pixel, ref.cloud.pixel)
-    np.testing.assert_allclose(feats, ref.features, atol=1e-6)
+    applied = corr.apply_features(mine, *cache.features(tgt, config)[:2])
+    np.testing.assert_array_equal(applied.cloud.points, ref.cloud.points)
+    np.testing.assert_array_equal(applied.cloud.pixel, ref.cloud.pixel)
+    np.testing.assert_allclose(applied.features, ref.features, atol=1e-6)
 
 
 def test_body_local_ground_truth_lands_on_the_reposed_toy(cache):

@@ -10,7 +10,7 @@ source field's feature at the query (exactly :func:`sparsedff.pipeline.correspon
 **Method side and evaluation side.** Every scene is rendered once into the cache as two
 sibling directories: ``scene/`` (what a robot would have: ``scene.json`` and the images) and
 ``eval/`` (``gt.json`` and the label images, moved out of the scene directory). The method code
-(:func:`fit_features`, :func:`apply_features`, via :func:`sparsedff.scene.io.read_scene`) only
+(:func:`sparsedff.pipeline.fit_features`, :func:`sparsedff.pipeline.apply_features`, via :func:`sparsedff.scene.io.read_scene`) only
 ever sees ``scene/``; only the scoring reads ``eval/``. The demo pose and the query points are
 inputs that a person gives the method (a demonstration and points to transfer); the benchmark
 makes them from the source request and the source cloud.
@@ -39,7 +39,7 @@ their vertical axis: the median angular error (degrees) and the median off-axis 
 **Efficiency.** Scenes, cleaned clouds and raw backbone features are cached on disk under
 ``work_dir`` (keyed by a hash of everything that determines them), so a sweep of refinement
 settings renders and extracts nothing twice. A trained φ is shared by the methods that differ
-only in pruning. :func:`fit_features` and :func:`apply_features` reproduce
+only in pruning. :func:`sparsedff.pipeline.fit_features` and :func:`sparsedff.pipeline.apply_features` reproduce
 :func:`sparsedff.pipeline.fit` and :func:`sparsedff.pipeline.scene_features` from cached raw
 features; a test checks that they give identical arrays.
 """
@@ -64,7 +64,8 @@ import numpy as np
 import numpy.typing as npt
 
 from sparsedff import __version__
-from sparsedff.model import FieldModel, FitConfig, SourceCloud
+from sparsedff.model import FieldModel, FitConfig
+from sparsedff.pipeline import apply_features, fit_features
 from sparsedff.scene.geometry import PointCloud
 from sparsedff.sim.render import DepthNoise
 from sparsedff.sim.tabletop import SceneRequest
@@ -317,11 +318,15 @@ class SceneCache:
         self.log = log or (lambda _msg: None)
 
     # scenes --------------------------------------------------------------------------------
-    def scene(self, request: SceneRequest) -> CachedScene:
-        """Render the request once; later calls return the cached directories."""
+    def scene(self, request: SceneRequest, masks: bool = True) -> CachedScene:
+        """Render the request once; later calls return the cached directories.
+
+        ``masks=False`` gives the method a scene without object masks (what a cluttered
+        scene offers a robot without segmentation); the masks stay in ``eval/`` as labels.
+        """
         from sparsedff.sim.tabletop import render_scene
 
-        key = _digest(request.model_dump(mode="json"))
+        key = _digest({**request.model_dump(mode="json"), **({} if masks else {"masks": False})})
         final = self.root / "scenes" / key
         entry = CachedScene(key, request, final / "scene", final / "eval")
         if (final / "scene" / "scene.json").is_file() and (final / "eval" / "gt.json").is_file():
@@ -334,6 +339,8 @@ class SceneCache:
         (tmp / "eval").mkdir()
         shutil.move(str(tmp / "scene" / "gt.json"), str(tmp / "eval" / "gt.json"))
         shutil.move(str(tmp / "scene" / "gt"), str(tmp / "eval" / "gt"))
+        if not masks:
+            _drop_masks(tmp / "scene")
         (tmp / "request.json").write_text(json.dumps(request.model_dump(mode="json"), indent=1))
         shutil.rmtree(final, ignore_errors=True)
         tmp.rename(final)
@@ -405,6 +412,18 @@ class SceneCache:
         path.with_suffix(".json").write_text(json.dumps({"train_s": train_s, "config": refiner.config.model_dump(mode="json")}))
 
 
+def _drop_masks(scene_dir: Path) -> None:
+    """Rewrite a scene directory without its views' object masks."""
+    from dataclasses import replace
+
+    from sparsedff.scene.io import read_scene, write_scene
+
+    scene = read_scene(scene_dir)
+    bare = replace(scene, views=tuple(replace(v, mask=None) for v in scene.views))
+    shutil.rmtree(scene_dir)
+    write_scene(bare, scene_dir)
+
+
 def _save_npz(path: Path, arrays: dict[str, Any]) -> None:
     path.parent.mkdir(parents=True, exist_ok=True)
     tmp = path.with_name(path.stem + ".tmp.npz")
@@ -413,78 +432,8 @@ def _save_npz(path: Path, arrays: dict[str, Any]) -> None:
 
 
 # --------------------------------------------------------------------------------------------
-# Method side: fit and apply from (cached) raw features. Never reads ground truth.
-
-
-def fit_features(
-    cloud: PointCloud,
-    raw: npt.NDArray[np.float32],
-    config: FitConfig,
-    demo: Any,
-    backbone_opts: Mapping[str, Any],
-    *,
-    label: str = "scene",
-    refiner: Any = None,
-) -> FieldModel:
-    """:func:`sparsedff.pipeline.fit` from the scene's cleaned cloud and raw features.
-
-    Args:
-        cloud, raw: the source's cleaned cloud and its (N, C) raw backbone features.
-        config: the method.
-        demo: the demo hand pose (stored only).
-        backbone_opts: the backbone's resolved options (stored in the config as ``fit`` does).
-        label: the scene's name in error messages.
-        refiner: an already trained φ for ``config.refine`` on this scene (shared by methods
-            that differ only in pruning), or ``None`` to train one.
-    """
-    from sparsedff.field.prune import calibrate_delta
-    from sparsedff.field.refine import train_refiner
-
-    config = config.model_copy(update={"backbone_options": dict(backbone_opts)})
-    t = time.perf_counter()
-    features = raw
-    if config.refine is not None:
-        if refiner is None:
-            refiner = train_refiner(raw, cloud.points, cloud.view_id, config.refine, source=label)
-        features = refiner.apply(raw)
-    else:
-        refiner = None
-    t_refine = time.perf_counter() - t
-    t = time.perf_counter()
-    delta = None
-    if config.prune.enabled:
-        delta = calibrate_delta(cloud.points, features, config.prune.radius_m, config.prune.delta_quantile)
-        keep = _prune(cloud, features, config, delta)
-        cloud, features = cloud.select(keep), features[keep]
-    t_prune = time.perf_counter() - t
-    info = {
-        "scene": label,
-        "points": len(cloud),
-        "positive_pairs": None if refiner is None else refiner.n_pairs,
-        "positive_radius_m": None if refiner is None else refiner.positive_radius,
-        "timing_s": {"refine": t_refine, "prune": t_prune},
-    }
-    source = SourceCloud(cloud.points, np.ascontiguousarray(features, dtype=np.float32), cloud.view_id.astype(np.int64))
-    return FieldModel(config, int(raw.shape[1]), delta, refiner, source, demo, info)
-
-
-def apply_features(model: FieldModel, cloud: PointCloud, raw: npt.NDArray[np.float32]) -> tuple[PointCloud, npt.NDArray[np.float32]]:
-    """:func:`sparsedff.pipeline.scene_features` from a scene's cleaned cloud and raw features:
-    φ unchanged, the same pruning parameters and δ. Returns the kept cloud and its features."""
-    if raw.shape[1] != model.feature_dim:
-        raise ValueError(f"backbone gives {raw.shape[1]} features, the model expects {model.feature_dim}")
-    features = raw if model.refiner is None else model.refiner.apply(raw)
-    if model.delta is not None:
-        keep = _prune(cloud, features, model.config, model.delta)
-        cloud, features = cloud.select(keep), features[keep]
-    return cloud, np.ascontiguousarray(features, dtype=np.float32)
-
-
-def _prune(cloud: PointCloud, features: npt.NDArray[np.float32], config: FitConfig, delta: float) -> npt.NDArray[np.bool_]:
-    from sparsedff.field.prune import prune
-
-    p = config.prune
-    return prune(cloud.points, features, p.keep_fraction, p.radius_m, delta, p.delta_quantile, p.mode)  # type: ignore[arg-type]
+# Method side: :func:`sparsedff.pipeline.fit_features` and :func:`sparsedff.pipeline.apply_features`
+# from (cached) raw features. Never reads ground truth.
 
 
 def match(model: FieldModel, target_cloud: PointCloud, target_features: npt.NDArray[np.float32], queries: FloatArray) -> IntArray:
@@ -772,7 +721,8 @@ def run_corr_bench(
                     fit_s = train_s + model.info["timing_s"]["prune"] if rkey else time.perf_counter() - t0
                     matched, consistency = [], []
                     for (tcloud, traw, _), tev, tviews in zip(targets, tgt_evs, tgt_views, strict=True):
-                        kept, feats = apply_features(model, tcloud, traw)
+                        applied = apply_features(model, tcloud, traw)
+                        kept, feats = applied.cloud, applied.features
                         idx = match(model, kept, feats, q.points)
                         mparts = pixel_labels(tev.parts, tviews, kept.view_id[idx], kept.pixel[idx])
                         matched.append((kept.points[idx], mparts))

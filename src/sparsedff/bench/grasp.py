@@ -1,0 +1,509 @@
+"""The grasp-transfer benchmark (``sparsedff bench run``; DESIGN §3.6, issue 5): the paper's
+Tables 1–2 executed in simulation.
+
+For every task of a suite (:mod:`sparsedff.bench.suite`):
+
+1. **Prepare** (once per task): render the source scene, take the demo grasp, and fit every
+   method on the source. Methods that share a backbone share its raw features, and methods
+   that share a refinement config share the trained φ, so the four methods cost one feature
+   extraction and one training.
+2. **Trials** (``trials`` per task): draw the target placement (seed ``(task.seed, trial)``),
+   render the target with the default depth noise, and for every method transfer the demo
+   (``sparsedff transfer`` with default settings) and execute the result in simulation
+   (``sparsedff sim grasp``, the paper's lift criterion). Every method sees the same target
+   scene.
+
+**Method side and evaluation side.** Scenes are rendered into the cache of
+:class:`sparsedff.bench.corr.SceneCache`: the method reads ``scene/`` only (images, depth,
+calibration); ``gt.json`` lives in ``eval/`` and is read by the grasp execution only. A target
+with clutter is given to the method without its object mask (the paper removes the table by
+RANSAC in multi-object scenes).
+
+**Methods** (:data:`METHODS`): ``sparsedff`` (full), ``dff`` (raw features, no φ, no pruning,
+the same optimiser: the paper's naive baseline), ``no-refine`` and ``no-prune``.
+
+**Resumable.** Each finished (task, trial, method) writes ``trials/<task>/<trial>/<method>.json``
+atomically, last; a rerun with the same ``--out`` skips finished ones and recomputes nothing
+(fitted models and scenes are cached too). A run with other settings than the directory's
+refuses to mix them.
+
+Output: ``OUT/results.json`` and ``OUT/report.md`` (DESIGN §3.6), both atomic; the work lives
+in ``OUT/work/``.
+"""
+
+from __future__ import annotations
+
+import json
+import os
+import platform
+import sys
+import time
+from collections.abc import Callable, Mapping, Sequence
+from concurrent.futures import ProcessPoolExecutor, as_completed
+from dataclasses import dataclass
+from pathlib import Path
+from typing import Any
+
+import numpy as np
+from pydantic import BaseModel, ConfigDict, Field
+
+from sparsedff import __version__
+from sparsedff.bench.suite import Suite, TaskSpec, has_clutter, load_suite, source_request, target_request
+from sparsedff.errors import InputError
+from sparsedff.model import FitConfig
+
+#: The benchmark's methods: the full method, the paper's naive DFF, and the two ablations.
+METHODS: dict[str, dict[str, bool]] = {
+    "sparsedff": {"refine": True, "prune": True},
+    "dff": {"refine": False, "prune": False},
+    "no-refine": {"refine": False, "prune": True},
+    "no-prune": {"refine": True, "prune": False},
+}
+RUN_FORMAT = "sparsedff-bench-run/1"
+
+
+def method_config(method: str, base: FitConfig | None = None) -> FitConfig:
+    """The :class:`~sparsedff.model.FitConfig` of a benchmark method.
+
+    Raises:
+        InputError: for an unknown method name.
+    """
+    if method not in METHODS:
+        raise InputError("--methods", f"unknown method {method!r}; valid: {', '.join(METHODS)}")
+    base = base or FitConfig()
+    flags = METHODS[method]
+    update: dict[str, Any] = {}
+    if not flags["refine"]:
+        update["refine"] = None
+    if not flags["prune"]:
+        update["prune"] = base.prune.model_copy(update={"enabled": False})
+    return base.model_copy(update=update)
+
+
+class RunSettings(BaseModel):
+    """What a benchmark run fixes for every task and method (recorded in ``results.json``; a
+    resumed run must have the same)."""
+
+    model_config = ConfigDict(extra="forbid", frozen=True)
+
+    width: int = Field(640, ge=16)
+    height: int = Field(480, ge=16)
+    depth_noise_m: float | None = Field(None, ge=0)
+    """Depth noise σ at 1 m of the target scenes (``None``: the simulator's default)."""
+    fit_iterations: int | None = Field(None, ge=1)
+    """φ training iterations (``None``: the default of ``fit``)."""
+    restarts: int | None = Field(None, ge=1)
+    iterations: int | None = Field(None, ge=0)
+    """Optimiser restarts and iterations (``None``: the defaults of ``transfer``)."""
+
+    def fit_config(self, method: str) -> FitConfig:
+        base = FitConfig()
+        if self.fit_iterations is not None and base.refine is not None:
+            base = base.model_copy(update={"refine": base.refine.model_copy(update={"iterations": self.fit_iterations})})
+        return method_config(method, base)
+
+    def optimize_config(self) -> Any:
+        from sparsedff.hand.optimize import OptimizeConfig
+
+        update = {k: v for k, v in (("restarts", self.restarts), ("iterations", self.iterations)) if v is not None}
+        return OptimizeConfig().model_copy(update=update)
+
+
+@dataclass(frozen=True)
+class Layout:
+    """Where a run keeps its work under ``OUT/work`` (created on demand)."""
+
+    root: Path
+
+    @property
+    def cache(self) -> Path:
+        return self.root / "cache"
+
+    def task_dir(self, task: str) -> Path:
+        return self.root / "tasks" / task
+
+    def model_dir(self, task: str, method: str) -> Path:
+        return self.task_dir(task) / "models" / method
+
+    def demo(self, task: str) -> Path:
+        return self.task_dir(task) / "demo.json"
+
+    def trial_dir(self, task: str, trial: int) -> Path:
+        return self.root / "trials" / task / f"{trial:03d}"
+
+    def record(self, task: str, trial: int, method: str) -> Path:
+        return self.trial_dir(task, trial) / f"{method}.json"
+
+
+# ----------------------------------------------------------------------------------- prepare
+
+
+def _demo_pose(suite: Suite, task: TaskSpec, gt: dict[str, Any], request: Any, layout: Layout) -> tuple[Any, str]:
+    """The task's demo on its source scene and where it came from (``file``, ``stored``,
+    ``searched``); a searched demo is kept in the work directory."""
+    from sparsedff.hand import shadow_hand
+    from sparsedff.hand.pose import read_pose
+    from sparsedff.sim.demo import DEMO_OBJECTS, canonical_source_request, stored_demo, synthesize_demo
+
+    hand = shadow_hand()
+    if task.demo.pose is not None:
+        return read_pose(suite.resolve(task.demo.pose), hand)[0], "file"
+    same = ("width", "height", "depth_noise_m", "seed")
+    if task.demo.object in DEMO_OBJECTS and request.model_dump(exclude=set(same)) == canonical_source_request(
+        task.demo.object
+    ).model_dump(exclude=set(same)):
+        return stored_demo(task.demo.object, hand), "stored"
+    path = layout.demo(task.name)
+    if path.is_file():
+        return read_pose(path, hand)[0], "searched"
+    demo = synthesize_demo(gt, seed=task.seed)
+    demo.write(path)
+    return demo, "searched"
+
+
+def prepare_task(suite: Suite, task: TaskSpec, methods: Sequence[str], settings: RunSettings, layout: Layout) -> dict[str, Any]:
+    """Render the source, take the demo and fit every method (skipping models already saved).
+
+    Returns a record: the demo's origin and, per method, the fit seconds (``None`` if cached).
+    """
+    from sparsedff.bench.corr import SceneCache
+    from sparsedff.model import save_model
+    from sparsedff.pipeline import fit_features
+
+    cache = SceneCache(layout.cache)
+    request = source_request(suite, task, settings.width, settings.height)
+    entry = cache.scene(request, masks=not has_clutter(request))
+    gt = json.loads((entry.eval_dir / "gt.json").read_text())
+    demo, origin = _demo_pose(suite, task, gt, request, layout)
+    fit_s: dict[str, float | None] = {}
+    refiners: dict[str, Any] = {}
+    for method in methods:
+        out = layout.model_dir(task.name, method)
+        if (out / "config.json").is_file():
+            fit_s[method] = None
+            continue
+        config = settings.fit_config(method)
+        t = time.perf_counter()
+        cloud, raw, opts = cache.features(entry, config)
+        key = "" if config.refine is None else json.dumps(config.refine.model_dump(mode="json"), sort_keys=True)
+        model = fit_features(cloud, raw, config, demo, opts, label=str(entry.scene_dir), refiner=refiners.get(key))
+        if model.refiner is not None:
+            refiners[key] = model.refiner
+        save_model(model, out)
+        fit_s[method] = time.perf_counter() - t
+    return {"task": task.name, "demo": origin, "fit_s": fit_s}
+
+
+# ------------------------------------------------------------------------------------ trials
+
+
+_MODELS: dict[Path, Any] = {}
+
+
+def _model(path: Path) -> Any:
+    from sparsedff.model import load_model
+
+    if path not in _MODELS:
+        _MODELS[path] = load_model(path)
+    return _MODELS[path]
+
+
+def run_trial(
+    suite: Suite, task: TaskSpec, trial: int, methods: Sequence[str], settings: RunSettings, layout: Layout
+) -> list[dict[str, Any]]:
+    """One target scene, every method not yet finished on it: transfer, execute, record.
+
+    Returns the records written now (finished ones are skipped).
+    """
+    from sparsedff.atomic import atomic_file
+    from sparsedff.bench.corr import SceneCache
+    from sparsedff.hand import shadow_hand
+    from sparsedff.pipeline import apply_features
+    from sparsedff.sim.grasp import execute_grasp
+    from sparsedff.transfer import transfer_features
+
+    todo = [m for m in methods if not layout.record(task.name, trial, m).is_file()]
+    if not todo:
+        return []
+    cache = SceneCache(layout.cache)
+    request = target_request(suite, task, trial, settings.width, settings.height, settings.depth_noise_m)
+    t = time.perf_counter()
+    entry = cache.scene(request, masks=not has_clutter(request))
+    render_s = time.perf_counter() - t
+    gt = json.loads((entry.eval_dir / "gt.json").read_text())
+    hand = shadow_hand()
+    records = []
+    extraction_s: dict[str, float] = {}
+    for method in todo:
+        model = _model(layout.model_dir(task.name, method))
+        t = time.perf_counter()
+        cloud, raw, _ = cache.features(entry, model.config)
+        # methods with the same backbone and cloud share one extraction; each is charged its cost
+        key = json.dumps([model.config.backbone, model.config.backbone_options, model.config.cloud.model_dump(mode="json")],
+                         sort_keys=True, default=str)
+        features_s = extraction_s.setdefault(key, time.perf_counter() - t)
+        target = apply_features(model, cloud, raw, label=str(entry.scene_dir))
+        target = type(target)(target.cloud, target.features, {"features": features_s, **target.timing_s})
+        result = transfer_features(model, target, hand, settings.optimize_config(),
+                                   inputs={"model": str(layout.model_dir(task.name, method)), "scene": str(entry.scene_dir)})
+        folder = layout.trial_dir(task.name, trial)
+        result.pose.write(folder / f"{method}.pose.json")
+        outcome = execute_grasp(gt, result.pose, hand=hand, out=folder / f"{method}.outcome.json")
+        energy = result.pose.energy or {}
+        record = {
+            "task": task.name, "trial": trial, "method": method, "success": outcome.success, "reason": outcome.reason,
+            "lift_m": outcome.lift_m, "slip_m": outcome.slip_m, "initial_penetration_m": outcome.initial_penetration_m,
+            "transfer_s": (result.pose.timing_s or {}).get("total"), "timing_s": result.pose.timing_s,
+            "grasp_s": sum(outcome.timing_s.values()), "energy": energy, "target": request.model_dump(mode="json"),
+            "render_s": render_s, "seed": [task.seed, trial],
+        }
+        with atomic_file(layout.record(task.name, trial, method)) as tmp:
+            tmp.write_text(json.dumps(record, indent=1, allow_nan=False) + "\n", encoding="utf-8")
+        records.append(record)
+    return records
+
+
+# ------------------------------------------------------------------------------ the run
+
+
+def _init_worker() -> None:
+    import torch
+
+    torch.set_num_threads(1)
+
+
+def _prepare_job(args: tuple) -> dict[str, Any]:
+    _init_worker()
+    return prepare_task(*args)
+
+
+def _trial_job(args: tuple) -> list[dict[str, Any]]:
+    _init_worker()
+    return run_trial(*args)
+
+
+def _map(fn: Callable[[tuple], Any], jobs: Sequence[tuple], workers: int, done: Callable[[Any], None]) -> list[Any]:
+    """``fn`` over ``jobs`` in ``workers`` spawned processes (in this one for 1), calling
+    ``done`` with each result as it arrives; the first error is raised after the others
+    finished."""
+    out: list[Any] = []
+    if workers <= 1:
+        for job in jobs:
+            out.append(fn(job))
+            done(out[-1])
+        return out
+    import multiprocessing
+
+    error: BaseException | None = None
+    with ProcessPoolExecutor(max_workers=workers, mp_context=multiprocessing.get_context("spawn")) as pool:
+        futures = [pool.submit(fn, job) for job in jobs]
+        for future in as_completed(futures):
+            try:
+                out.append(future.result())
+            except BaseException as exc:  # noqa: BLE001 - re-raised below, after the pool drains
+                error = error or exc
+                continue
+            done(out[-1])
+    if error is not None:
+        raise error
+    return out
+
+
+def _check_settings(layout: Layout, suite: Suite, settings: RunSettings) -> None:
+    """Record the run's settings in the work directory, or refuse to mix other settings in."""
+    path = layout.root / "run.json"
+    mine = {"format": RUN_FORMAT, "settings": settings.model_dump(mode="json")}
+    if path.is_file():
+        try:
+            theirs = json.loads(path.read_text())
+        except json.JSONDecodeError:
+            raise InputError(path, "malformed JSON (delete the work directory to start over)") from None
+        if theirs != mine:
+            raise InputError(path, "this output directory holds a run with other settings; use another --out")
+        return
+    layout.root.mkdir(parents=True, exist_ok=True)
+    path.write_text(json.dumps(mine, indent=1) + "\n")
+
+
+def collect(suite: Suite, methods: Sequence[str], layout: Layout) -> list[dict[str, Any]]:
+    """The trial records of every (task, trial, method) found in the work directory."""
+    records = []
+    for task in suite.tasks:
+        for trial in range(task.trials):
+            for method in methods:
+                path = layout.record(task.name, trial, method)
+                if path.is_file():
+                    records.append(json.loads(path.read_text()))
+    return records
+
+
+def summarise(suite: Suite, methods: Sequence[str], records: Sequence[Mapping[str, Any]]) -> list[dict[str, Any]]:
+    """Rows of ``results.json``: per (task, method), the trials, successes, success rate,
+    median transfer seconds, the trial seeds, the failure reasons and the paper's rate."""
+    rows = []
+    for task in suite.tasks:
+        for method in methods:
+            rs = sorted((r for r in records if r["task"] == task.name and r["method"] == method), key=lambda r: r["trial"])
+            wins = sum(bool(r["success"]) for r in rs)
+            reasons: dict[str, int] = {}
+            for r in rs:
+                if not r["success"]:
+                    reasons[r["reason"]] = reasons.get(r["reason"], 0) + 1
+            times = [r["transfer_s"] for r in rs if r.get("transfer_s") is not None]
+            rows.append({
+                "task": task.name, "method": method, "trials": len(rs), "successes": wins,
+                "success_rate": wins / len(rs) if rs else None,
+                "median_transfer_s": float(np.median(times)) if times else None,
+                "median_lift_m": float(np.median([r["lift_m"] for r in rs])) if rs else None,
+                "failures": reasons, "seeds": [r["seed"] for r in rs], "planned_trials": task.trials,
+                "paper_success_rate": task.paper.get(method),
+            })
+    return rows
+
+
+def _pct(rate: float | None) -> str:
+    return "—" if rate is None else f"{100 * rate:.0f}"
+
+
+def format_report(suite_name: str, tasks: Sequence[TaskSpec], methods: Sequence[str], rows: Sequence[Mapping[str, Any]],
+                  command: str | None = None) -> str:
+    """``report.md``: the paper-shaped table (rows = methods, columns = tasks) with the paper's
+    real-robot rate in brackets, then per-task details."""
+    by = {(r["task"], r["method"]): r for r in rows}
+    lines = [f"# Benchmark `{suite_name}`", ""]
+    if command:
+        lines += [f"Reproduce: `{command}`", ""]
+    lines += ["Success rate in % over the trials in simulation; the paper's real-robot rate in brackets.", ""]
+    head = ["method", *[t.name for t in tasks], "mean"]
+    lines += ["| " + " | ".join(head) + " |", "|" + "---|" * len(head)]
+    for m in methods:
+        cells, rates = [m], []
+        for t in tasks:
+            r = by.get((t.name, m))
+            if r is None or not r["trials"]:
+                cells.append("—")
+                continue
+            rates.append(r["success_rate"])
+            paper = r.get("paper_success_rate")
+            partial = "" if r["trials"] == r["planned_trials"] else f" ({r['trials']}/{r['planned_trials']} trials)"
+            cells.append(f"{_pct(r['success_rate'])}{'' if paper is None else f' [{_pct(paper)}]'}{partial}")
+        cells.append(_pct(float(np.mean(rates))) if rates else "—")
+        lines.append("| " + " | ".join(cells) + " |")
+    lines += ["", "## Details", "", "| task | method | successes | median transfer s | median lift cm | failures |",
+              "|---|---|---|---|---|---|"]
+    for t in tasks:
+        for m in methods:
+            r = by.get((t.name, m))
+            if r is None or not r["trials"]:
+                continue
+            fails = ", ".join(f"{k} ×{v}" for k, v in sorted(r["failures"].items())) or "—"
+            tt = "—" if r["median_transfer_s"] is None else f"{r['median_transfer_s']:.1f}"
+            lift = "—" if r["median_lift_m"] is None else f"{100 * r['median_lift_m']:.1f}"
+            lines.append(f"| {t.name} | {m} | {r['successes']}/{r['trials']} | {tt} | {lift} | {fails} |")
+    return "\n".join(lines) + "\n"
+
+
+def _versions() -> dict[str, str]:
+    import mujoco
+    import torch
+
+    return {"sparsedff": __version__, "python": platform.python_version(), "numpy": np.__version__,
+            "torch": torch.__version__, "mujoco": mujoco.__version__}
+
+
+def main_run(
+    out: Path,
+    suite: str | Path = "paper",
+    methods: Sequence[str] | None = None,
+    trials: int | None = None,
+    tasks: Sequence[str] | None = None,
+    workers: int = 1,
+    settings: RunSettings | None = None,
+    quiet: bool = False,
+    command: str | None = None,
+) -> dict[str, Any]:
+    """Everything ``sparsedff bench run`` does; returns the ``results.json`` content.
+
+    Args:
+        out: output directory (``results.json``, ``report.md``; the work in ``out/work``).
+        suite: a built-in suite name or a suite YAML file.
+        methods: benchmark methods (default all of :data:`METHODS`).
+        trials: trials per task instead of the suite's (the first ``trials`` of each task's
+            seeds, so a smaller run is a prefix of the full one).
+        tasks: only these tasks of the suite.
+        workers: parallel processes (tasks are prepared, then trials run, in parallel).
+        settings: what every task and method shares (resolution, noise, iterations).
+        quiet: no progress output (progress shows only on a TTY anyway).
+        command: the command line to record in the report.
+
+    Raises:
+        InputError: for an unknown suite, task or method, a bad suite file, non-positive
+            trials or workers, or a work directory holding another run's settings.
+    """
+    from sparsedff.atomic import atomic_file
+
+    settings = settings or RunSettings()
+    loaded = load_suite(suite)
+    methods = list(methods) if methods else list(METHODS)
+    for m in methods:
+        method_config(m)
+    if trials is not None and trials < 1:
+        raise InputError("--trials", f"must be positive, got {trials}")
+    if workers < 1:
+        raise InputError("--workers", f"must be positive, got {workers}")
+    chosen = loaded.tasks
+    if tasks:
+        known = {t.name for t in loaded.tasks}
+        if unknown := [t for t in tasks if t not in known]:
+            raise InputError("--tasks", f"unknown task(s) {', '.join(unknown)}; known: {', '.join(t.name for t in loaded.tasks)}")
+        chosen = [t for t in loaded.tasks if t.name in set(tasks)]
+    if trials is not None:
+        chosen = [t.model_copy(update={"trials": trials}) for t in chosen]
+    loaded = loaded.model_copy(update={"tasks": chosen})
+    out = Path(out)
+    layout = Layout(out / "work")
+    _check_settings(layout, loaded, settings)
+
+    show = not quiet and sys.stderr.isatty()
+    total = sum(t.trials for t in chosen)
+    t0 = time.perf_counter()
+    prepared: list[dict[str, Any]] = []
+    finished = [len(collect(loaded, methods, layout)) // max(len(methods), 1)]
+
+    def say(message: str) -> None:
+        if show:
+            print(f"\r\033[Kbench run · {message} · {time.perf_counter() - t0:.0f} s", end="", file=sys.stderr, flush=True)
+
+    def prepared_one(record: dict[str, Any]) -> None:
+        prepared.append(record)
+        say(f"fitted {len(prepared)}/{len(chosen)} tasks")
+
+    def trial_done(records: list[dict[str, Any]]) -> None:
+        finished[0] += 1 if records else 0
+        say(f"trials {min(finished[0], total)}/{total}")
+
+    _map(_prepare_job, [(loaded, t, methods, settings, layout) for t in chosen], workers, prepared_one)
+    jobs = [(loaded, t, i, methods, settings, layout) for t in chosen for i in range(t.trials)
+            if not all(layout.record(t.name, i, m).is_file() for m in methods)]
+    _map(_trial_job, jobs, workers, trial_done)
+    if show:
+        print(file=sys.stderr)
+
+    records = collect(loaded, methods, layout)
+    rows = summarise(loaded, methods, records)
+    results = {
+        "suite": loaded.suite, "rows": rows,
+        "config": {"settings": settings.model_dump(mode="json"), "methods": {m: settings.fit_config(m).model_dump(mode="json") for m in methods},
+                   "optimize": settings.optimize_config().model_dump(mode="json"),
+                   "tasks": [t.model_dump(mode="json") for t in chosen], "workers": workers,
+                   "wall_s": time.perf_counter() - t0, "prepared": sorted(prepared, key=lambda r: r["task"]),
+                   "threads_per_worker": 1, "cpu_count": os.cpu_count()},
+        "versions": _versions(),
+    }
+    report = format_report(loaded.suite, chosen, methods, rows, command)
+    with atomic_file(out / "results.json") as tmp:
+        tmp.write_text(json.dumps(results, indent=1, allow_nan=False) + "\n")
+    with atomic_file(out / "report.md") as tmp:
+        tmp.write_text(report)
+    return results
+

@@ -1,0 +1,115 @@
+"""``sparsedff demo``: the whole method on a built-in simulated task, Bowl1 → Mug (paper Table 1).
+
+1. render the source scene (bowl1 at the table centre, 4 views, default depth noise);
+2. load the stored demo grasp of bowl1 (package data, made by ``sim demo``);
+3. ``fit`` the feature field and φ on the source;
+4. render a target scene (the mug at trial 0's placement of the ``bowl1_to_mug`` task of the
+   ``paper-rigid`` suite);
+5. ``transfer`` the demo to the target;
+6. execute the result in simulation (``sim grasp``: approach, close, lift, hold).
+
+Every stage is the same code as its command; the method reads the scene directories only, the
+execution reads the target's ``gt.json``. Outputs (under ``out``): ``source/`` and ``target/``
+(scene directories with ``gt.json``), ``demo.json``, ``model/``, ``result.json`` (the transferred
+pose), ``outcome.json`` (the grasp's outcome) and ``summary.json`` (paths, success, timings).
+"""
+
+from __future__ import annotations
+
+import json
+import time
+from collections.abc import Callable
+from pathlib import Path
+from typing import Any
+
+from pydantic import BaseModel, ConfigDict, Field
+
+#: The demo's task: a row of the built-in ``paper-rigid`` suite.
+DEMO_SUITE, DEMO_TASK = "paper-rigid", "bowl1_to_mug"
+
+
+class DemoSettings(BaseModel):
+    """The demo's settings; :meth:`quick` is the small CI version."""
+
+    model_config = ConfigDict(extra="forbid", frozen=True)
+
+    width: int = Field(640, ge=16)
+    height: int = Field(480, ge=16)
+    fit_iterations: int | None = Field(None, ge=1)
+    """φ training iterations (``None``: ``fit``'s default)."""
+    restarts: int | None = Field(None, ge=1)
+    iterations: int | None = Field(None, ge=0)
+    """Optimiser restarts and iterations (``None``: ``transfer``'s defaults)."""
+    trial: int = Field(0, ge=0)
+    """Which trial's target placement of the task to use."""
+
+    @classmethod
+    def quick(cls, trial: int = 0) -> DemoSettings:
+        """320 × 240 renders, 300 φ iterations, 8 restarts × 150 iterations (about 4× faster)."""
+        return cls(width=320, height=240, fit_iterations=300, restarts=8, iterations=150, trial=trial)
+
+
+def run_demo(out: Path, settings: DemoSettings | None = None, log: Callable[[str], None] | None = None) -> dict[str, Any]:
+    """Run the demo into ``out`` (created; existing outputs are replaced) and return the summary.
+
+    ``log`` gets one line per finished stage.
+    """
+    from sparsedff.atomic import atomic_file
+    from sparsedff.bench.suite import load_suite, source_request, target_request
+    from sparsedff.hand import shadow_hand
+    from sparsedff.hand.optimize import OptimizeConfig
+    from sparsedff.model import FitConfig, save_model
+    from sparsedff.pipeline import fit
+    from sparsedff.scene.io import read_scene
+    from sparsedff.sim.demo import stored_demo
+    from sparsedff.sim.grasp import execute_grasp
+    from sparsedff.sim.tabletop import render_scene
+    from sparsedff.transfer import transfer
+
+    settings = settings or DemoSettings()
+    log = log or (lambda _m: None)
+    out = Path(out)
+    out.mkdir(parents=True, exist_ok=True)
+    suite = load_suite(DEMO_SUITE)
+    task = next(t for t in suite.tasks if t.name == DEMO_TASK)
+    hand = shadow_hand()
+    paths = {k: out / v for k, v in (("source", "source"), ("target", "target"), ("demo", "demo.json"), ("model", "model"),
+                                      ("result", "result.json"), ("outcome", "outcome.json"), ("summary", "summary.json"))}
+    timing: dict[str, float] = {}
+
+    def stage(name: str, fn: Callable[[], Any]) -> Any:
+        t = time.perf_counter()
+        value = fn()
+        timing[name] = time.perf_counter() - t
+        log(f"{name}: {timing[name]:.1f} s")
+        return value
+
+    stage("render source", lambda: render_scene(source_request(suite, task, settings.width, settings.height), paths["source"]))
+    demo = stored_demo(task.demo.object, hand)
+    demo.write(paths["demo"])
+    config = FitConfig()
+    if settings.fit_iterations is not None and config.refine is not None:
+        config = config.model_copy(update={"refine": config.refine.model_copy(update={"iterations": settings.fit_iterations})})
+    model = stage("fit", lambda: fit(read_scene(paths["source"]), demo, config))
+    save_model(model, paths["model"])
+    target_req = target_request(suite, task, settings.trial, settings.width, settings.height)
+    stage("render target", lambda: render_scene(target_req, paths["target"]))
+    opt = OptimizeConfig().model_copy(update={k: v for k, v in (("restarts", settings.restarts), ("iterations", settings.iterations)) if v is not None})
+    result = stage("transfer", lambda: transfer(model, read_scene(paths["target"]), hand, opt,
+                                                inputs={"model": str(paths["model"]), "scene": str(paths["target"])}))
+    result.pose.write(paths["result"])
+    outcome = stage("execute", lambda: execute_grasp(paths["target"], result.pose, hand=hand, out=paths["outcome"], source=paths["result"]))
+    summary = {
+        "task": f"{task.demo.object} → {task.target.object}",
+        "success": outcome.success,
+        "reason": outcome.reason,
+        "lift_m": outcome.lift_m,
+        "target": target_req.model_dump(mode="json"),
+        "energy": result.pose.energy,
+        "timing_s": timing,
+        "settings": settings.model_dump(mode="json"),
+        "paths": {k: str(v) for k, v in paths.items()},
+    }
+    with atomic_file(paths["summary"]) as tmp:
+        tmp.write_text(json.dumps(summary, indent=1, allow_nan=False) + "\n")
+    return summary

@@ -1,0 +1,113 @@
+"""``bench run``: methods, the method/evaluation split, a tiny resumable end-to-end run, workers."""
+
+from __future__ import annotations
+
+import json
+
+import pytest
+
+from sparsedff.bench import grasp as G
+from sparsedff.bench.corr import SceneCache
+from sparsedff.errors import InputError
+from sparsedff.scene.io import read_scene
+from sparsedff.sim.tabletop import SceneRequest
+
+TINY = G.RunSettings(width=160, height=120, fit_iterations=20, restarts=2, iterations=4)
+
+
+def test_methods_are_the_full_method_the_naive_baseline_and_the_ablations():
+    full, dff = G.method_config("sparsedff"), G.method_config("dff")
+    assert full.refine is not None and full.prune.enabled
+    assert dff.refine is None and not dff.prune.enabled
+    assert G.method_config("no-refine").refine is None and G.method_config("no-refine").prune.enabled
+    assert G.method_config("no-prune").refine == full.refine and not G.method_config("no-prune").prune.enabled
+    assert dff.backbone == full.backbone and dff.field == full.field, "the baseline keeps everything else"
+    with pytest.raises(InputError, match="unknown method"):
+        G.method_config("unidexgrasp")
+
+
+def test_a_cluttered_scene_reaches_the_method_without_masks(tmp_path):
+    cache = SceneCache(tmp_path)
+    request = SceneRequest(object="monkey_scene", width=96, height=72)
+    bare = cache.scene(request, masks=False)
+    assert all(v.mask is None for v in read_scene(bare.scene_dir).views)
+    assert (bare.eval_dir / "gt.json").is_file() and not (bare.scene_dir / "gt.json").exists()
+    masked = cache.scene(request)
+    assert masked.key != bare.key and all(v.mask is not None for v in read_scene(masked.scene_dir).views)
+
+
+SUITE = """
+suite: tiny
+tasks:
+  - {name: box, demo: {object: box1}, target: {object: box1}, trials: 2, seed: 3,
+     placement: {x: [-0.02, 0.02], y: [-0.02, 0.02], yaw_deg: [0, 30]}, paper: {sparsedff: 1.0}}
+"""
+
+
+def test_tiny_run_writes_results_and_resumes_without_recomputing(tmp_path):
+    path = tmp_path / "suite.yaml"
+    path.write_text(SUITE)
+    out = tmp_path / "run"
+    results = G.main_run(out, path, ["sparsedff", "dff"], trials=1, settings=TINY, quiet=True)
+    rows = {r["method"]: r for r in results["rows"]}
+    assert set(rows) == {"sparsedff", "dff"}
+    for r in rows.values():
+        assert r["trials"] == 1 and r["planned_trials"] == 1 and r["seeds"] == [[3, 0]]
+        assert r["success_rate"] in (0.0, 1.0) and r["median_transfer_s"] > 0
+    assert rows["sparsedff"]["paper_success_rate"] == 1.0 and rows["dff"]["paper_success_rate"] is None
+    assert results["config"]["prepared"][0]["demo"] == "stored"
+    report = (out / "report.md").read_text()
+    assert "| method | box | mean |" in report and "[100]" in report
+    on_disk = json.loads((out / "results.json").read_text())
+    assert on_disk["rows"] == results["rows"] and on_disk["versions"]["sparsedff"]
+
+    layout = G.Layout(out / "work")
+    record = layout.record("box", 0, "sparsedff")
+    trial = json.loads(record.read_text())
+    assert trial["target"]["position"] == json.loads(layout.record("box", 0, "dff").read_text())["target"]["position"]
+    assert (layout.trial_dir("box", 0) / "sparsedff.pose.json").is_file()
+    assert (layout.trial_dir("box", 0) / "sparsedff.outcome.json").is_file()
+    stamp = record.stat().st_mtime_ns
+
+    # a second run with more trials computes only the new one; the finished trial is kept
+    again = G.main_run(out, path, ["sparsedff", "dff"], trials=2, settings=TINY, quiet=True)
+    assert record.stat().st_mtime_ns == stamp
+    assert {r["trials"] for r in again["rows"]} == {2}
+    assert again["config"]["prepared"][0]["fit_s"] == {"sparsedff": None, "dff": None}, "models are reused"
+    suite = G.load_suite(path)
+    assert G.run_trial(suite, suite.tasks[0], 0, ["sparsedff", "dff"], TINY, layout) == []
+
+    with pytest.raises(InputError, match="other settings"):
+        G.main_run(out, path, ["sparsedff"], trials=1, settings=TINY.model_copy(update={"restarts": 3}), quiet=True)
+
+
+@pytest.mark.parametrize(
+    ("kwargs", "message"),
+    [
+        ({"methods": ["sparsedff", "magic"]}, "magic"),
+        ({"trials": 0}, "--trials"),
+        ({"workers": 0}, "--workers"),
+        ({"tasks": ["box1_to_teapot"]}, "box1_to_teapot"),
+        ({"suite": "nowhere.yaml"}, "nowhere.yaml"),
+    ],
+)
+def test_bad_arguments_are_input_errors_and_write_nothing(tmp_path, kwargs, message):
+    args = {"suite": "paper-rigid", **kwargs}
+    with pytest.raises(InputError) as info:
+        G.main_run(tmp_path / "run", settings=TINY, quiet=True, **args)
+    assert message in str(info.value)
+    assert not (tmp_path / "run").exists()
+
+
+def _square(x: tuple[int]) -> int:
+    if x[0] < 0:
+        raise InputError("job", "negative")
+    return x[0] * x[0]
+
+
+def test_worker_processes_return_every_result_and_raise_the_first_error():
+    seen: list[int] = []
+    assert sorted(G._map(_square, [(i,) for i in range(4)], 2, seen.append)) == [0, 1, 4, 9]
+    assert sorted(seen) == [0, 1, 4, 9]
+    with pytest.raises(InputError, match="negative"):
+        G._map(_square, [(1,), (-1,)], 2, lambda _r: None)

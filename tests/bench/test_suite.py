@@ -1,0 +1,119 @@
+"""Benchmark suites: the built-in paper tables, user YAML files, and the trials' placements."""
+
+from __future__ import annotations
+
+import numpy as np
+import pytest
+import trimesh
+
+from sparsedff.bench import suite as S
+from sparsedff.errors import InputError
+from sparsedff.sim.objects import LIBRARY_NAMES
+
+TABLE1 = ["box1_to_box1", "box1_to_box2", "drill_to_drill", "bowl1_to_bowl1", "bowl1_to_bowl2", "bowl1_to_catbowl",
+          "bowl1_to_mug", "bowl1_to_floating_mug", "bowl1_to_beer_barrel"]
+TABLE2 = ["monkey_to_monkey", "monkey_to_monkey_scene", "monkey_to_small_bear", "big_bear_to_big_bear",
+          "small_bear_to_small_bear", "small_bear_to_monkey"]
+
+
+def test_builtin_suites_mirror_the_paper_tables():
+    rigid, deformable = S.load_suite("paper-rigid"), S.load_suite("paper-deformable")
+    assert [t.name for t in rigid.tasks] == TABLE1
+    assert [t.name for t in deformable.tasks] == TABLE2
+    for task in rigid.tasks + deformable.tasks:
+        demo, target = task.name.split("_to_")
+        assert (task.demo.object, task.target.object) == (demo, target)
+        assert task.trials == 10 and set(task.paper) == {"sparsedff", "dff"}
+        assert task.demo.object in LIBRARY_NAMES and task.target.object in LIBRARY_NAMES
+    both = S.load_suite("paper")
+    assert [t.name for t in both.tasks] == TABLE1 + TABLE2
+    assert len({t.seed for t in both.tasks}) == len(both.tasks), "every task draws its own placements"
+    assert rigid.tasks[6].paper == {"sparsedff": 0.8, "dff": 0.0}  # Bowl1→Mug, Table 1
+
+
+def test_target_placements_are_seeded_per_trial_and_inside_the_ranges():
+    suite = S.load_suite("paper")
+    mug = next(t for t in suite.tasks if t.name == "bowl1_to_mug")
+    toy = next(t for t in suite.tasks if t.name == "monkey_to_monkey")
+    reqs = [S.target_request(suite, mug, i) for i in range(20)]
+    assert reqs[3] == S.target_request(suite, mug, 3), "the same trial gives the same scene (every method)"
+    assert len({r.yaw_deg for r in reqs}) == 20
+    xy = np.array([r.position[:2] for r in reqs])
+    assert np.all(np.abs(xy) <= 0.08) and xy.std(0).min() > 0.02
+    assert all(0 <= r.yaw_deg < 360 and r.articulation is None for r in reqs)
+    toys = [S.target_request(suite, toy, i) for i in range(5)]
+    assert len({r.articulation for r in toys}) == 5, "toys are re-articulated in every trial"
+    assert S.source_request(suite, toy).articulation == 0
+    assert S.target_request(suite, mug, 0, 160, 120, depth_noise_m=0.0).depth_noise_m == 0.0
+
+
+def test_source_request_of_a_library_object_is_its_canonical_demo_scene():
+    from sparsedff.sim.demo import canonical_source_request
+
+    suite = S.load_suite("paper")
+    for task in suite.tasks:
+        assert S.source_request(suite, task) == canonical_source_request(task.demo.object)
+
+
+def test_clutter_is_detected_from_the_request():
+    suite = S.load_suite("paper-deformable")
+    scene = next(t for t in suite.tasks if t.name == "monkey_to_monkey_scene")
+    assert S.has_clutter(S.target_request(suite, scene, 0))
+    assert not S.has_clutter(S.source_request(suite, scene))
+
+
+def _write(tmp_path, text: str):
+    path = tmp_path / "suite.yaml"
+    path.write_text(text)
+    return path
+
+
+def test_user_suite_with_relative_mesh_and_pose_paths(tmp_path):
+    (tmp_path / "meshes").mkdir()
+    trimesh.creation.box((0.05, 0.05, 0.1)).export(tmp_path / "meshes" / "brick.stl")
+    (tmp_path / "demo.json").write_text("{}")
+    path = _write(tmp_path, """
+suite: mine
+tasks:
+  - name: brick_to_brick
+    demo: {object: meshes/brick.stl, pose: demo.json}
+    target: {object: meshes/brick.stl, scale: 1.2}
+    trials: 3
+    placement: {x: [-0.02, 0.02], y: [0, 0], yaw_deg: [0, 90]}
+""")
+    suite = S.load_suite(path)
+    task = suite.tasks[0]
+    request = S.target_request(suite, task, 1)
+    assert request.object == str((tmp_path / "meshes" / "brick.stl").resolve()) and request.scale == 1.2
+    assert abs(request.position[0]) <= 0.02 and request.position[1] == 0 and request.yaw_deg <= 90
+    assert suite.resolve(task.demo.pose) == str((tmp_path / "demo.json").resolve())
+
+
+@pytest.mark.parametrize(
+    ("text", "message"),
+    [
+        ("suite: x\ntasks: []\n", "tasks"),
+        ("suite: x\ntasks:\n  - {name: a, demo: {object: box1}, target: {object: teapot}}\n", "teapot"),
+        ("suite: x\ntasks:\n  - {name: a, demo: {object: box1}, target: {object: box1}, trials: 0}\n", "trials"),
+        ("suite: x\ntasks:\n  - {name: a, demo: {object: gone.obj}, target: {object: box1}}\n", "mesh file not found"),
+        ("suite: x\ntasks:\n  - {name: a, demo: {object: box1, pose: nope.json}, target: {object: box1}}\n", "nope.json"),
+        ("suite: x\ntasks:\n  - {name: a, demo: {object: box1}, target: {object: box1, pose: p.json}}\n", "demo only"),
+        ("suite: x\ntasks:\n  - {name: a, demo: {object: box1}, target: {object: box1}}\n"
+         "  - {name: a, demo: {object: box1}, target: {object: box1}}\n", "unique"),
+        ("suite: x\ntasks:\n  - {name: a, demo: {object: box1}, target: {object: box1}, placement: {x: [1, -1]}}\n", "low"),
+        ("suite: x\ntasks:\n  - {name: a, demo: {object: box1}, target: {object: box1}, colour: red}\n", "colour"),
+        ("suite: [unclosed\n", "malformed YAML"),
+        ("- just a list\n", "mapping"),
+        ("!!python/object/apply:os.system ['true']\n", "malformed YAML"),
+    ],
+)
+def test_bad_suites_are_refused_naming_the_file(tmp_path, text, message):
+    path = _write(tmp_path, text)
+    with pytest.raises(InputError) as info:
+        S.load_suite(path)
+    assert info.value.source == str(path) and message in info.value.problem
+
+
+def test_missing_suite_file_and_unknown_name():
+    with pytest.raises(InputError, match="file not found"):
+        S.load_suite("paper-nonexistent")
