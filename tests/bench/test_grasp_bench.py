@@ -4,6 +4,7 @@ from __future__ import annotations
 
 import json
 
+import numpy as np
 import pytest
 
 from sparsedff.bench import grasp as G
@@ -111,3 +112,31 @@ def test_worker_processes_return_every_result_and_raise_the_first_error():
     assert sorted(seen) == [0, 1, 4, 9]
     with pytest.raises(InputError, match="negative"):
         G._map(_square, [(1,), (-1,)], 2, lambda _r: None)
+
+
+def test_pose_error_measures_offsets_and_forgives_only_the_symmetry(rng):
+    from sparsedff.hand import shadow_hand
+    from sparsedff.hand.pose import HandPose
+    from sparsedff.hand.transforms import matrix_to_quat_np
+    from sparsedff.sim.demo import stored_demo
+
+    hand = shadow_hand()
+    demo = stored_demo("bowl1", hand)
+    same = G.pose_error(hand, demo, demo)
+    assert same == pytest.approx({"wrist_m": 0.0, "wrist_deg": 0.0, "fingertip_m": 0.0}, abs=1e-6)
+
+    shift = rng.normal(size=3)
+    shift *= 0.03 / np.linalg.norm(shift)
+    moved = HandPose(position=demo.position + shift, quaternion_wxyz=demo.quaternion_wxyz, joints=demo.joints, hand=demo.hand)
+    err = G.pose_error(hand, moved, demo)
+    assert err["wrist_m"] == pytest.approx(0.03) and err["fingertip_m"] == pytest.approx(0.03) and err["wrist_deg"] < 1e-6
+
+    theta = np.radians(rng.uniform(40, 320))
+    c, s = np.cos(theta), np.sin(theta)
+    Rz = np.array([[c, -s, 0], [s, c, 0], [0, 0, 1.0]])
+    centre = np.array([0.01, -0.02, 0.0])
+    spun = HandPose(position=centre + Rz @ (demo.position - centre), quaternion_wxyz=matrix_to_quat_np(Rz @ demo.rotation),
+                    joints=demo.joints, hand=demo.hand)
+    err = G.pose_error(hand, spun, demo, axis=(centre, np.array([0, 0, 1.0])))
+    assert err["wrist_m"] > 0.02 and err["wrist_deg"] > 30
+    assert err["wrist_m_sym"] < 0.002 and err["wrist_deg_sym"] < 1.0 and err["fingertip_m_sym"] < 0.003

@@ -194,6 +194,91 @@ def prepare_task(suite: Suite, task: TaskSpec, methods: Sequence[str], settings:
     return {"task": task.name, "demo": origin, "fit_s": fit_s}
 
 
+# ------------------------------------------------------------------------- pose accuracy
+
+#: Library objects whose collision geometry is a solid of revolution about the object's z axis
+#: (the lathed bowls; the cat bowl's ears and the mugs' handles break the symmetry). Their pose
+#: error is also reported after the best rotation about that axis, which no method can see.
+AXISYMMETRIC = frozenset({"bowl1", "bowl2"})
+
+
+def _fingertips(hand: Any) -> list[int]:
+    """Link indices of the fingertips: the links without children."""
+    parents = {int(p) for p in hand.link_parents if p >= 0}
+    return [i for i in range(hand.num_links) if i not in parents]
+
+
+def pose_error(hand: Any, pose: Any, truth: Any, axis: tuple[np.ndarray, np.ndarray] | None = None) -> dict[str, float]:
+    """How far a transferred pose is from the true one (evaluation side).
+
+    Args:
+        hand: the hand model.
+        pose, truth: hand poses; ``truth`` is the demo moved rigidly with the object.
+        axis: ``(point, direction)`` of a symmetry axis in world coordinates: the errors are
+            then also taken after the best rotation of ``truth`` about it (``*_sym`` keys,
+            over 1° steps).
+
+    Returns:
+        ``wrist_m`` (palm position), ``wrist_deg`` (palm rotation angle), ``fingertip_m`` (mean
+        fingertip position error, over the links without children), and with ``axis`` the same
+        with a ``_sym`` suffix.
+    """
+    import torch
+
+    from sparsedff.hand.transforms import matrix_to_quat_np
+    from sparsedff.hand.pose import HandPose
+
+    tips = _fingertips(hand)
+
+    def tip_positions(poses: Sequence[Any]) -> np.ndarray:
+        arrays = [p.to_arrays(hand) for p in poses]
+        t = torch.as_tensor(np.stack([a[0] for a in arrays]))
+        R = torch.as_tensor(np.stack([a[1] for a in arrays]))
+        q = torch.as_tensor(np.stack([a[2] for a in arrays]))
+        with torch.no_grad():
+            return hand.forward(t, R, q)[:, tips, :3, 3].numpy()
+
+    def errors(candidates: Sequence[Any]) -> tuple[np.ndarray, np.ndarray, np.ndarray]:
+        mine = tip_positions([pose])[0]
+        theirs = tip_positions(candidates)
+        wrist = np.array([np.linalg.norm(pose.position - c.position) for c in candidates])
+        cos = [(np.trace(pose.rotation.T @ c.rotation) - 1) / 2 for c in candidates]
+        angle = np.degrees(np.arccos(np.clip(cos, -1.0, 1.0)))
+        tip = np.linalg.norm(theirs - mine[None], axis=-1).mean(-1)
+        return wrist, angle, tip
+
+    w, a, f = errors([truth])
+    out = {"wrist_m": float(w[0]), "wrist_deg": float(a[0]), "fingertip_m": float(f[0])}
+    if axis is not None:
+        point, direction = (np.asarray(v, dtype=np.float64) for v in axis)
+        k = direction / np.linalg.norm(direction)
+        K = np.array([[0, -k[2], k[1]], [k[2], 0, -k[0]], [-k[1], k[0], 0]])
+        rotated = []
+        for theta in np.radians(np.arange(360.0)):
+            Rz = np.eye(3) + np.sin(theta) * K + (1 - np.cos(theta)) * K @ K
+            rotated.append(HandPose(position=point + Rz @ (truth.position - point),
+                                    quaternion_wxyz=matrix_to_quat_np(Rz @ truth.rotation), joints=dict(truth.joints),
+                                    hand=truth.hand))
+        w, a, f = errors(rotated)
+        best = int(np.argmin(w + 0.1 * f))
+        out.update({"wrist_m_sym": float(w[best]), "wrist_deg_sym": float(a[best]), "fingertip_m_sym": float(f[best])})
+    return out
+
+
+def _truth_pose(task: TaskSpec, demo: Any, source_gt: Mapping[str, Any], target_gt: Mapping[str, Any]) -> tuple[Any, Any] | None:
+    """The demo moved rigidly with the object, for same-object rigid tasks (else ``None``), and
+    the target's symmetry axis for axisymmetric objects."""
+    from sparsedff.sim.demo import replace_demo
+
+    src_obj, tgt_obj = source_gt["object"], target_gt["object"]
+    if task.demo.object != task.target.object or len(tgt_obj.get("bodies", [])) > 1 or task.demo.scale != task.target.scale:
+        return None
+    T_src, T_tgt = np.asarray(src_obj["world_from_object"]), np.asarray(tgt_obj["world_from_object"])
+    truth = replace_demo(demo, T_src, T_tgt)
+    axis = (T_tgt[:3, 3], T_tgt[:3, 2]) if task.target.object in AXISYMMETRIC else None
+    return truth, axis
+
+
 # ------------------------------------------------------------------------------------ trials
 
 
@@ -231,6 +316,9 @@ def run_trial(
     entry = cache.scene(request, masks=not has_clutter(request))
     render_s = time.perf_counter() - t
     gt = json.loads((entry.eval_dir / "gt.json").read_text())
+    src_request = source_request(suite, task, settings.width, settings.height)
+    source = cache.scene(src_request, masks=not has_clutter(src_request))
+    source_gt = json.loads((source.eval_dir / "gt.json").read_text())
     hand = shadow_hand()
     records = []
     extraction_s: dict[str, float] = {}
@@ -250,12 +338,14 @@ def run_trial(
         result.pose.write(folder / f"{method}.pose.json")
         outcome = execute_grasp(gt, result.pose, hand=hand, out=folder / f"{method}.outcome.json")
         energy = result.pose.energy or {}
+        truth = _truth_pose(task, model.demo, source_gt, gt)
+        accuracy = None if truth is None else pose_error(hand, result.pose, truth[0], truth[1])
         record = {
             "task": task.name, "trial": trial, "method": method, "success": outcome.success, "reason": outcome.reason,
             "lift_m": outcome.lift_m, "slip_m": outcome.slip_m, "initial_penetration_m": outcome.initial_penetration_m,
             "transfer_s": (result.pose.timing_s or {}).get("total"), "timing_s": result.pose.timing_s,
             "grasp_s": sum(outcome.timing_s.values()), "energy": energy, "target": request.model_dump(mode="json"),
-            "render_s": render_s, "seed": [task.seed, trial],
+            "render_s": render_s, "seed": [task.seed, trial], "pose_error": accuracy,
         }
         with atomic_file(layout.record(task.name, trial, method)) as tmp:
             tmp.write_text(json.dumps(record, indent=1, allow_nan=False) + "\n", encoding="utf-8")
@@ -357,8 +447,21 @@ def summarise(suite: Suite, methods: Sequence[str], records: Sequence[Mapping[st
                 "median_lift_m": float(np.median([r["lift_m"] for r in rs])) if rs else None,
                 "failures": reasons, "seeds": [r["seed"] for r in rs], "planned_trials": task.trials,
                 "paper_success_rate": task.paper.get(method),
+                **_accuracy([r.get("pose_error") for r in rs]),
             })
     return rows
+
+
+def _accuracy(errors: Sequence[Mapping[str, float] | None]) -> dict[str, Any]:
+    """Medians of the trials' pose errors (same-object rigid tasks), and the fraction of trials
+    within 2 cm and 15° of the truth (after the symmetry, where there is one)."""
+    errs = [e for e in errors if e]
+    if not errs:
+        return {}
+    out: dict[str, Any] = {k: float(np.median([e[k] for e in errs])) for k in errs[0]}
+    sym = "_sym" if "wrist_m_sym" in errs[0] else ""
+    out["within_2cm_15deg"] = float(np.mean([e[f"wrist_m{sym}"] <= 0.02 and e[f"wrist_deg{sym}"] <= 15 for e in errs]))
+    return {f"pose_{k}": v for k, v in out.items()}
 
 
 def _pct(rate: float | None) -> str:
@@ -400,6 +503,18 @@ def format_report(suite_name: str, tasks: Sequence[TaskSpec], methods: Sequence[
             tt = "—" if r["median_transfer_s"] is None else f"{r['median_transfer_s']:.1f}"
             lift = "—" if r["median_lift_m"] is None else f"{100 * r['median_lift_m']:.1f}"
             lines.append(f"| {t.name} | {m} | {r['successes']}/{r['trials']} | {tt} | {lift} | {fails} |")
+    acc = [(t, m, by[(t.name, m)]) for t in tasks for m in methods if by.get((t.name, m), {}).get("pose_wrist_m") is not None]
+    if acc:
+        lines += ["", "## Pose accuracy (same-object rigid tasks)", "",
+                  "Median error of the transferred pose against the demo moved with the object; "
+                  "for axisymmetric objects also after the best rotation about the axis (sym).", "",
+                  "| task | method | wrist cm | wrist ° | fingertips cm | wrist cm (sym) | wrist ° (sym) | ≤ 2 cm & 15° |",
+                  "|---|---|---|---|---|---|---|---|"]
+        for t, m, r in acc:
+            def c(key: str, scale: float = 1.0, digits: int = 1) -> str:
+                return "—" if r.get(key) is None else f"{scale * r[key]:.{digits}f}"
+            lines.append(f"| {t.name} | {m} | {c('pose_wrist_m', 100)} | {c('pose_wrist_deg', 1, 0)} | {c('pose_fingertip_m', 100)} | "
+                         f"{c('pose_wrist_m_sym', 100)} | {c('pose_wrist_deg_sym', 1, 0)} | {_pct(r['pose_within_2cm_15deg'])} % |")
     return "\n".join(lines) + "\n"
 
 
