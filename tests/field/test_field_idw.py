@@ -7,6 +7,7 @@ import pytest
 import torch
 
 from sparsedff.field import FeatureField, dense_reference_query
+from sparsedff.field.field import kdtree_threads
 
 
 def spaced_points(rng: np.random.Generator, n: int, min_gap: float = 0.004) -> np.ndarray:
@@ -203,3 +204,22 @@ def test_invalid_inputs():
     field = FeatureField(np.zeros((3, 3)), np.zeros((3, 2)))
     with pytest.raises(ValueError):
         field.query(torch.zeros(4, 2))
+
+
+def test_kdtree_threads_scopes_the_count_and_keeps_results(rng):
+    x = rng.uniform(0.0, 0.05, (500, 3))
+    field = FeatureField(x, rng.normal(size=(500, 4)))
+    q = rng.uniform(-0.02, 0.07, (300, 3))
+    want = field.neighbors(q)
+    with kdtree_threads(None) as before:
+        pass
+    with kdtree_threads(1) as inside:
+        got = field.neighbors(q)
+    with kdtree_threads(None) as after:
+        pass
+    assert np.array_equal(got, want)
+    if before is not None:  # pykdtree's OpenMP runtime was found
+        assert inside == 1 and after == before
+    with pytest.raises(ValueError):
+        with kdtree_threads(0):
+            pass

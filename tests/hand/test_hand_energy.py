@@ -10,6 +10,7 @@ import torch
 
 from sparsedff.hand.energy import (
     EnergyWeights,
+    _near_pairs,
     e_feature,
     e_joint_limits,
     e_penetration,
@@ -313,3 +314,26 @@ def test_energy_terms_total_and_dict(shadow: HandModel, rng: np.random.Generator
     assert record["joint_limits"] == pytest.approx(0.5)
     assert record["feature"] == pytest.approx(1.0)
     assert record["penetration"] > 0
+
+
+def test_near_pairs_hold_every_point_inside_a_primitive(shadow: HandModel, rng: np.random.Generator) -> None:
+    """The box prefilter keeps every pair with a positive depth, in (b, p, n) order, for
+    shared and per-batch clouds, also when most boxes are far from the cloud."""
+    B = 6
+    q = torch.tensor(rng.uniform(0, 1, (B, 22)) * (shadow.joint_limits[:, 1] - shadow.joint_limits[:, 0])
+                     + shadow.joint_limits[:, 0])
+    pos = torch.tensor(rng.normal(size=(B, 3)) * 0.01)
+    pos[3:] += 0.5  # three hands far from the cloud
+    rot = quat_to_matrix(torch.tensor(rng.normal(size=(B, 4))))
+    pp = shadow.posed_primitives(shadow.forward(pos, rot, q))
+    cloud = torch.tensor(rng.uniform(-0.1, 0.1, (2000, 3)) + [0, 0, 0.08])
+    inside = signed_distance(cloud, pp) < 0  # (B, N, P)
+    for points in (cloud, cloud.expand(B, -1, -1).clone()):
+        b, p, n = _near_pairs(points, pp.T_world_geom, pp.primitives.half_extents)
+        found = torch.zeros_like(inside)
+        found[b, n, p] = True
+        assert inside.any() and not (inside & ~found).any()
+        key = (b * pp.T_world_geom.shape[1] + p) * cloud.shape[0] + n
+        assert bool((key[1:] > key[:-1]).all())
+    far = cloud + 5.0
+    assert all(t.numel() == 0 for t in _near_pairs(far, pp.T_world_geom, pp.primitives.half_extents))

@@ -2,7 +2,9 @@
 
 from __future__ import annotations
 
+import json
 from dataclasses import dataclass
+from pathlib import Path
 
 import numpy as np
 import pytest
@@ -355,3 +357,21 @@ def test_synthetic_transfer_recovers_the_grasp(shadow: HandModel, seed: int) -> 
     dp, da = pose_error(result.pose, task.truth)
     assert dp < 0.02 and da < 15
     assert result.energy["feature"] < 0.1
+
+
+def test_reproduces_the_stored_reference(shadow: HandModel, small_problem) -> None:
+    """The small problem's result as the code before the speed-ups computed it
+    (``data/optimize_reference.json``): every restart's final pose, energy and history.
+
+    The optimisation is chaotic (a 1e-8 m change of the start moves the best pose of the
+    300-iteration benchmark by 3e-5 m, docs/profile-optimize.md), so only arithmetic that is
+    unchanged to the bit reproduces it; the tolerances are the ones promised for the pose."""
+    task, cfg, query, f_src, target, init = small_problem
+    ref = json.loads((Path(__file__).parent / "data" / "optimize_reference.json").read_text())
+    result = optimize_grasp(shadow, target, f_src, query, task.tgt, init, cfg)
+    assert result.best_index == ref["best_index"]
+    np.testing.assert_allclose(result.final.positions, ref["positions"], rtol=0, atol=1e-5)
+    np.testing.assert_allclose(result.final.rotations, ref["rotations"], rtol=0, atol=1e-4)
+    np.testing.assert_allclose(result.final.q, ref["q"], rtol=0, atol=1e-4)
+    np.testing.assert_allclose(result.restart_totals, ref["restart_totals"], rtol=1e-4, atol=1e-7)
+    np.testing.assert_allclose(result.history, ref["history"], rtol=1e-4, atol=1e-7)

@@ -205,29 +205,55 @@ def _near_pairs(
         half_extents: (P, 3) bounding-box half extents in the primitives' frames.
         margin: added to the half extents, metres (an extra pair only costs time).
 
-    Local coordinates of all points in all primitive frames, divided by the half extents, come
-    from one batched matmul on homogeneous points in a (B, 3, P, N) layout, so that the box
-    test is a few contiguous elementwise passes against the scalar 1 (numpy finds the hits
-    on the CPU, several times faster than ``torch.nonzero``).
+    Returns:
+        ``(b, p, n)``, each (M,) int64, in increasing ``(b, p, n)`` order.
+
+    Two stages. First the primitives' boxes that can hold a point at all: a box's world
+    axis-aligned bounding box (centre ± ``|R|·half``) must overlap the points' (per batch
+    element); during an optimisation only a few of the B·P boxes do (on the synthetic benchmark
+    2.7 of 288 per iteration). Then, for those, the local coordinates of all points divided by
+    the half extents from one matmul on homogeneous points in a (M', 3, N) layout, and the box
+    test as a few contiguous elementwise passes against the scalar 1 (numpy finds the hits on
+    the CPU, several times faster than ``torch.nonzero``). A pair whose point lies within float
+    rounding of a box face may come out either way; such a point is ``margin`` away from the
+    primitive, so its depth is 0 either way.
     """
     B, P = T_world_geom.shape[:2]
+    N = x.shape[-2]
+    empty = torch.zeros(0, dtype=torch.int64, device=x.device)
+    if B * P == 0 or N == 0:
+        return empty, empty, empty
     half = torch.as_tensor(half_extents, dtype=x.dtype, device=x.device) + margin
-    R_t = T_world_geom[:, :, :3, :3].transpose(-1, -2) / half[None, :, :, None]
-    offset = R_t @ T_world_geom[:, :, :3, 3].unsqueeze(-1)
-    rows = torch.cat([R_t, -offset], dim=-1).transpose(1, 2).reshape(B, 3 * P, 4)
+    R = T_world_geom[:, :, :3, :3]
+    centre = T_world_geom[:, :, :3, 3]
+    reach = (R.abs() @ half.unsqueeze(-1)).squeeze(-1)  # (B, P, 3) world half extents of the box
+    lo, hi = x.amin(dim=-2), x.amax(dim=-2)  # (3,) or (B, 3)
+    if x.ndim == 3:
+        lo, hi = lo[:, None], hi[:, None]
+    overlap = ((centre + reach >= lo) & (centre - reach <= hi)).all(-1).view(-1)
+    if overlap.device.type == "cpu":
+        boxes = torch.from_numpy(np.flatnonzero(overlap.numpy()))
+    else:
+        boxes = overlap.nonzero().squeeze(1)
+    if boxes.numel() == 0:
+        return empty, empty, empty
+    kb, kp = boxes // P, boxes % P
+    R_t = R[kb, kp].transpose(-1, -2) / half[kp][:, :, None]
+    offset = R_t @ centre[kb, kp].unsqueeze(-1)
+    rows = torch.cat([R_t, -offset], dim=-1)  # (M', 3, 4)
     x_h = torch.cat([x, x.new_ones(x.shape[:-1] + (1,))], dim=-1)
     if x.ndim == 2:
-        scaled = (rows.reshape(B * 3 * P, 4) @ x_h.T).abs_().view(B, 3, P, -1)
+        scaled = (rows.reshape(-1, 4) @ x_h.T).abs_().view(-1, 3, N)
     else:
-        scaled = torch.bmm(rows, x_h.transpose(1, 2)).abs_().view(B, 3, P, -1)
+        scaled = torch.bmm(rows, x_h.index_select(0, kb).transpose(1, 2)).abs_()
     extent = torch.maximum(scaled[:, 0], scaled[:, 1])
     extent = torch.maximum(extent, scaled[:, 2], out=extent)
     if extent.device.type == "cpu":
         flat = torch.from_numpy(np.flatnonzero(extent.numpy() < 1.0))
     else:
         flat = (extent < 1.0).view(-1).nonzero().squeeze(1)
-    N = extent.shape[-1]
-    return flat // (P * N), (flat // N) % P, flat % N
+    box = flat // N
+    return kb.index_select(0, box), kp.index_select(0, box), flat % N
 
 
 def e_penetration(
@@ -236,8 +262,8 @@ def e_penetration(
     """Hand–object penetration: summed depth of the object points inside the hand.
 
     Only point–primitive pairs with the point inside the primitive's bounding box are
-    evaluated exactly (the boxes are tested without gradient in one pass), so the costly part
-    follows the number of points near the hand, not ``B·N·P``.
+    evaluated exactly (the boxes are tested without gradient, :func:`_near_pairs`), so the
+    costly part follows the number of points near the hand, not ``B·N·P``.
 
     Args:
         object_points: (N, 3) or (B, N, 3) world points of the object (scene) cloud.

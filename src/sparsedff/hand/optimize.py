@@ -34,13 +34,15 @@ object points); the lowest total wins.
   neighbours reused between iterations while provably unchanged; equal to ``field.query`` and
   ``e_feature`` up to float rounding, tested). Any other callable ``(…, 3) → (…, C)`` is
   called as it is, with :func:`~sparsedff.hand.energy.e_feature`;
-* float32 and one intra-op thread by default (``config.threads``); a small Adam of our own
-  (:class:`_Adam`, the same update as ``torch.optim.Adam``);
+* float32 and one intra-op thread by default (``config.threads``), for torch and for
+  pykdtree's own OpenMP runtime (:func:`~sparsedff.field.field.kdtree_threads`); a small Adam of
+  our own (:class:`_Adam`, the same update as ``torch.optim.Adam``);
 * optionally, successive halving (``prune_at``): at the given fractions of the iterations the
   worse half of the running restarts stops. Off by default.
 
 Run ``python -m sparsedff.hand.optimize`` for the timing of a synthetic workload
-(:func:`benchmark`).
+(:func:`benchmark`); its profile, and why the result must stay bit-identical (the optimisation
+is chaotic), are in ``docs/profile-optimize.md``.
 """
 
 from __future__ import annotations
@@ -57,7 +59,7 @@ import torch
 from pydantic import BaseModel, ConfigDict, Field
 from pykdtree.kdtree import KDTree
 
-from sparsedff.field.field import FeatureField
+from sparsedff.field.field import FeatureField, kdtree_threads
 from sparsedff.field.threads import torch_threads
 from sparsedff.hand.energy import (
     EnergyTerms,
@@ -201,6 +203,8 @@ class FastFieldQuery:
         self._points32 = target.points.to(torch.float32)
         self._tree = KDTree(self._points64) if self.candidates is not None else None
         self._features: dict[torch.dtype, torch.Tensor] = {}
+        self._neutral: dict[torch.dtype, torch.Tensor] = {}
+        self._zero_neutral = not bool(target.neutral.any())
         self._q0: torch.Tensor | None = None
         self._radius = torch.zeros(0)
         self._cand = torch.zeros(0, 0, dtype=torch.int64)
@@ -282,13 +286,20 @@ class FastFieldQuery:
     def feature_energy(self, f_src: torch.Tensor, q: torch.Tensor) -> torch.Tensor:
         """``e_feature(f_src, self(q))`` (mean L1 over points and channels) for (B, Q, 3)
         queries and (Q, C) ``f_src`` → (B,), with the blend and the L1 fused into one autograd
-        node (:class:`_BlendL1`): a few passes over the (B, Q, C) features instead of a dozen."""
+        node (:class:`_BlendL1`): a few passes over the (B, Q, C) features instead of a dozen
+        (two fewer with the default zero neutral feature, which the node skips)."""
         B, Q = q.shape[:2]
         base, s = self.blend_parts(q.reshape(-1, 3))
+        if self._zero_neutral:
+            neutral = None
+        else:
+            neutral = self._neutral.get(q.dtype)
+            if neutral is None:
+                neutral = self._neutral.setdefault(q.dtype, self.field.neutral.to(q.dtype))
         return _BlendL1.apply(
             base.view(B, Q, self.field.dim),
             None if s is None else s.view(B, Q, 1),
-            self.field.neutral.to(q.dtype),
+            neutral,
             f_src.to(q.dtype),
         )
 
@@ -297,32 +308,58 @@ class _BlendL1(torch.autograd.Function):
     """``mean_{q,c} |(1 − s)·f_IDW + s·neutral − f_src|`` per batch element, fused.
 
     Inputs: ``base`` (B, Q, C) = f_IDW, ``s`` (B, Q, 1) or ``None`` (no far point),
-    ``neutral`` (C,), ``f_src`` (Q, C); output (B,). Gradients flow to ``base`` and ``s`` only;
-    the L1's subgradient at 0 is 0, as for ``torch.abs``. Forward: ``r = (1 − s)·base −
-    f_src + s·neutral`` (two passes), its L1 norm, its sign in place, and ``∂E/∂s =
-    Σ_c sign·(neutral − base)`` (two passes, only with far points); backward: one pass.
+    ``neutral`` (C,) or ``None`` (the zero vector), ``f_src`` (Q, C); output (B,). Gradients
+    flow to ``base`` and ``s`` only; the L1's subgradient at 0 is 0, as for ``torch.abs``.
+    Forward: ``r = (1 − s)·base − f_src + s·neutral`` (two passes; one for a zero neutral),
+    its L1 norm, its sign in place, and ``∂E/∂s = Σ_c sign·(neutral − base)`` (two passes,
+    one for a zero neutral; only with far points); backward: one pass. A zero ``neutral``
+    given as ``None`` gives the same numbers as the zero vector, bit for bit (``s·0`` adds
+    only zeros and ``sign·0`` sums to zero).
+
+    The forward runs over blocks of batch elements of about :attr:`BLOCK` values, so that each
+    block's residual is still in cache for its norm, sign and dot product; every output
+    element is reduced exactly as in one pass over the whole batch (equal bit for bit,
+    measured 1.9× faster at C = 290, ``docs/profile-optimize.md``).
     """
+
+    #: Values per block of the forward (256 Ki float32 = 1 MiB).
+    BLOCK = 1 << 18
 
     @staticmethod
     def forward(  # type: ignore[override]
         ctx: torch.autograd.function.FunctionCtx,
         base: torch.Tensor,
         s: torch.Tensor | None,
-        neutral: torch.Tensor,
+        neutral: torch.Tensor | None,
         f_src: torch.Tensor,
     ) -> torch.Tensor:
-        Q, C = base.shape[1], base.shape[2]
-        if s is None:
-            r = base - f_src
-        else:
-            r = torch.addcmul(-f_src, 1.0 - s, base).addcmul_(s, neutral)
-        energy = torch.linalg.vector_norm(r, ord=1, dim=(1, 2)) / (Q * C)
-        sign = r.sign_()
-        if s is None:
+        B, Q, C = base.shape
+        step = max(1, _BlendL1.BLOCK // max(Q * C, 1))
+        sign = torch.empty_like(base)
+        norm = base.new_empty(B)
+        dot = None if s is None else base.new_empty(B, Q)
+        neg_src = -f_src
+        keep = None if s is None else 1.0 - s
+        for i in range(0, B, step):
+            j = min(i + step, B)
+            r = sign[i:j]
+            if keep is None:
+                torch.sub(base[i:j], f_src, out=r)
+            else:
+                torch.addcmul(neg_src, keep[i:j], base[i:j], out=r)
+                if neutral is not None:
+                    r.addcmul_(s[i:j], neutral)
+            torch.linalg.vector_norm(r, ord=1, dim=(1, 2), out=norm[i:j])
+            r.sign_()
+            if dot is not None:
+                torch.linalg.vecdot(r, base[i:j], out=dot[i:j])
+        energy = norm / (Q * C)
+        if keep is None or dot is None:
             ctx.save_for_backward(sign)
         else:
-            ds = (sign @ neutral - torch.linalg.vecdot(sign, base)) / (Q * C)
-            ctx.save_for_backward(sign, (1.0 - s) / (Q * C), ds)
+            toward = 0.0 if neutral is None else sign @ neutral
+            ds = (toward - dot) / (Q * C)
+            ctx.save_for_backward(sign, keep / (Q * C), ds)
         ctx.scale = 1.0 / (Q * C)  # type: ignore[attr-defined]
         return energy
 
@@ -644,7 +681,7 @@ def optimize_grasp(
             full.index_copy_(0, index, p.detach())
 
     start = time.perf_counter()
-    with torch_threads(cfg.threads):
+    with torch_threads(cfg.threads), kdtree_threads(cfg.threads):
         last = np.zeros(B)
         for it in range(cfg.iterations):
             if it in prune_steps and active.size > 1:
