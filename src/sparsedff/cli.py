@@ -281,6 +281,10 @@ def transfer_command(
     no_feature_init: Annotated[
         bool, typer.Option("--no-feature-init", help="Skip the feature-guided rigid initial guess.")
     ] = False,
+    surface_distance_weight: Annotated[
+        float | None,
+        typer.Option(help="λdist of the surface-distance term, per metre (0 = the paper's energy).", min=0.0),
+    ] = None,
     hand: HandOption = None,
     hand_root: HandRootOption = None,
     quiet: Annotated[bool, typer.Option("--quiet", help="Print nothing.")] = False,
@@ -297,7 +301,11 @@ def transfer_command(
     fitted_demo, _ = fitted.demo.validate(hand_model, model / "demo.json")
     fitted = replace(fitted, demo=fitted_demo)
     target = read_scene(scene)
-    opt_updates = {k: v for k, v in (("restarts", restarts), ("iterations", iterations), ("seed", seed)) if v is not None}
+    opt_updates: dict[str, object] = {
+        k: v for k, v in (("restarts", restarts), ("iterations", iterations), ("seed", seed)) if v is not None
+    }
+    if surface_distance_weight is not None:
+        opt_updates["weights"] = OptimizeConfig().weights.model_copy(update={"surface_distance": surface_distance_weight})
     init_updates: dict[str, object] = {"feature_guided": not no_feature_init}
     if seed is not None:
         init_updates["seed"] = seed
@@ -375,6 +383,9 @@ def bench_run(
     fit_iterations: Annotated[int | None, typer.Option(help="φ training iterations (default: fit's).", min=1)] = None,
     restarts: Annotated[int | None, typer.Option(help="Optimiser restarts (default: transfer's).", min=1)] = None,
     iterations: Annotated[int | None, typer.Option(help="Optimiser iterations (default: transfer's).", min=0)] = None,
+    surface_distance_weight: Annotated[
+        float | None, typer.Option(help="λdist of the surface-distance term (0 = the paper's energy).", min=0.0)
+    ] = None,
     quiet: Annotated[bool, typer.Option("--quiet", help="Print nothing.")] = False,
 ) -> None:
     """Run a grasp-transfer suite in simulation: fit, transfer and execute every trial and method."""
@@ -384,7 +395,7 @@ def bench_run(
 
     try:
         settings = RunSettings(width=width, height=height, depth_noise_m=depth_noise_m, fit_iterations=fit_iterations,
-                               restarts=restarts, iterations=iterations)
+                               restarts=restarts, iterations=iterations, surface_distance=surface_distance_weight)
     except ValidationError as exc:
         first = exc.errors()[0]
         raise InputError("--" + str(first["loc"][0]).replace("_", "-"), first["msg"].lower()) from None
@@ -397,6 +408,20 @@ def bench_run(
             rates.setdefault(row["method"], []).append(row["success_rate"])
     summary = ", ".join(f"{m} {100 * sum(v) / len(v):.0f} %" for m, v in rates.items())
     _say(quiet, f"wrote {out}/results.json and {out}/report.md (mean success: {summary})")
+
+
+@bench_app.command("perf")
+def bench_perf(
+    out: Annotated[Path, typer.Option("--out", help="PERF.json to write.")],
+    cache: Annotated[Path | None, typer.Option(help="Where to keep the rendered scene pair (default: temporary).")] = None,
+    quiet: Annotated[bool, typer.Option("--quiet", help="Print nothing.")] = False,
+) -> None:
+    """Performance figures: fit and transfer times, and side-by-side ratios against the paper's configuration."""
+    from sparsedff.bench.perf import format_table, main_perf
+
+    figures = main_perf(out, cache)
+    _say(quiet, format_table(figures))
+    _say(quiet, f"wrote {out}")
 
 
 def _read_points(path: Path):

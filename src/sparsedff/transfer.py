@@ -3,7 +3,9 @@
 Stages: target features (the model's cloud pipeline, backbone, φ and pruning, unchanged) →
 target field → demo features ``f(Q|β̂, X̂)`` on the source field → initial poses (feature-guided
 rigid guess + restarts around the target cloud) → batched optimisation of the energy
-``E_feat + λpen·E_pen + λspen·E_spen + λpose·E_pose``. Nothing here reads ground truth.
+``E_feat + λpen·E_pen + λspen·E_spen + λpose·E_pose + λdist·E_dist`` (the last beyond the
+paper, :func:`sparsedff.hand.energy.e_surface_distance`; ``λdist = 0`` is the paper's energy).
+Nothing here reads ground truth.
 """
 
 from __future__ import annotations
@@ -14,7 +16,14 @@ from pathlib import Path
 
 from sparsedff.hand.init import InitConfig, initial_poses
 from sparsedff.hand.model import HandModel
-from sparsedff.hand.optimize import OptimizeConfig, OptimizeResult, optimize_grasp, query_points, source_features
+from sparsedff.hand.optimize import (
+    OptimizeConfig,
+    OptimizeResult,
+    optimize_grasp,
+    query_points,
+    source_distances,
+    source_features,
+)
 from sparsedff.hand.pose import HandPose
 from sparsedff.model import FieldModel
 from sparsedff.pipeline import SceneFeatures, scene_features, source_field, target_field
@@ -72,6 +81,7 @@ def transfer_features(
     tgt = target_field(model, target)
     query = query_points(hand, optimize)
     f_src = source_features(hand, src, model.demo, query)
+    d_src = source_distances(hand, src, model.demo, query)
     timing["field"] = time.perf_counter() - t
 
     t = time.perf_counter()
@@ -87,7 +97,7 @@ def transfer_features(
     )
     timing["init"] = time.perf_counter() - t
 
-    result = optimize_grasp(hand, tgt, f_src, query, target.cloud.points, starts.poses, optimize)
+    result = optimize_grasp(hand, tgt, f_src, query, target.cloud.points, starts.poses, optimize, d_src=d_src)
     timing["optimize"] = result.timing_s["total"]
     timing["total"] = sum(timing[k] for k in ("features", "refine", "prune", "field", "init", "optimize"))
     pose = replace(result.pose, timing_s=timing, inputs={k: str(Path(v)) for k, v in (inputs or {}).items()})

@@ -337,3 +337,17 @@ def test_near_pairs_hold_every_point_inside_a_primitive(shadow: HandModel, rng: 
         assert bool((key[1:] > key[:-1]).all())
     far = cloud + 5.0
     assert all(t.numel() == 0 for t in _near_pairs(far, pp.T_world_geom, pp.primitives.half_extents))
+
+
+def test_surface_distance_is_zero_at_the_demo_capped_and_differentiable(rng) -> None:
+    from sparsedff.hand.energy import e_surface_distance
+
+    d_src = torch.tensor(rng.uniform(0.0, 0.08, size=20))
+    assert torch.allclose(e_surface_distance(d_src, d_src[None].repeat(3, 1)), torch.zeros(3, dtype=torch.float64))
+    far = torch.full((1, 20), 0.5, dtype=torch.float64)
+    expected = (0.05 - d_src.clamp(max=0.05)).mean()
+    assert torch.allclose(e_surface_distance(d_src, far, cap_m=0.05), expected[None])
+    shifted = (d_src + 0.01)[None]
+    assert e_surface_distance(d_src, shifted, cap_m=1.0).item() == pytest.approx(0.01)
+    d_tgt = torch.tensor(rng.uniform(0.0, 0.04, size=(2, 20)), requires_grad=True)
+    assert torch.autograd.gradcheck(lambda d: e_surface_distance(d_src, d, 0.05), (d_tgt,))

@@ -191,12 +191,13 @@ def test_fused_feature_energy_equals_e_feature(rng: np.random.Generator, cutoff:
     field = FeatureField(x, rng.normal(size=(800, 12)), k=8, cutoff_m=cutoff)
     q = torch.tensor(rng.uniform(-0.1, 0.1, size=(3, 50, 3)), requires_grad=True)
     f_src = torch.tensor(rng.normal(size=(50, 12)))
-    fused = FastFieldQuery(field).feature_energy(f_src, q)
+    fused, nearest = FastFieldQuery(field).feature_energy(f_src, q)
     reference = e_feature(f_src, field(q))
     assert torch.allclose(fused, reference, atol=1e-12)
+    assert torch.allclose(nearest, field.nearest_distance(q), atol=1e-12)
     weights = torch.tensor([1.0, -2.0, 0.5], dtype=torch.float64)
-    (g_fused,) = torch.autograd.grad((fused * weights).sum(), q)
-    (g_ref,) = torch.autograd.grad((reference * weights).sum(), q)
+    (g_fused,) = torch.autograd.grad((fused * weights).sum() + nearest.sum(), q)
+    (g_ref,) = torch.autograd.grad((reference * weights).sum() + field.nearest_distance(q).sum(), q)
     assert torch.allclose(g_fused, g_ref, atol=1e-10)
 
 
@@ -375,3 +376,26 @@ def test_reproduces_the_stored_reference(shadow: HandModel, small_problem) -> No
     np.testing.assert_allclose(result.final.q, ref["q"], rtol=0, atol=1e-4)
     np.testing.assert_allclose(result.restart_totals, ref["restart_totals"], rtol=1e-4, atol=1e-7)
     np.testing.assert_allclose(result.history, ref["history"], rtol=1e-4, atol=1e-7)
+
+
+def test_surface_distance_term_is_reported_and_pulls_a_hovering_hand_back(shadow: HandModel, small_problem) -> None:
+    from sparsedff.hand.energy import EnergyWeights
+    from sparsedff.hand.optimize import source_distances
+
+    task, cfg, query, f_src, target, init = small_problem
+    d_src = source_distances(shadow, FeatureField(task.src, task.f_src_points), task.demo, query)
+    assert d_src.shape == (len(query),) and float(d_src.min()) >= 0
+    off = optimize_grasp(shadow, target, f_src, query, task.tgt, init, cfg)
+    assert "surface_distance" not in off.energy, "without d_src the paper's energy is optimised"
+    on = optimize_grasp(shadow, target, f_src, query, task.tgt, init, cfg, d_src=d_src)
+    w = cfg.weights
+    e = on.energy
+    assert e["total"] == pytest.approx(e["feature"] + w.penetration * e["penetration"] + w.self_penetration
+                                       * e["self_penetration"] + w.joint_limits * e["joint_limits"]
+                                       + w.surface_distance * e["surface_distance"], rel=1e-9)
+    assert set(on.restart_energies) == set(e) and on.pose.energy == e
+    zero = optimize_grasp(shadow, target, f_src, query, task.tgt, init,
+                          cfg.model_copy(update={"weights": EnergyWeights(surface_distance=0.0)}), d_src=d_src)
+    assert "surface_distance" not in zero.energy and zero.energy == off.energy
+    with pytest.raises(ValueError, match="d_src"):
+        optimize_grasp(shadow, target, f_src, query, task.tgt, init, cfg, d_src=d_src[:-1])

@@ -95,6 +95,8 @@ class RunSettings(BaseModel):
     restarts: int | None = Field(None, ge=1)
     iterations: int | None = Field(None, ge=0)
     """Optimiser restarts and iterations (``None``: the defaults of ``transfer``)."""
+    surface_distance: float | None = Field(None, ge=0)
+    """λdist of the surface-distance term (``None``: the default; 0: the paper's energy)."""
 
     def fit_config(self, method: str) -> FitConfig:
         base = FitConfig()
@@ -105,7 +107,9 @@ class RunSettings(BaseModel):
     def optimize_config(self) -> Any:
         from sparsedff.hand.optimize import OptimizeConfig
 
-        update = {k: v for k, v in (("restarts", self.restarts), ("iterations", self.iterations)) if v is not None}
+        update: dict[str, Any] = {k: v for k, v in (("restarts", self.restarts), ("iterations", self.iterations)) if v is not None}
+        if self.surface_distance is not None:
+            update["weights"] = OptimizeConfig().weights.model_copy(update={"surface_distance": self.surface_distance})
         return OptimizeConfig().model_copy(update=update)
 
 

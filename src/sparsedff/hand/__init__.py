@@ -17,6 +17,7 @@ from sparsedff.hand.energy import (
     e_joint_limits,
     e_penetration,
     e_self_penetration,
+    e_surface_distance,
     energy_terms,
     signed_distance,
 )
@@ -53,6 +54,7 @@ __all__ = [
     "e_joint_limits",
     "e_penetration",
     "e_self_penetration",
+    "e_surface_distance",
     "energy_terms",
     "read_pose",
     "sample_query_points",

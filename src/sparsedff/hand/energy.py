@@ -18,6 +18,9 @@ differentiable with respect to its tensor inputs.
   its nearest ancestor that carries keypoints (e.g. a proximal phalanx and the palm, across
   the geometry-less knuckle body), because they touch at their joint by construction.
 * :func:`e_joint_limits` — ``Σ_j max(lo_j - q_j, 0) + max(q_j - hi_j, 0)``, the L1 violation.
+* :func:`e_surface_distance` — beyond the paper, ``λdist · E_dist``: the mean change of each
+  query point's distance to the object surface against the demonstration (off with
+  ``surface_distance=0``; see the function).
 
 Signed distances of the primitives (metres, negative inside), in the primitive's frame:
 sphere, capsule (axis z), cylinder (axis z) and box are exact. The ellipsoid uses the
@@ -43,6 +46,10 @@ from sparsedff.hand.model import PRIMITIVE_TYPES, HandModel, PosedPrimitives
 _EPS2 = 1e-24
 
 
+#: Default λdist of the surface-distance term (per metre), chosen on validation placements.
+SURFACE_DISTANCE_WEIGHT = 0.5
+
+
 class EnergyWeights(BaseModel):
     """Weights of the energy terms; the defaults are the paper's (λpen, λspen, λpose)."""
 
@@ -55,36 +62,53 @@ class EnergyWeights(BaseModel):
     self_penetration_delta_m: float = Field(
         0.02, gt=0, description="δ of the self-penetration term, metres (2 cm as in DexGraspNet)."
     )
+    surface_distance: float = Field(
+        SURFACE_DISTANCE_WEIGHT, ge=0,
+        description="λdist, weight of E_dist per metre (not in the paper; 0 turns it off; chosen on "
+        "validation placements, docs/hand.md).",
+    )
+    surface_distance_cap_m: float = Field(
+        0.05, gt=0, description="Distances beyond this count as this in E_dist (the field's cutoff)."
+    )
 
 
 @dataclass(frozen=True)
 class EnergyTerms:
-    """The energy terms of a batch, each ``(B,)``."""
+    """The energy terms of a batch, each ``(B,)``; ``surface_distance`` is ``None`` when the
+    term is off (no source distances given)."""
 
     feature: torch.Tensor
     penetration: torch.Tensor
     self_penetration: torch.Tensor
     joint_limits: torch.Tensor
+    surface_distance: torch.Tensor | None = None
 
     def total(self, weights: EnergyWeights | None = None) -> torch.Tensor:
         """(B,) weighted sum."""
         w = weights or EnergyWeights()
-        return (
+        total = (
             w.feature * self.feature
             + w.penetration * self.penetration
             + w.self_penetration * self.self_penetration
             + w.joint_limits * self.joint_limits
         )
+        if self.surface_distance is not None:
+            total = total + w.surface_distance * self.surface_distance
+        return total
 
     def as_dict(self, index: int, weights: EnergyWeights | None = None) -> dict[str, float]:
-        """One batch element as the ``energy`` object of a result file (DESIGN §3.3)."""
-        return {
+        """One batch element as the ``energy`` object of a result file (DESIGN §3.3);
+        ``surface_distance`` only when the term is on."""
+        out = {
             "total": float(self.total(weights)[index]),
             "feature": float(self.feature[index]),
             "penetration": float(self.penetration[index]),
             "self_penetration": float(self.self_penetration[index]),
             "joint_limits": float(self.joint_limits[index]),
         }
+        if self.surface_distance is not None:
+            out["surface_distance"] = float(self.surface_distance[index])
+        return out
 
 
 # ---------------------------------------------------------------------- signed distances
@@ -188,6 +212,27 @@ def e_feature(f_src: torch.Tensor, f_tgt: torch.Tensor) -> torch.Tensor:
         (B,)
     """
     return (f_src - f_tgt).abs().mean(dim=(-2, -1))
+
+
+def e_surface_distance(d_src: torch.Tensor, d_tgt: torch.Tensor, cap_m: float = 0.05) -> torch.Tensor:
+    """Surface-distance term: mean over points of ``|min(d_tgt, cap) − min(d_src, cap)|``.
+
+    Each hand query point should keep the distance to the object's surface (the nearest cloud
+    point) that it had in the demonstration. The feature term alone does not ask for this
+    where the features of the two objects differ (another instance or category): far from
+    every cloud point the field fades to the neutral feature, and a hand hovering off the
+    object can then match the demo's many off-surface points better than a hand at a
+    dissimilar surface. Not in the paper (docs/hand.md measures it).
+
+    Args:
+        d_src: (Q,) distances of the demo's query points to the source cloud, metres.
+        d_tgt: (B, Q) distances of the candidates' query points to the target cloud.
+        cap_m: distances beyond this count as this.
+
+    Returns:
+        (B,) metres.
+    """
+    return (d_tgt.clamp(max=cap_m) - d_src.clamp(max=cap_m)).abs().mean(dim=-1)
 
 
 @torch.no_grad()

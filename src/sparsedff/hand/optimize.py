@@ -68,6 +68,7 @@ from sparsedff.hand.energy import (
     e_joint_limits,
     e_penetration,
     e_self_penetration,
+    e_surface_distance,
 )
 from sparsedff.hand.init import InitialPoses, restarts_around_cloud
 from sparsedff.hand.model import HandModel, LinkPoints, shadow_hand
@@ -255,10 +256,11 @@ class FastFieldQuery:
             idx[stale] = cand[:, : self.k]
         return idx
 
-    def blend_parts(self, q: torch.Tensor) -> tuple[torch.Tensor, torch.Tensor | None]:
+    def blend_parts(self, q: torch.Tensor) -> tuple[torch.Tensor, torch.Tensor | None, torch.Tensor]:
         """The field at (M, 3) queries in two parts: the IDW sum ``f_IDW`` (M, C) and the far
         blend ``s`` (M,), so that ``f = (1 − s)·f_IDW + s·neutral`` (``s`` is ``None`` when no
-        query is far). Differentiable in ``q``."""
+        query is far); third, the squared distance to the nearest point (M,). Differentiable
+        in ``q``."""
         f = self.field
         idx = self.neighbors(q)
         points = self._points32 if q.dtype == torch.float32 else f.points.to(q.dtype)
@@ -267,41 +269,45 @@ class FastFieldQuery:
         inv = 1.0 / (d2 + f.eps)
         w = inv / inv.sum(-1, keepdim=True)
         base = torch.nn.functional.embedding_bag(idx, self._table(q.dtype), per_sample_weights=w, mode="sum")
-        if f.cutoff_m is None:
-            return base, None
-        c = f.cutoff_m
         d2min = d2.min(-1).values
+        if f.cutoff_m is None:
+            return base, None, d2min
+        c = f.cutoff_m
         if not bool((d2min > c * c).any()):  # s = 0 and ∂s/∂q = 0 everywhere
-            return base, None
+            return base, None, d2min
         t = (torch.sqrt(torch.clamp(d2min, min=c * c)) - c) / c
-        return base, t * t / (1.0 + t * t)
+        return base, t * t / (1.0 + t * t), d2min
 
     def __call__(self, q: torch.Tensor) -> torch.Tensor:
         """(…, 3) world points → (…, C) features in ``q``'s dtype."""
-        base, s = self.blend_parts(q.reshape(-1, 3))
+        base, s, _ = self.blend_parts(q.reshape(-1, 3))
         if s is not None:
             base = base + s[:, None] * (self.field.neutral.to(q.dtype) - base)
         return base.reshape(*q.shape[:-1], self.field.dim)
 
-    def feature_energy(self, f_src: torch.Tensor, q: torch.Tensor) -> torch.Tensor:
+    def feature_energy(self, f_src: torch.Tensor, q: torch.Tensor) -> tuple[torch.Tensor, torch.Tensor]:
         """``e_feature(f_src, self(q))`` (mean L1 over points and channels) for (B, Q, 3)
         queries and (Q, C) ``f_src`` → (B,), with the blend and the L1 fused into one autograd
         node (:class:`_BlendL1`): a few passes over the (B, Q, C) features instead of a dozen
-        (two fewer with the default zero neutral feature, which the node skips)."""
+        (two fewer with the default zero neutral feature, which the node skips). Second, the
+        (B, Q) distance of each query to the nearest field point (differentiable), which the
+        same neighbour search gives."""
         B, Q = q.shape[:2]
-        base, s = self.blend_parts(q.reshape(-1, 3))
+        base, s, d2min = self.blend_parts(q.reshape(-1, 3))
+        nearest = torch.sqrt(torch.clamp(d2min, min=1e-24)).view(B, Q)
         if self._zero_neutral:
             neutral = None
         else:
             neutral = self._neutral.get(q.dtype)
             if neutral is None:
                 neutral = self._neutral.setdefault(q.dtype, self.field.neutral.to(q.dtype))
-        return _BlendL1.apply(
+        energy = _BlendL1.apply(
             base.view(B, Q, self.field.dim),
             None if s is None else s.view(B, Q, 1),
             neutral,
             f_src.to(q.dtype),
         )
+        return energy, nearest
 
 
 class _BlendL1(torch.autograd.Function):
@@ -415,6 +421,20 @@ def source_features(
     with torch.no_grad():
         points = query.points_world(hand.forward(p, R, q))
         return _field_function(source_field, None)(points)[0].to(torch.float32)
+
+
+def source_distances(
+    hand: HandModel,
+    source_field: FeatureField,
+    demo_pose: HandPose,
+    query: LinkPoints,
+) -> torch.Tensor:
+    """(Q,) float32 distances of the demo hand's query points to the source cloud, metres (the
+    ``d_src`` of the surface-distance term)."""
+    p, R, q = pose_tensors(hand, demo_pose, torch.float32)
+    with torch.no_grad():
+        points = query.points_world(hand.forward(p, R, q))
+        return source_field.nearest_distance(points)[0].to(torch.float32)
 
 
 def free_joint_limits(hand: HandModel) -> tuple[FloatArray, FloatArray]:
@@ -531,12 +551,16 @@ class _Energy:
         query: LinkPoints,
         weights: EnergyWeights,
         candidates: int | None,
+        d_src: torch.Tensor | None = None,
     ) -> None:
         self.hand = hand
         self.field = _field_function(target_field, candidates)
         self.f_src = f_src
         self.query = query
         self.weights = weights
+        self.d_src = d_src if weights.surface_distance > 0 else None
+        if self.d_src is not None and not isinstance(self.field, FastFieldQuery) and not hasattr(self.field, "nearest_distance"):
+            raise TypeError("the surface-distance term needs a field with nearest_distance(q)")
 
     def __call__(
         self, t: torch.Tensor, R: torch.Tensor, q: torch.Tensor, objects: torch.Tensor, scale: float
@@ -544,10 +568,14 @@ class _Energy:
         hand = self.hand
         T = hand.forward(t, R, q)
         points = self.query.points_world(T)
+        distance = None
         if isinstance(self.field, FastFieldQuery):
-            feature = self.field.feature_energy(self.f_src, points)
+            feature, nearest = self.field.feature_energy(self.f_src, points)
         else:
             feature = e_feature(self.f_src, self.field(points))
+            nearest = self.field.nearest_distance(points) if self.d_src is not None else None  # type: ignore[attr-defined]
+        if self.d_src is not None:
+            distance = e_surface_distance(self.d_src.to(points.dtype), nearest, self.weights.surface_distance_cap_m)
         pen = e_penetration(objects, hand.posed_primitives(T))
         spen = e_self_penetration(
             hand.keypoints_world(T),
@@ -560,6 +588,7 @@ class _Energy:
             penetration=pen * scale if scale != 1.0 else pen,
             self_penetration=spen,
             joint_limits=e_joint_limits(q, *hand.limits(q.dtype, q.device)),
+            surface_distance=distance,
         )
 
 
@@ -630,6 +659,7 @@ def optimize_grasp(
     init: InitialPoses,
     config: OptimizeConfig | None = None,
     progress: Progress | None = None,
+    d_src: torch.Tensor | npt.ArrayLike | None = None,
 ) -> OptimizeResult:
     """Optimise B restarts of the hand on the target field in one batch and keep the best.
 
@@ -644,6 +674,9 @@ def optimize_grasp(
             ``config.restarts``.
         config: settings.
         progress: called as ``progress(done, total)`` after every iteration.
+        d_src: (Q,) distances of the demo's query points to the source cloud
+            (:func:`source_distances`): turns on the surface-distance term (weight
+            ``config.weights.surface_distance``); ``None`` leaves it off.
 
     Returns:
         :class:`OptimizeResult`.
@@ -661,7 +694,12 @@ def optimize_grasp(
     scale = x_all.shape[0] / max(x_sub.shape[0], 1)
     objects = torch.as_tensor(x_sub, dtype=torch.float32)
 
-    energy = _Energy(hand, target_field, fs, query, cfg.weights, cfg.knn_candidates)
+    ds = None
+    if d_src is not None:
+        ds = torch.as_tensor(np.asarray(d_src) if not isinstance(d_src, torch.Tensor) else d_src).detach().to(torch.float32)
+        if ds.shape != (len(query),):
+            raise ValueError(f"d_src must be (Q={len(query)},), got {tuple(ds.shape)}")
+    energy = _Energy(hand, target_field, fs, query, cfg.weights, cfg.knn_candidates, ds)
     t_all = torch.as_tensor(init.positions, dtype=torch.float32).clone()
     r6_all = matrix_to_rotation_6d(torch.as_tensor(init.rotations, dtype=torch.float32)).clone()
     qf_all = hand.reduce(torch.as_tensor(init.q, dtype=torch.float32)).clone()
@@ -721,7 +759,7 @@ def optimize_grasp(
             if cfg.clamp:
                 lower, upper = hand.limits(torch.float64)
                 q_final = torch.minimum(torch.maximum(q_final, lower), upper)
-            terms = _Energy(hand, target_field, fs.double(), query, cfg.weights, None)(
+            terms = _Energy(hand, target_field, fs.double(), query, cfg.weights, None, None if ds is None else ds.double())(
                 t_final, R_final, q_final, torch.as_tensor(x_all), 1.0
             )
     totals = terms.total(cfg.weights).numpy()
@@ -733,6 +771,8 @@ def optimize_grasp(
         "self_penetration": terms.self_penetration.numpy(),
         "joint_limits": terms.joint_limits.numpy(),
     }
+    if terms.surface_distance is not None:
+        restart_energies["surface_distance"] = terms.surface_distance.numpy()
     best_energy = {k: float(v[best]) for k, v in restart_energies.items()}
     delta = (q_final - q_raw).numpy()
     clamped = {

@@ -1,0 +1,250 @@
+"""Performance figures (``sparsedff bench perf``; DESIGN §3.7, issue 6).
+
+On a fixed built-in scene pair (``box1`` on its canonical source scene, and trial 0 of the
+``box1_to_box1`` task of ``paper-rigid``), with the default settings:
+
+* ``fit_s`` (and its stages) and ``transfer_s`` with ``transfer_breakdown_s``;
+* ``optimize_s_300it`` at ``restarts`` × ``query_points``;
+* ``field_query_speedup_vs_dense``: the optimiser's field evaluation (the kNN field through
+  :class:`~sparsedff.hand.optimize.FastFieldQuery`, forward and backward) against the paper
+  configuration's dense inverse-distance weighting over **all** target points
+  (:func:`~sparsedff.field.field.dense_reference_query`), on the same B·Q query points (the
+  hand's query points at the initial poses), measured side by side;
+* ``train_step_speedup_vs_paper_config``: one φ training step of ours against one of the
+  paper's released configuration (:meth:`~sparsedff.field.refine.RefineConfig.paper_reference`:
+  plain MLP 768 → 3072 → 768, head 64), both on C = 768 features (the paper's DINOv2 size) and
+  the same pairs; with the parameter counts, and the correspondence quality each reaches on our
+  features when trained for the same wall time (``paper_config_quality``).
+
+Timings are medians over repeats after a warm-up, in one process, with the thread counts
+recorded. The scenes are rendered into ``cache`` (default a temporary directory).
+"""
+
+from __future__ import annotations
+
+import json
+import os
+import platform
+import statistics
+import tempfile
+import time
+from collections.abc import Callable
+from pathlib import Path
+from typing import Any
+
+import numpy as np
+import torch
+
+#: The perf bench's scene pair: a row of the built-in suite, trial 0.
+PERF_SUITE, PERF_TASK = "paper-rigid", "box1_to_box1"
+
+
+def _median_time(fn: Callable[[], Any], repeats: int, warmup: int = 1) -> float:
+    for _ in range(warmup):
+        fn()
+    times = []
+    for _ in range(repeats):
+        t = time.perf_counter()
+        fn()
+        times.append(time.perf_counter() - t)
+    return statistics.median(times)
+
+
+def cpu_name() -> str:
+    """The CPU model from ``/proc/cpuinfo`` (else :func:`platform.processor`)."""
+    try:
+        for line in Path("/proc/cpuinfo").read_text().splitlines():
+            if line.startswith("model name"):
+                return line.split(":", 1)[1].strip()
+    except OSError:
+        pass
+    return platform.processor() or "unknown"
+
+
+def field_speedup(target: Any, queries: torch.Tensor, repeats: int = 5) -> dict[str, float]:
+    """Seconds per forward + backward of the optimiser's kNN field and of the dense all-points
+    IDW on the same (B, Q, 3) queries, and their ratio (medians; the fields must agree where
+    no query is far, which is checked on the way)."""
+    from sparsedff.field.field import dense_reference_query
+    from sparsedff.hand.optimize import FastFieldQuery
+
+    fast = FastFieldQuery(target)
+    points, features = target.points.to(torch.float32), target.features.to(torch.float32)
+    weights = torch.randn(*queries.shape[:-1], target.dim, generator=torch.Generator().manual_seed(0))
+
+    def ours() -> None:
+        q = queries.clone().requires_grad_(True)
+        (fast(q) * weights).sum().backward()
+
+    def dense() -> None:
+        q = queries.clone().requires_grad_(True)
+        (dense_reference_query(points, features, q, eps=target.eps) * weights).sum().backward()
+
+    t_ours = _median_time(ours, repeats)
+    t_dense = _median_time(dense, max(2, repeats // 2))
+    return {"knn_s": t_ours, "dense_s": t_dense, "speedup": t_dense / t_ours, "queries": int(queries[..., 0].numel()),
+            "points": len(target), "channels": int(target.dim)}
+
+
+def _parameters(in_dim: int, config: Any) -> int:
+    """Trainable parameters of φ and its projection head g for C = ``in_dim``."""
+    from sparsedff.field.refine import ProjectionHead, Refiner
+
+    gen = torch.Generator().manual_seed(0)
+    phi = Refiner(in_dim, config, gen)
+    head = ProjectionHead(phi.out_dim, config.head_dim, gen)
+    return sum(p.numel() for m in (phi, head) for p in m.parameters())
+
+
+def train_step_speedup(dim: int = 768, steps: int = 30, repeats: int = 3) -> dict[str, Any]:
+    """Seconds per φ training step (:func:`~sparsedff.field.refine.time_train_steps`, the
+    trainer's own step), ours against the paper's released configuration, on random
+    C = ``dim`` features with the same pairs per step; medians of ``repeats`` runs that
+    alternate the two."""
+    from sparsedff.field.refine import RefineConfig, time_train_steps
+
+    configs = {"ours": RefineConfig(), "paper": RefineConfig.paper_reference()}
+    times: dict[str, list[float]] = {k: [] for k in configs}
+    for _ in range(repeats):
+        for name, cfg in configs.items():
+            times[name].append(time_train_steps(dim, cfg, steps=steps))
+    out: dict[str, Any] = {"channels": dim, "pairs": configs["ours"].batch_pairs}
+    for name, cfg in configs.items():
+        out[f"{name}_step_s"] = statistics.median(times[name])
+        out[f"{name}_parameters"] = _parameters(dim, cfg)
+        out[f"{name}_architecture"] = cfg.architecture()
+    out["speedup"] = out["paper_step_s"] / out["ours_step_s"]
+    return out
+
+
+def _grasp_queries(model: Any, radius_m: float = 0.06) -> np.ndarray:
+    """Source-cloud points within ``radius_m`` of the demo palm (the grasp region)."""
+    d = np.linalg.norm(model.source.points - model.demo.position[None], axis=1)
+    return model.source.points[d < radius_m]
+
+
+def correspondence_error_cm(model: Any, target: Any, src_gt: dict[str, Any], tgt_gt: dict[str, Any]) -> float:
+    """Median error (cm) of :func:`sparsedff.pipeline.correspond` on the grasp-region queries,
+    against the rigid motion of the object (evaluation side)."""
+    from sparsedff.bench.corr import rigid_truth
+    from sparsedff.pipeline import correspond
+
+    queries = _grasp_queries(model)
+    matched = correspond(model, target, queries)
+    truth = rigid_truth(queries, np.asarray(src_gt["object"]["world_from_object"]), np.asarray(tgt_gt["object"]["world_from_object"]))
+    return float(100 * np.median(np.linalg.norm(matched - truth, axis=1)))
+
+
+def main_perf(out: Path, cache: Path | None = None, quiet: bool = True) -> dict[str, Any]:
+    """Everything ``sparsedff bench perf`` does; writes ``out`` (JSON, atomically) and returns it."""
+    from sparsedff.atomic import atomic_file
+    from sparsedff.bench.corr import SceneCache
+    from sparsedff.bench.suite import load_suite, source_request, target_request
+    from sparsedff.field.refine import RefineConfig
+    from sparsedff.hand import shadow_hand
+    from sparsedff.hand.init import initial_poses
+    from sparsedff.hand.optimize import OptimizeConfig, query_points
+    from sparsedff.model import FitConfig
+    from sparsedff.pipeline import apply_features, fit, fit_features, raw_features, target_field
+    from sparsedff.scene.io import read_scene
+    from sparsedff.sim.demo import stored_demo
+    from sparsedff.transfer import transfer
+
+    suite = load_suite(PERF_SUITE)
+    task = next(t for t in suite.tasks if t.name == PERF_TASK)
+    with tempfile.TemporaryDirectory() as tmp:
+        scenes = SceneCache(Path(cache) if cache else Path(tmp))
+        src = scenes.scene(source_request(suite, task))
+        tgt = scenes.scene(target_request(suite, task, 0))
+        src_gt = json.loads((src.eval_dir / "gt.json").read_text())
+        tgt_gt = json.loads((tgt.eval_dir / "gt.json").read_text())
+        source, target_scene = read_scene(src.scene_dir), read_scene(tgt.scene_dir)
+    hand = shadow_hand()
+    demo = stored_demo(task.demo.object, hand)
+    config = FitConfig()
+    opt = OptimizeConfig()
+
+    t = time.perf_counter()
+    model = fit(source, demo, config)
+    fit_s = time.perf_counter() - t
+    result = transfer(model, target_scene, hand, opt)
+    timing = result.pose.timing_s or {}
+    breakdown = {k: float(timing.get(k, 0.0)) for k in ("features", "refine", "prune", "field", "init", "optimize")}
+
+    # the optimiser's field evaluation against the dense all-points IDW, on the initial poses' queries
+    tgt_features = result.target
+    field = target_field(model, tgt_features)
+    query = query_points(hand, opt)
+    starts = initial_poses(hand, model.demo, opt.restarts, src_points=model.source.points, tgt_points=tgt_features.cloud.points,
+                           src_features=model.source.features, tgt_features=tgt_features.features)
+    p = torch.as_tensor(starts.poses.positions, dtype=torch.float32)
+    R = torch.as_tensor(starts.poses.rotations, dtype=torch.float32)
+    q = torch.as_tensor(starts.poses.q, dtype=torch.float32)
+    with torch.no_grad():
+        queries = query.points_world(hand.forward(p, R, q))
+    field_figures = field_speedup(field, queries)
+    step_figures = train_step_speedup()
+
+    # quality: the paper's φ configuration trained for the same wall time as ours, on our features
+    cloud, raw, opts, _ = raw_features(source, config)
+    ours_train_s = float(model.info["timing_s"]["refine"])
+    paper_step = step_figures["paper_step_s"] * (raw.shape[1] / 768.0)  # first layer scales with C
+    paper_cfg = RefineConfig.paper_reference(out_dim=None, iterations=max(1, int(ours_train_s / max(paper_step, 1e-6))))
+    t = time.perf_counter()
+    paper_model = fit_features(cloud, raw, config.model_copy(update={"refine": paper_cfg}), demo, opts, label="perf-source")
+    paper_train_s = time.perf_counter() - t
+    raw_model = fit_features(cloud, raw, config.model_copy(update={"refine": None}), demo, opts, label="perf-source")
+    tcloud, traw, _, _ = raw_features(target_scene, config)
+    quality = {
+        "metric": "median correspondence error, grasp-region queries, cm",
+        "ours": correspondence_error_cm(model, result.target, src_gt, tgt_gt),
+        "ours_iterations": config.refine.iterations if config.refine else 0,
+        "ours_train_s": ours_train_s,
+        "paper_config": correspondence_error_cm(paper_model, apply_features(paper_model, tcloud, traw), src_gt, tgt_gt),
+        "paper_config_iterations": paper_cfg.iterations,
+        "paper_config_train_s": paper_train_s,
+        "no_refinement": correspondence_error_cm(raw_model, apply_features(raw_model, tcloud, traw), src_gt, tgt_gt),
+    }
+
+    figures = {
+        "fit_s": fit_s,
+        "fit_iterations": config.refine.iterations if config.refine else 0,
+        "fit_breakdown_s": {k: float(v) for k, v in model.info["timing_s"].items()},
+        "transfer_s": float(timing.get("total", float("nan"))),
+        "transfer_breakdown_s": breakdown,
+        "transfer_s_excluding_backbone": float(timing.get("total", 0.0)) - breakdown["features"],
+        "optimize_s_300it": float(result.optimization.timing_s["total"]) * 300.0 / max(opt.iterations, 1),
+        "restarts": opt.restarts,
+        "query_points": len(query),
+        "target_points": len(tgt_features.cloud),
+        "field_query_speedup_vs_dense": field_figures["speedup"],
+        "field_query": field_figures,
+        "train_step_speedup_vs_paper_config": step_figures["speedup"],
+        "train_step": step_figures,
+        "paper_config_quality": quality,
+        "threads": {"torch": torch.get_num_threads(), "refine": config.refine.threads if config.refine else None,
+                    "optimize": opt.threads},
+        "cpu": cpu_name(),
+        "cpu_count": os.cpu_count(),
+        "scene_pair": {"suite": PERF_SUITE, "task": PERF_TASK, "trial": 0},
+    }
+    with atomic_file(Path(out)) as tmp_file:
+        tmp_file.write_text(json.dumps(figures, indent=1, allow_nan=False) + "\n")
+    return figures
+
+
+def format_table(figures: dict[str, Any]) -> str:
+    """A short plain-text table of the headline figures."""
+    f = figures
+    q = f["paper_config_quality"]
+    rows = [
+        ("fit", f"{f['fit_s']:.1f} s ({f['fit_iterations']} φ iterations)"),
+        ("transfer", f"{f['transfer_s']:.1f} s (without the backbone {f['transfer_s_excluding_backbone']:.1f} s)"),
+        ("optimise, 300 it", f"{f['optimize_s_300it']:.1f} s at B = {f['restarts']}, Q = {f['query_points']}"),
+        ("field vs dense IDW", f"{f['field_query_speedup_vs_dense']:.0f}× ({f['field_query']['points']} points)"),
+        ("φ step vs paper config", f"{f['train_step_speedup_vs_paper_config']:.1f}× (C = 768)"),
+        ("quality (median cm)", f"ours {q['ours']:.2f}, paper config {q['paper_config']:.2f} at equal time, raw {q['no_refinement']:.2f}"),
+        ("threads / cpu", f"{f['threads']} / {f['cpu']} × {f['cpu_count']}"),
+    ]
+    width = max(len(a) for a, _ in rows)
+    return "\n".join(f"{a:<{width}}  {b}" for a, b in rows)

@@ -1,0 +1,33 @@
+"""The pieces of ``bench perf``: side-by-side field and training-step figures."""
+
+from __future__ import annotations
+
+import numpy as np
+import torch
+
+from sparsedff.bench import perf
+from sparsedff.field.field import FeatureField
+from sparsedff.field.refine import RefineConfig
+
+
+def test_field_speedup_times_both_paths_on_the_same_queries(rng):
+    x = rng.uniform(-0.05, 0.05, (3000, 3))
+    field = FeatureField(x, rng.normal(size=(3000, 16)).astype(np.float32))
+    queries = torch.tensor(rng.uniform(-0.06, 0.06, (4, 100, 3)), dtype=torch.float32)
+    figures = perf.field_speedup(field, queries, repeats=2)
+    assert figures["queries"] == 400 and figures["points"] == 3000 and figures["channels"] == 16
+    assert figures["knn_s"] > 0 and figures["dense_s"] > 0
+    assert figures["speedup"] == figures["dense_s"] / figures["knn_s"]
+
+
+def test_train_step_figures_count_the_paper_configuration():
+    figures = perf.train_step_speedup(dim=64, steps=2, repeats=1)
+    assert figures["paper_architecture"]["hidden"] == [3072] and figures["paper_architecture"]["residual"] is False
+    # paper: Linear 64→3072, Linear 3072→768 (out_dim 768), head 768→64
+    assert figures["paper_parameters"] == 64 * 3072 + 3072 + 3072 * 768 + 768 + 768 * 64 + 64
+    assert figures["ours_parameters"] == perf._parameters(64, RefineConfig())
+    assert figures["speedup"] == figures["paper_step_s"] / figures["ours_step_s"]
+
+
+def test_cpu_name_is_a_string():
+    assert isinstance(perf.cpu_name(), str) and perf.cpu_name()
