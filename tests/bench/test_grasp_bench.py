@@ -140,3 +140,16 @@ def test_pose_error_measures_offsets_and_forgives_only_the_symmetry(rng):
     err = G.pose_error(hand, spun, demo, axis=(centre, np.array([0, 0, 1.0])))
     assert err["wrist_m"] > 0.02 and err["wrist_deg"] > 30
     assert err["wrist_m_sym"] < 0.002 and err["wrist_deg_sym"] < 1.0 and err["fingertip_m_sym"] < 0.003
+
+
+def test_two_workers_share_a_source_without_racing(tmp_path):
+    path = tmp_path / "suite.yaml"
+    path.write_text("""
+suite: shared
+tasks:
+  - {name: a, demo: {object: box1}, target: {object: box1}, trials: 1, seed: 1}
+  - {name: b, demo: {object: box1}, target: {object: box2}, trials: 1, seed: 2}
+""")
+    results = G.main_run(tmp_path / "run", path, ["dff"], workers=2, settings=TINY, quiet=True)
+    assert [r["trials"] for r in results["rows"]] == [1, 1]
+    assert len(list((tmp_path / "run" / "work" / "cache" / "scenes").iterdir())) == 3  # one source, two targets

@@ -117,3 +117,10 @@ def test_bad_suites_are_refused_naming_the_file(tmp_path, text, message):
 def test_missing_suite_file_and_unknown_name():
     with pytest.raises(InputError, match="file not found"):
         S.load_suite("paper-nonexistent")
+
+
+def test_rigid_reposing_suite_moves_each_object_with_itself():
+    suite = S.load_suite("rigid-reposing")
+    assert [(t.demo.object, t.target.object) for t in suite.tasks] == [(o, o) for o in ("box1", "mug", "bowl1", "drill")]
+    assert all(t.trials == 10 and t.placement.yaw_deg == (0.0, 360.0) for t in suite.tasks)
+    assert "rigid-reposing" not in {t.name for t in S.load_suite("paper").tasks}

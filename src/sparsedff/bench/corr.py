@@ -49,6 +49,7 @@ from __future__ import annotations
 import hashlib
 import json
 import math
+import os
 import platform
 import shutil
 import sys
@@ -331,7 +332,7 @@ class SceneCache:
         entry = CachedScene(key, request, final / "scene", final / "eval")
         if (final / "scene" / "scene.json").is_file() and (final / "eval" / "gt.json").is_file():
             return entry
-        tmp = self.root / "scenes" / f"{key}.tmp"
+        tmp = self.root / "scenes" / f"{key}.tmp-{os.getpid()}"
         shutil.rmtree(tmp, ignore_errors=True)
         tmp.mkdir(parents=True)
         self.log(f"render {request.object} yaw {request.yaw_deg:.0f}° noise {request.depth_noise_m:g}")
@@ -342,8 +343,16 @@ class SceneCache:
         if not masks:
             _drop_masks(tmp / "scene")
         (tmp / "request.json").write_text(json.dumps(request.model_dump(mode="json"), indent=1))
-        shutil.rmtree(final, ignore_errors=True)
-        tmp.rename(final)
+        if (final / "scene" / "scene.json").is_file() and (final / "eval" / "gt.json").is_file():
+            shutil.rmtree(tmp, ignore_errors=True)  # another process finished the same scene meanwhile
+            return entry
+        shutil.rmtree(final, ignore_errors=True)  # an incomplete leftover
+        try:
+            tmp.rename(final)
+        except OSError:  # another process finished the same scene first: keep theirs
+            shutil.rmtree(tmp, ignore_errors=True)
+            if not (final / "eval" / "gt.json").is_file():
+                raise
         return entry
 
     # clouds --------------------------------------------------------------------------------
@@ -426,7 +435,7 @@ def _drop_masks(scene_dir: Path) -> None:
 
 def _save_npz(path: Path, arrays: dict[str, Any]) -> None:
     path.parent.mkdir(parents=True, exist_ok=True)
-    tmp = path.with_name(path.stem + ".tmp.npz")
+    tmp = path.with_name(f"{path.stem}.tmp-{os.getpid()}.npz")  # per process: workers may share a cache
     np.savez(tmp, **arrays)
     tmp.replace(path)
 

@@ -201,9 +201,12 @@ def prepare_task(suite: Suite, task: TaskSpec, methods: Sequence[str], settings:
 # ------------------------------------------------------------------------- pose accuracy
 
 #: Library objects whose collision geometry is a solid of revolution about the object's z axis
-#: (the lathed bowls; the cat bowl's ears and the mugs' handles break the symmetry). Their pose
-#: error is also reported after the best rotation about that axis, which no method can see.
+#: (the lathed bowls; the cat bowl's ears break the symmetry). Their pose error is also reported
+#: after the best rotation about that axis, which no method can see.
 AXISYMMETRIC = frozenset({"bowl1", "bowl2"})
+#: Objects that are axisymmetric except for a handle: symmetric for a demo that does not touch
+#: the handle (the stored demo records the parts its fingers touch).
+AXISYMMETRIC_BUT_HANDLE = frozenset({"mug", "floating_mug", "beer_barrel"})
 
 
 def _fingertips(hand: Any) -> list[int]:
@@ -279,7 +282,11 @@ def _truth_pose(task: TaskSpec, demo: Any, source_gt: Mapping[str, Any], target_
         return None
     T_src, T_tgt = np.asarray(src_obj["world_from_object"]), np.asarray(tgt_obj["world_from_object"])
     truth = replace_demo(demo, T_src, T_tgt)
-    axis = (T_tgt[:3, 3], T_tgt[:3, 2]) if task.target.object in AXISYMMETRIC else None
+    parts = set((demo.extra or {}).get("demo", {}).get("contact_parts", {}) or ())
+    symmetric = task.target.object in AXISYMMETRIC or (
+        task.target.object in AXISYMMETRIC_BUT_HANDLE and bool(parts) and "handle" not in parts
+    )
+    axis = (T_tgt[:3, 3], T_tgt[:3, 2]) if symmetric else None
     return truth, axis
 
 
@@ -366,9 +373,12 @@ def _init_worker() -> None:
     torch.set_num_threads(1)
 
 
-def _prepare_job(args: tuple) -> dict[str, Any]:
+def _prepare_job(args: tuple) -> list[dict[str, Any]]:
+    """Prepare tasks that share a source scene, one after the other (so that they share its
+    rendering, features and φ instead of racing for them)."""
     _init_worker()
-    return prepare_task(*args)
+    suite, tasks, methods, settings, layout = args
+    return [prepare_task(suite, t, methods, settings, layout) for t in tasks]
 
 
 def _trial_job(args: tuple) -> list[dict[str, Any]]:
@@ -593,15 +603,19 @@ def main_run(
         if show:
             print(f"\r\033[Kbench run · {message} · {time.perf_counter() - t0:.0f} s", end="", file=sys.stderr, flush=True)
 
-    def prepared_one(record: dict[str, Any]) -> None:
-        prepared.append(record)
+    def prepared_group(records: list[dict[str, Any]]) -> None:
+        prepared.extend(records)
         say(f"fitted {len(prepared)}/{len(chosen)} tasks")
 
     def trial_done(records: list[dict[str, Any]]) -> None:
         finished[0] += 1 if records else 0
         say(f"trials {min(finished[0], total)}/{total}")
 
-    _map(_prepare_job, [(loaded, t, methods, settings, layout) for t in chosen], workers, prepared_one)
+    groups: dict[str, list[TaskSpec]] = {}
+    for t in chosen:
+        key = json.dumps(source_request(loaded, t, settings.width, settings.height).model_dump(mode="json"), sort_keys=True)
+        groups.setdefault(key, []).append(t)
+    _map(_prepare_job, [(loaded, g, methods, settings, layout) for g in groups.values()], workers, prepared_group)
     jobs = [(loaded, t, i, methods, settings, layout) for t in chosen for i in range(t.trials)
             if not all(layout.record(t.name, i, m).is_file() for m in methods)]
     _map(_trial_job, jobs, workers, trial_done)

@@ -13,7 +13,8 @@ A suite is a YAML file::
 
 The built-in suites ``paper-rigid`` and ``paper-deformable`` mirror the paper's Tables 1 and 2
 task by task (package data ``sparsedff/data/suites/*.yaml``, with the paper's real-robot
-success rates under ``paper:``); ``paper`` is all of them. A user's suite names its own mesh
+success rates under ``paper:``); ``paper`` is both. ``rigid-reposing`` moves box1, mug, bowl1
+and drill to random poses, for the pose-accuracy figures. A user's suite names its own mesh
 paths (relative to the YAML file) the same way. The demo grasp of a task is, in this order,
 ``demo.pose`` (a pose file, relative to the YAML file), the stored demo of a library object
 on its canonical source scene, or one searched in simulation (:func:`sparsedff.sim.demo.synthesize_demo`).
@@ -36,9 +37,10 @@ from pydantic import BaseModel, ConfigDict, Field, ValidationError, field_valida
 from sparsedff.errors import InputError
 from sparsedff.sim.tabletop import SceneRequest
 
-#: The built-in suites (files ``sparsedff/data/suites/<name>.yaml``); ``paper`` = all three.
-BUILTIN_SUITES = ("paper-rigid", "paper-deformable")
-SUITE_ALIASES = {"paper": BUILTIN_SUITES}
+#: The built-in suites (files ``sparsedff/data/suites/<name>.yaml``); ``paper`` = the paper's
+#: Tables 1 and 2; ``rigid-reposing`` = issue 4's pose-accuracy targets.
+BUILTIN_SUITES = ("paper-rigid", "paper-deformable", "rigid-reposing")
+SUITE_ALIASES = {"paper": ("paper-rigid", "paper-deformable")}
 
 Range = Annotated[tuple[float, float], Field(description="[low, high]")]
 

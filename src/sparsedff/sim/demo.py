@@ -72,7 +72,7 @@ from sparsedff.sim.tabletop import SceneRequest
 FloatArray = npt.NDArray[np.float64]
 
 #: The objects whose demos ship as package data (the benchmark's source objects).
-DEMO_OBJECTS: tuple[str, ...] = ("box1", "drill", "bowl1", "monkey", "small_bear", "big_bear")
+DEMO_OBJECTS: tuple[str, ...] = ("box1", "drill", "bowl1", "mug", "monkey", "small_bear", "big_bear")
 
 #: Closing synergy of the Shadow Hand: the range each joint's closed target is drawn from,
 #: radians, keyed by full joint name or by the finger joint suffix (``J3``: spread, ``J2``
