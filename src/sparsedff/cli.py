@@ -207,6 +207,7 @@ def fit_command(
     seed: Annotated[int | None, typer.Option(help="Training seed.")] = None,
     no_refine: Annotated[bool, typer.Option("--no-refine", help="Skip the refinement network φ.")] = False,
     no_prune: Annotated[bool, typer.Option("--no-prune", help="Skip feature-voting pruning.")] = False,
+    clamp: Annotated[bool, typer.Option("--clamp", help="Clamp demo joints outside their limits (with a warning).")] = False,
     hand: HandOption = None,
     hand_root: HandRootOption = None,
     quiet: Annotated[bool, typer.Option("--quiet", help="Print nothing.")] = False,
@@ -230,7 +231,7 @@ def fit_command(
         updates["prune"] = config.prune.model_copy(update={"enabled": False})
     config = config.model_copy(update=updates)
 
-    pose, warnings = read_pose(demo, _hand(hand, hand_root))
+    pose, warnings = read_pose(demo, _hand(hand, hand_root), clamp=clamp)
     for w in warnings:
         print(f"sparsedff: warning: {demo}: {w}", file=sys.stderr)
     source = read_scene(scene)
@@ -495,3 +496,7 @@ def main(argv: list[str] | None = None) -> int:
 def run() -> None:
     """Console-script entry point."""
     sys.exit(main())
+
+
+if __name__ == "__main__":
+    run()

@@ -178,6 +178,8 @@ def load_model(path: Path) -> FieldModel:
         delta = None if meta["delta"] is None else float(meta["delta"])
     except (KeyError, TypeError, ValueError, ValidationError) as exc:
         raise InputError(config_path, f"invalid model configuration ({_first_line(exc)})") from None
+    if not _known_backbone(config.backbone):
+        raise InputError(config_path, f"unknown backbone {config.backbone!r} (not a backbone name or an existing directory)")
 
     refiner = None
     if config.refine is not None:
@@ -220,6 +222,13 @@ def _load_cloud(path: Path, dim: int) -> SourceCloud:
     if not (np.isfinite(points).all() and np.isfinite(features).all()):
         raise InputError(path, "non-finite values")
     return SourceCloud(points, features, view_id)
+
+
+def _known_backbone(name: str) -> bool:
+    """Whether ``name`` is a registered backbone, a DINOv2 hub id or an existing directory."""
+    from sparsedff.features import BACKBONE_NAMES
+
+    return name in BACKBONE_NAMES or name.startswith("facebook/dinov2") or Path(name).is_dir()
 
 
 def _first_line(exc: Exception) -> str:

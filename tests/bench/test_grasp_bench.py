@@ -3,6 +3,7 @@
 from __future__ import annotations
 
 import json
+from pathlib import Path
 
 import numpy as np
 import pytest
@@ -153,3 +154,48 @@ tasks:
     results = G.main_run(tmp_path / "run", path, ["dff"], workers=2, settings=TINY, quiet=True)
     assert [r["trials"] for r in results["rows"]] == [1, 1]
     assert len(list((tmp_path / "run" / "work" / "cache" / "scenes").iterdir())) == 3  # one source, two targets
+
+
+def _children(pid: int) -> list[int]:
+    import subprocess
+
+    out = subprocess.run(["ps", "-o", "pid=", "--ppid", str(pid)], capture_output=True, text=True).stdout
+    return [int(p) for p in out.split()]
+
+
+def test_a_killed_run_leaves_no_orphans_and_resumes(tmp_path):
+    import os
+    import signal
+    import subprocess
+    import sys
+    import time
+
+    path = tmp_path / "suite.yaml"
+    path.write_text(SUITE)
+    out = tmp_path / "run"
+    args = [sys.executable, "-m", "sparsedff.cli", "bench", "run", "--suite", str(path), "--methods", "dff", "--trials", "2",
+            "--workers", "2", "--width", "160", "--height", "120", "--restarts", "2", "--iterations", "4", "--out", str(out),
+            "--quiet"]
+    proc = subprocess.Popen(args, env={**os.environ, "MUJOCO_GL": "egl"})
+    workers: list[int] = []
+    deadline = time.time() + 120
+    while time.time() < deadline and len(workers) < 2:  # wait until the pool is at work
+        time.sleep(0.5)
+        workers = [p for p in _children(proc.pid) if "spawn_main" in Path(f"/proc/{p}/cmdline").read_text(errors="ignore")]
+    assert proc.poll() is None, "the run ended before it could be interrupted"
+    proc.send_signal(signal.SIGTERM)
+    proc.wait(timeout=30)
+
+    def alive() -> list[int]:
+        return [p for p in workers if Path(f"/proc/{p}").exists()
+                and "spawn_main" in Path(f"/proc/{p}/cmdline").read_text(errors="ignore")]
+
+    deadline = time.time() + 60  # a worker still starting up notices once its start-up is done
+    while alive() and time.time() < deadline:
+        time.sleep(0.5)
+    assert not alive(), f"orphaned workers {alive()}"
+    assert not (out / "results.json").exists()
+
+    assert subprocess.run(args, env={**os.environ, "MUJOCO_GL": "egl"}, timeout=600).returncode == 0
+    results = json.loads((out / "results.json").read_text())
+    assert results["rows"][0]["trials"] == 2

@@ -367,22 +367,33 @@ def run_trial(
 # ------------------------------------------------------------------------------ the run
 
 
-def _init_worker() -> None:
+def _init_worker(parent: int | None = None) -> None:
+    """Pool worker set-up: one torch thread, and a watchdog that exits the worker as soon as
+    its parent ``parent`` is gone (a killed run), instead of finishing its job as an orphan."""
+    import threading
+
     import torch
 
     torch.set_num_threads(1)
+    if parent is None:
+        return
+
+    def watch() -> None:
+        while os.getppid() == parent:
+            time.sleep(0.5)
+        os._exit(1)
+
+    threading.Thread(target=watch, name="parent-watchdog", daemon=True).start()
 
 
 def _prepare_job(args: tuple) -> list[dict[str, Any]]:
     """Prepare tasks that share a source scene, one after the other (so that they share its
     rendering, features and φ instead of racing for them)."""
-    _init_worker()
     suite, tasks, methods, settings, layout = args
     return [prepare_task(suite, t, methods, settings, layout) for t in tasks]
 
 
 def _trial_job(args: tuple) -> list[dict[str, Any]]:
-    _init_worker()
     return run_trial(*args)
 
 
@@ -392,6 +403,7 @@ def _map(fn: Callable[[tuple], Any], jobs: Sequence[tuple], workers: int, done: 
     finished."""
     out: list[Any] = []
     if workers <= 1:
+        _init_worker()
         for job in jobs:
             out.append(fn(job))
             done(out[-1])
@@ -399,7 +411,8 @@ def _map(fn: Callable[[tuple], Any], jobs: Sequence[tuple], workers: int, done: 
     import multiprocessing
 
     error: BaseException | None = None
-    with ProcessPoolExecutor(max_workers=workers, mp_context=multiprocessing.get_context("spawn")) as pool:
+    with ProcessPoolExecutor(max_workers=workers, mp_context=multiprocessing.get_context("spawn"),
+                             initializer=_init_worker, initargs=(os.getpid(),)) as pool:
         futures = [pool.submit(fn, job) for job in jobs]
         for future in as_completed(futures):
             try:
