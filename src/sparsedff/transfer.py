@@ -28,6 +28,7 @@ from sparsedff.hand.pose import HandPose
 from sparsedff.model import FieldModel
 from sparsedff.pipeline import SceneFeatures, scene_features, source_field, target_field
 from sparsedff.scene.types import Scene
+from sparsedff.versions import software_versions
 
 
 @dataclass(frozen=True)
@@ -100,5 +101,11 @@ def transfer_features(
     result = optimize_grasp(hand, tgt, f_src, query, target.cloud.points, starts.poses, optimize, d_src=d_src)
     timing["optimize"] = result.timing_s["total"]
     timing["total"] = sum(timing[k] for k in ("features", "refine", "prune", "field", "init", "optimize"))
-    pose = replace(result.pose, timing_s=timing, inputs={k: str(Path(v)) for k, v in (inputs or {}).items()})
+    record = {
+        "software": software_versions(),
+        "config": {"optimize": optimize.model_dump(mode="json"), "init": (init or InitConfig()).model_dump(mode="json"),
+                   "fit": model.config.model_dump(mode="json")},
+    }
+    pose = replace(result.pose, timing_s=timing, inputs={k: str(Path(v)) for k, v in (inputs or {}).items()},
+                   extra={**result.pose.extra, **record})
     return TransferResult(pose, result, target, starts.used_guess)

@@ -50,7 +50,6 @@ import hashlib
 import json
 import math
 import os
-import platform
 import shutil
 import sys
 import time
@@ -64,7 +63,7 @@ from typing import Any, Literal
 import numpy as np
 import numpy.typing as npt
 
-from sparsedff import __version__
+from sparsedff.versions import software_versions
 from sparsedff.model import FieldModel, FitConfig
 from sparsedff.pipeline import apply_features, fit_features
 from sparsedff.scene.geometry import PointCloud
@@ -898,14 +897,6 @@ def parse_overrides(items: Iterable[str], option: str = "--refine") -> dict[str,
     return out
 
 
-def _versions() -> dict[str, str]:
-    import mujoco
-    import torch
-
-    return {"sparsedff": __version__, "python": platform.python_version(), "numpy": np.__version__,
-            "torch": torch.__version__, "mujoco": mujoco.__version__}
-
-
 def main_corr(
     out: Path,
     quick: bool = False,
@@ -1005,7 +996,7 @@ def main_corr(
         "noise_m": noise, "seeds": seeds, "split": split, "width": width, "height": height,
         "queries": asdict(QuerySpec()), "wall_s": time.perf_counter() - t0,
     }
-    results = {"bench": "corr", "rows": rows, "aggregate": aggregate(rows), "config": config, "versions": _versions()}
+    results = {"bench": "corr", "rows": rows, "aggregate": aggregate(rows), "config": config, "versions": software_versions()}
     command = "sparsedff bench corr " + " ".join(sys.argv[3:]) if sys.argv[1:3] == ["bench", "corr"] else None
     report = format_markdown(rows, "Correspondence benchmark")
     if command:

@@ -35,7 +35,6 @@ from __future__ import annotations
 
 import json
 import os
-import platform
 import sys
 import time
 from collections.abc import Callable, Mapping, Sequence
@@ -47,7 +46,7 @@ from typing import Any
 import numpy as np
 from pydantic import BaseModel, ConfigDict, Field
 
-from sparsedff import __version__
+from sparsedff.versions import software_versions
 from sparsedff.bench.suite import Suite, TaskSpec, has_clutter, load_suite, source_request, target_request
 from sparsedff.errors import InputError
 from sparsedff.model import FitConfig
@@ -545,14 +544,6 @@ def format_report(suite_name: str, tasks: Sequence[TaskSpec], methods: Sequence[
     return "\n".join(lines) + "\n"
 
 
-def _versions() -> dict[str, str]:
-    import mujoco
-    import torch
-
-    return {"sparsedff": __version__, "python": platform.python_version(), "numpy": np.__version__,
-            "torch": torch.__version__, "mujoco": mujoco.__version__}
-
-
 def main_run(
     out: Path,
     suite: str | Path = "paper",
@@ -644,7 +635,7 @@ def main_run(
                    "tasks": [t.model_dump(mode="json") for t in chosen], "workers": workers,
                    "wall_s": time.perf_counter() - t0, "prepared": sorted(prepared, key=lambda r: r["task"]),
                    "threads_per_worker": 1, "cpu_count": os.cpu_count()},
-        "versions": _versions(),
+        "versions": software_versions(),
     }
     report = format_report(loaded.suite, chosen, methods, rows, command)
     with atomic_file(out / "results.json") as tmp:
