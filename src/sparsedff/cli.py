@@ -31,7 +31,9 @@ scene_app = typer.Typer(no_args_is_help=True, help="Scene directories: import, f
 bench_app = typer.Typer(no_args_is_help=True, help="Benchmarks with figures: correspondence, grasping.")
 app.add_typer(sim_app, name="sim")
 app.add_typer(scene_app, name="scene")
+viz_app = typer.Typer(no_args_is_help=True, help="Pictures of feature fields.")
 app.add_typer(bench_app, name="bench")
+app.add_typer(viz_app, name="viz")
 
 _out = Console(highlight=False, soft_wrap=True)
 
@@ -423,6 +425,28 @@ def bench_perf(
     figures = main_perf(out, cache)
     _say(quiet, format_table(figures))
     _say(quiet, f"wrote {out}")
+
+
+@viz_app.command("field")
+def viz_field(
+    model: Annotated[Path, typer.Option("--model", help="Model directory from `fit`.")],
+    out: Annotated[Path, typer.Option("--out", help="Directory for the PNG pictures.")],
+    scene: Annotated[Path | None, typer.Option("--scene", help="A target scene to show beside the source.")] = None,
+    source: Annotated[Path | None, typer.Option("--source", help="The source scene (default: the one the model was fitted on).")] = None,
+    ply: Annotated[bool, typer.Option("--ply", help="Also write the PCA-coloured clouds as PLY.")] = False,
+    quiet: Annotated[bool, typer.Option("--quiet", help="Print nothing.")] = False,
+) -> None:
+    """Feature PCA pictures (raw vs refined, pruning) and the similarity to the demo region."""
+    from sparsedff.model import load_model
+    from sparsedff.scene.io import read_scene
+    from sparsedff.viz.field import field_pictures
+
+    fitted = load_model(model)
+    src_path = source if source is not None else Path(str(fitted.info.get("scene", "")))
+    if not (src_path / "scene.json").is_file():
+        raise InputError(src_path if str(src_path) else "--source", "source scene not found (give it with --source)")
+    written = field_pictures(fitted, out, read_scene(src_path), read_scene(scene) if scene is not None else None, ply=ply)
+    _say(quiet, f"wrote {len(written)} files to {out}")
 
 
 def _read_points(path: Path):

@@ -204,6 +204,14 @@ def nearest_feature(queries: npt.NDArray[np.float32], features: npt.NDArray[np.f
     return torch.cat(out).numpy().astype(np.int64) if out else np.zeros(0, np.int64)
 
 
+def pruning_mask(model: FieldModel, cloud: PointCloud, features: npt.NDArray[np.float32]) -> npt.NDArray[np.bool_]:
+    """(N,) True for the points of a cleaned cloud with its (refined) features that the
+    model's pruning keeps (all True for a model without pruning)."""
+    if model.delta is None:
+        return np.ones(len(cloud), dtype=bool)
+    return _prune(cloud, features, model.config, model.delta)
+
+
 def _prune(cloud: PointCloud, features: npt.NDArray[np.float32], config: FitConfig, delta: float) -> npt.NDArray[np.bool_]:
     p = config.prune
     return prune(cloud.points, features, p.keep_fraction, p.radius_m, delta, p.delta_quantile, p.mode)

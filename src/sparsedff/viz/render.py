@@ -1,0 +1,74 @@
+"""Offscreen pictures of coloured point clouds (matplotlib's Agg backend; no display needed)."""
+
+from __future__ import annotations
+
+from collections.abc import Sequence
+
+import numpy as np
+import numpy.typing as npt
+
+#: Default view of a tabletop cloud: from above the front-left corner, like the paper's figures.
+ELEVATION_DEG, AZIMUTH_DEG = 35.0, -60.0
+
+
+def cloud_image(
+    points: npt.ArrayLike,
+    colors: npt.ArrayLike,
+    title: str = "",
+    size: tuple[int, int] = (480, 400),
+    point_size: float = 3.0,
+    elevation_deg: float = ELEVATION_DEG,
+    azimuth_deg: float = AZIMUTH_DEG,
+    overlay: tuple[npt.ArrayLike, npt.ArrayLike] | None = None,
+) -> npt.NDArray[np.uint8]:
+    """An (H, W, 3) uint8 image of (N, 3) world points with (N, 3) RGB colours in [0, 1].
+
+    Equal axis scales, axes hidden, the points sorted far to near for the view. ``overlay`` =
+    (M, 3) points and (M, 3) colours drawn on top, larger (pruned points, hand points).
+    """
+    from matplotlib.backends.backend_agg import FigureCanvasAgg
+    from matplotlib.figure import Figure
+
+    p = np.asarray(points, dtype=np.float64).reshape(-1, 3)
+    c = np.asarray(colors, dtype=np.float64).reshape(-1, 3)
+    width, height = size
+    fig = Figure(figsize=(width / 100, height / 100), dpi=100)
+    canvas = FigureCanvasAgg(fig)
+    ax = fig.add_axes((0, 0, 1, 0.93 if title else 1), projection="3d")
+    everything = p if overlay is None else np.vstack([p, np.asarray(overlay[0]).reshape(-1, 3)])
+    if len(everything):
+        centre = (everything.max(0) + everything.min(0)) / 2
+        half = max(float((everything.max(0) - everything.min(0)).max()) / 2, 1e-3)
+        ax.set_xlim(centre[0] - half, centre[0] + half)
+        ax.set_ylim(centre[1] - half, centre[1] + half)
+        ax.set_zlim(centre[2] - half, centre[2] + half)
+    ax.set_box_aspect((1, 1, 1), zoom=1.2)
+    ax.view_init(elev=elevation_deg, azim=azimuth_deg)
+    ax.set_axis_off()
+    if len(p):
+        el, az = np.radians(elevation_deg), np.radians(azimuth_deg)
+        toward_viewer = np.array([np.cos(el) * np.cos(az), np.cos(el) * np.sin(az), np.sin(el)])
+        order = np.argsort(p @ toward_viewer)
+        ax.scatter(p[order, 0], p[order, 1], p[order, 2], c=c[order], s=point_size, depthshade=False, linewidths=0)
+    if overlay is not None and len(np.asarray(overlay[0])):
+        q = np.asarray(overlay[0], dtype=np.float64).reshape(-1, 3)
+        ax.scatter(q[:, 0], q[:, 1], q[:, 2], c=np.asarray(overlay[1]).reshape(-1, 3), s=3 * point_size,
+                   depthshade=False, linewidths=0)
+    if title:
+        fig.suptitle(title, fontsize=10, y=0.99)
+    canvas.draw()
+    image = np.asarray(canvas.buffer_rgba())[..., :3].copy()
+    return image
+
+
+def grid(images: Sequence[npt.NDArray[np.uint8]], columns: int) -> npt.NDArray[np.uint8]:
+    """Tile equally sized (H, W, 3) images row by row (missing cells white)."""
+    if not images:
+        raise ValueError("no images")
+    h, w = images[0].shape[:2]
+    rows = -(-len(images) // columns)
+    out = np.full((rows * h, columns * w, 3), 255, dtype=np.uint8)
+    for i, image in enumerate(images):
+        r, c = divmod(i, columns)
+        out[r * h:(r + 1) * h, c * w:(c + 1) * w] = image[:h, :w]
+    return out
