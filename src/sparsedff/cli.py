@@ -288,6 +288,7 @@ def transfer_command(
         float | None,
         typer.Option(help="λdist of the surface-distance term, per metre (0 = the paper's energy).", min=0.0),
     ] = None,
+    record: Annotated[bool, typer.Option("--record", help="Keep the optimisation's history in the result (for viz).")] = False,
     hand: HandOption = None,
     hand_root: HandRootOption = None,
     quiet: Annotated[bool, typer.Option("--quiet", help="Print nothing.")] = False,
@@ -309,6 +310,8 @@ def transfer_command(
     }
     if surface_distance_weight is not None:
         opt_updates["weights"] = OptimizeConfig().weights.model_copy(update={"surface_distance": surface_distance_weight})
+    if record:
+        opt_updates["record_terms"] = True
     init_updates: dict[str, object] = {"feature_guided": not no_feature_init}
     if seed is not None:
         init_updates["seed"] = seed
@@ -446,6 +449,19 @@ def viz_field(
     if not (src_path / "scene.json").is_file():
         raise InputError(src_path if str(src_path) else "--source", "source scene not found (give it with --source)")
     written = field_pictures(fitted, out, read_scene(src_path), read_scene(scene) if scene is not None else None, ply=ply)
+    _say(quiet, f"wrote {len(written)} files to {out}")
+
+
+@viz_app.command("transfer")
+def viz_transfer(
+    result: Annotated[Path, typer.Option("--result", help="Result JSON from `transfer` (use --record there for curves).")],
+    out: Annotated[Path, typer.Option("--out", help="Directory for the PNG pictures.")],
+    quiet: Annotated[bool, typer.Option("--quiet", help="Print nothing.")] = False,
+) -> None:
+    """The demo hand on the source, the optimised hand on the target, restart ends and energy curves."""
+    from sparsedff.viz.transfer import transfer_pictures
+
+    written = transfer_pictures(result, out)
     _say(quiet, f"wrote {len(written)} files to {out}")
 
 

@@ -10,6 +10,7 @@ Nothing here reads ground truth.
 
 from __future__ import annotations
 
+import math
 import time
 from dataclasses import dataclass, replace
 from pathlib import Path
@@ -39,6 +40,25 @@ class TransferResult:
     optimization: OptimizeResult
     target: SceneFeatures
     used_feature_guess: bool
+
+
+def optimization_record(result: OptimizeResult) -> dict[str, object]:
+    """What a result file keeps of the optimisation when it was recorded (``transfer --record``):
+    every restart's start label, final position and final total; the best restart's index, its
+    per-iteration energy terms and its trajectory (palm positions)."""
+    best = result.best_index
+    out: dict[str, object] = {
+        "best_index": best,
+        "labels": list(result.labels),
+        "restart_positions": result.final.positions.round(6).tolist(),
+        "restart_totals": [float(v) for v in result.restart_totals],
+        "history": {k: [float(x) if math.isfinite(x) else None for x in v[:, best]]
+                    for k, v in (result.term_history or {}).items()},
+    }
+    if result.trajectory is not None:
+        out["trajectory"] = {"iterations": result.trajectory.iterations.tolist(),
+                             "positions": result.trajectory.positions.round(6).tolist()}
+    return out
 
 
 def transfer(
@@ -106,6 +126,8 @@ def transfer_features(
         "config": {"optimize": optimize.model_dump(mode="json"), "init": (init or InitConfig()).model_dump(mode="json"),
                    "fit": model.config.model_dump(mode="json")},
     }
+    if result.term_history is not None:
+        record["optimization"] = optimization_record(result)
     pose = replace(result.pose, timing_s=timing, inputs={k: str(Path(v)) for k, v in (inputs or {}).items()},
                    extra={**result.pose.extra, **record})
     return TransferResult(pose, result, target, starts.used_guess)

@@ -68,3 +68,28 @@ def test_viz_field_writes_every_picture(tmp_path, capsys):
     shutil.rmtree(tmp_path / "src")
     assert main(["viz", "field", "--model", str(tmp_path / "model"), "--out", str(tmp_path / "viz2")]) == 2
     assert "source scene not found" in capsys.readouterr().err
+
+
+def test_viz_transfer_draws_hands_restarts_and_energy_curves(tmp_path):
+    import json
+
+    demo = tmp_path / "demo.json"
+    shutil.copy(demo_path("box1"), demo)
+    small = ["--width", "128", "--height", "96", "--quiet"]
+    assert main(["sim", "scene", "--object", "box1", "--out", str(tmp_path / "src"), *small]) == 0
+    assert main(["sim", "scene", "--object", "box1", "--yaw", "30", "--out", str(tmp_path / "tgt"), *small]) == 0
+    assert main(["fit", "--scene", str(tmp_path / "src"), "--demo", str(demo), "--out", str(tmp_path / "model"),
+                 "--iterations", "10", "--quiet"]) == 0
+    result = tmp_path / "result.json"
+    assert main(["transfer", "--model", str(tmp_path / "model"), "--scene", str(tmp_path / "tgt"), "--out", str(result),
+                 "--restarts", "3", "--iterations", "12", "--record", "--quiet"]) == 0
+    record = json.loads(result.read_text())["optimization"]
+    assert len(record["restart_positions"]) == 3 and len(record["labels"]) == 3
+    assert set(record["history"]) == {"feature", "penetration", "self_penetration", "joint_limits", "surface_distance"}
+    assert all(len(v) == 12 for v in record["history"].values())
+    out = tmp_path / "viz"
+    assert main(["viz", "transfer", "--result", str(result), "--out", str(out), "--quiet"]) == 0
+    assert {p.name for p in out.iterdir()} == {"source_demo.png", "target_result.png", "energy.png", "transfer.png"}
+    picture = np.asarray(Image.open(out / "target_result.png").convert("RGB")).astype(int)
+    blue = (picture[..., 2] > 180) & (picture[..., 0] < 90)
+    assert blue.sum() > 100, "the optimised hand is drawn"

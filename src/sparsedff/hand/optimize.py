@@ -130,6 +130,10 @@ class OptimizeConfig(BaseModel):
     trajectory_every: int = Field(
         10, ge=0, description="Record the restarts' poses every this many iterations (0 = never)."
     )
+    record_terms: bool = Field(
+        False, description="Record every energy term of every restart at every iteration "
+        "(OptimizeResult.term_history; for pictures of the optimisation)."
+    )
 
 
 # ---------------------------------------------------------------------- rotations
@@ -515,6 +519,9 @@ class OptimizeResult:
         restart_iterations: (B,) iterations each restart ran (fewer when ``prune_at`` stopped it).
         timing_s: ``optimize`` (the loop), ``final`` (clamp + exact evaluation), ``total``.
         trajectory: the best restart's :class:`Trajectory`, or ``None``.
+        term_history: with ``config.record_terms``, each unweighted term (``feature``,
+            ``penetration``, ``self_penetration``, ``joint_limits``, ``surface_distance`` when
+            on) as (iterations, B) before each step (nan once a restart stopped); else ``None``.
     """
 
     pose: HandPose
@@ -530,6 +537,7 @@ class OptimizeResult:
     restart_iterations: npt.NDArray[np.int64]
     timing_s: dict[str, float]
     trajectory: Trajectory | None = None
+    term_history: dict[str, FloatArray] | None = None
 
     @property
     def restart_totals(self) -> FloatArray:
@@ -707,6 +715,12 @@ def optimize_grasp(
     stopped = np.full(B, cfg.iterations, dtype=np.int64)
     prune_steps = {int(round(f * cfg.iterations)) for f in cfg.prune_at} - {0}
     history = np.full((cfg.iterations, B), np.nan)
+    term_history: dict[str, FloatArray] | None = None
+    if cfg.record_terms:
+        names = ["feature", "penetration", "self_penetration", "joint_limits"]
+        if ds is not None and cfg.weights.surface_distance > 0:
+            names.append("surface_distance")
+        term_history = {n: np.full((cfg.iterations, B), np.nan) for n in names}
     snaps: list[_Snapshot] = []
     adam = _Adam(
         tuple(p.clone().requires_grad_(True) for p in (t_all, r6_all, qf_all)),
@@ -732,10 +746,16 @@ def optimize_grasp(
             adam.zero_grad()
             R = rotation_6d_to_matrix(r6)
             q = hand.expand(qf)
-            total = energy(t, R, q, objects, scale).total(cfg.weights)
+            terms_it = energy(t, R, q, objects, scale)
+            total = terms_it.total(cfg.weights)
             total.sum().backward()
             last = total.detach().numpy().astype(np.float64)
             history[it, active] = last
+            if term_history is not None:
+                for name in term_history:
+                    value = getattr(terms_it, name)
+                    if value is not None:
+                        term_history[name][it, active] = value.detach().double().numpy()
             if cfg.trajectory_every and it % cfg.trajectory_every == 0:
                 snaps.append(_Snapshot.take(it, B, active, t, R, q, last))
             adam.step(_lr_factor(it, cfg.iterations, cfg.lr_final_factor))
@@ -811,6 +831,7 @@ def optimize_grasp(
         restart_iterations=stopped,
         timing_s=timing,
         trajectory=_trajectory(snaps, best) if snaps else None,
+        term_history=term_history,
     )
 
 
