@@ -199,3 +199,26 @@ def test_a_killed_run_leaves_no_orphans_and_resumes(tmp_path):
     assert subprocess.run(args, env={**os.environ, "MUJOCO_GL": "egl"}, timeout=600).returncode == 0
     results = json.loads((out / "results.json").read_text())
     assert results["rows"][0]["trials"] == 2
+
+
+def test_sensor_faults_reach_the_method_only(tmp_path):
+    from sparsedff.bench.perturb import SensorPerturbation
+
+    cache = SceneCache(tmp_path)
+    request = SceneRequest(object="box1", width=96, height=72)
+    clean = cache.scene(request)
+    fault = SensorPerturbation(drop_views=1, extrinsic_m=0.005, extrinsic_deg=1.0)
+    damaged = cache.scene(request, perturbation=fault)
+    assert damaged.key != clean.key
+    a, b = read_scene(clean.scene_dir), read_scene(damaged.scene_dir)
+    assert len(b.views) == 3 and len(a.views) == 4
+    for v in b.views:
+        ref = next(w for w in a.views if w.name == v.name)
+        T0, T1 = ref.cam_to_world, v.cam_to_world
+        assert np.linalg.norm(T1[:3, 3] - T0[:3, 3]) == pytest.approx(0.005)
+        cos = (np.trace(T0[:3, :3].T @ T1[:3, :3]) - 1) / 2
+        assert np.degrees(np.arccos(np.clip(cos, -1, 1))) == pytest.approx(1.0, abs=1e-6)
+        np.testing.assert_array_equal(v.depth_m, ref.depth_m)
+    truth = [json.loads((e.eval_dir / "gt.json").read_text()) for e in (damaged, clean)]
+    assert truth[0]["qpos"] == truth[1]["qpos"] and truth[0]["object"] == truth[1]["object"]
+    assert cache.scene(request, perturbation=SensorPerturbation()).key == clean.key

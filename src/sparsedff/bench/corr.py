@@ -318,15 +318,19 @@ class SceneCache:
         self.log = log or (lambda _msg: None)
 
     # scenes --------------------------------------------------------------------------------
-    def scene(self, request: SceneRequest, masks: bool = True) -> CachedScene:
+    def scene(self, request: SceneRequest, masks: bool = True, perturbation: Any = None) -> CachedScene:
         """Render the request once; later calls return the cached directories.
 
         ``masks=False`` gives the method a scene without object masks (what a cluttered
         scene offers a robot without segmentation); the masks stay in ``eval/`` as labels.
+        ``perturbation`` (a :class:`~sparsedff.bench.perturb.SensorPerturbation`) damages the
+        method's copy (dropped views, calibration error); ``eval/`` keeps the truth.
         """
         from sparsedff.sim.tabletop import render_scene
 
-        key = _digest({**request.model_dump(mode="json"), **({} if masks else {"masks": False})})
+        faults = perturbation.model_dump() if perturbation is not None and perturbation.active else None
+        key = _digest({**request.model_dump(mode="json"), **({} if masks else {"masks": False}),
+                       **({"perturbation": faults} if faults else {})})
         final = self.root / "scenes" / key
         entry = CachedScene(key, request, final / "scene", final / "eval")
         if (final / "scene" / "scene.json").is_file() and (final / "eval" / "gt.json").is_file():
@@ -341,6 +345,8 @@ class SceneCache:
         shutil.move(str(tmp / "scene" / "gt"), str(tmp / "eval" / "gt"))
         if not masks:
             _drop_masks(tmp / "scene")
+        if faults:
+            _perturb(tmp / "scene", perturbation, request.seed)
         (tmp / "request.json").write_text(json.dumps(request.model_dump(mode="json"), indent=1))
         if (final / "scene" / "scene.json").is_file() and (final / "eval" / "gt.json").is_file():
             shutil.rmtree(tmp, ignore_errors=True)  # another process finished the same scene meanwhile
@@ -430,6 +436,16 @@ def _drop_masks(scene_dir: Path) -> None:
     bare = replace(scene, views=tuple(replace(v, mask=None) for v in scene.views))
     shutil.rmtree(scene_dir)
     write_scene(bare, scene_dir)
+
+
+def _perturb(scene_dir: Path, perturbation: Any, seed: int) -> None:
+    """Rewrite a scene directory with sensor faults (:func:`sparsedff.bench.perturb.perturb_scene`)."""
+    from sparsedff.bench.perturb import perturb_scene
+    from sparsedff.scene.io import read_scene, write_scene
+
+    damaged = perturb_scene(read_scene(scene_dir), perturbation, seed)
+    shutil.rmtree(scene_dir)
+    write_scene(damaged, scene_dir)
 
 
 def _save_npz(path: Path, arrays: dict[str, Any]) -> None:

@@ -47,6 +47,7 @@ import numpy as np
 from pydantic import BaseModel, ConfigDict, Field
 
 from sparsedff.versions import software_versions
+from sparsedff.bench.perturb import SensorPerturbation
 from sparsedff.bench.suite import Suite, TaskSpec, has_clutter, load_suite, source_request, target_request
 from sparsedff.errors import InputError
 from sparsedff.model import FitConfig
@@ -96,6 +97,8 @@ class RunSettings(BaseModel):
     """Optimiser restarts and iterations (``None``: the defaults of ``transfer``)."""
     surface_distance: float | None = Field(None, ge=0)
     """λdist of the surface-distance term (``None``: the default; 0: the paper's energy)."""
+    sensor: SensorPerturbation = SensorPerturbation()
+    """Faults of the target scenes the method sees (dropped views, calibration error)."""
 
     def fit_config(self, method: str) -> FitConfig:
         base = FitConfig()
@@ -323,7 +326,7 @@ def run_trial(
     cache = SceneCache(layout.cache)
     request = target_request(suite, task, trial, settings.width, settings.height, settings.depth_noise_m)
     t = time.perf_counter()
-    entry = cache.scene(request, masks=not has_clutter(request))
+    entry = cache.scene(request, masks=not has_clutter(request), perturbation=settings.sensor)
     render_s = time.perf_counter() - t
     gt = json.loads((entry.eval_dir / "gt.json").read_text())
     src_request = source_request(suite, task, settings.width, settings.height)
@@ -432,8 +435,10 @@ def _check_settings(layout: Layout, suite: Suite, settings: RunSettings) -> None
     if path.is_file():
         try:
             theirs = json.loads(path.read_text())
-        except json.JSONDecodeError:
-            raise InputError(path, "malformed JSON (delete the work directory to start over)") from None
+            # settings added since that run compare at their defaults
+            theirs["settings"] = RunSettings.model_validate(theirs.get("settings", {})).model_dump(mode="json")
+        except (json.JSONDecodeError, ValueError, TypeError, AttributeError):
+            raise InputError(path, "malformed run record (delete the work directory to start over)") from None
         if theirs != mine:
             raise InputError(path, "this output directory holds a run with other settings; use another --out")
         return

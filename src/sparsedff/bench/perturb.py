@@ -1,0 +1,70 @@
+"""Sensor faults for robustness runs (issue 8): the method gets a damaged copy of the target
+scene, the execution the true simulation.
+
+* ``drop_views``: that many views removed (chosen at random per scene);
+* ``extrinsic_m`` / ``extrinsic_deg``: every view's ``cam_to_world`` composed with a random
+  rigid error, a translation of exactly ``extrinsic_m`` in a random direction and a rotation of
+  exactly ``extrinsic_deg`` about a random axis through the camera centre (a calibration error);
+* depth noise is the scene request's own ``depth_noise_m`` (``bench run --depth-noise-m``).
+"""
+
+from __future__ import annotations
+
+from dataclasses import replace
+
+import numpy as np
+from pydantic import BaseModel, ConfigDict, Field
+
+from sparsedff.scene.types import Scene
+
+
+class SensorPerturbation(BaseModel):
+    """Faults applied to the method's copy of a target scene."""
+
+    model_config = ConfigDict(extra="forbid", frozen=True)
+
+    drop_views: int = Field(0, ge=0)
+    extrinsic_m: float = Field(0.0, ge=0)
+    extrinsic_deg: float = Field(0.0, ge=0)
+
+    @property
+    def active(self) -> bool:
+        return bool(self.drop_views or self.extrinsic_m or self.extrinsic_deg)
+
+
+def _unit(rng: np.random.Generator) -> np.ndarray:
+    v = rng.normal(size=3)
+    return v / np.linalg.norm(v)
+
+
+def _rotation(axis: np.ndarray, angle: float) -> np.ndarray:
+    K = np.array([[0, -axis[2], axis[1]], [axis[2], 0, -axis[0]], [-axis[1], axis[0], 0]])
+    return np.eye(3) + np.sin(angle) * K + (1 - np.cos(angle)) * K @ K
+
+
+def perturb_scene(scene: Scene, perturbation: SensorPerturbation, seed: int) -> Scene:
+    """The scene with the faults applied, deterministic in ``seed``.
+
+    Raises:
+        ValueError: when dropping would leave fewer than one view.
+    """
+    rng = np.random.default_rng([seed, 7])
+    views = list(scene.views)
+    if perturbation.drop_views:
+        if perturbation.drop_views >= len(views):
+            raise ValueError(f"cannot drop {perturbation.drop_views} of {len(views)} views")
+        drop = set(rng.choice(len(views), perturbation.drop_views, replace=False).tolist())
+        views = [v for i, v in enumerate(views) if i not in drop]
+    if perturbation.extrinsic_m or perturbation.extrinsic_deg:
+        moved = []
+        for v in views:
+            error = np.eye(4)
+            error[:3, :3] = _rotation(_unit(rng), np.radians(perturbation.extrinsic_deg))
+            error[:3, 3] = perturbation.extrinsic_m * _unit(rng)
+            T = np.asarray(v.cam_to_world, dtype=np.float64)
+            perturbed = T.copy()
+            perturbed[:3, :3] = error[:3, :3] @ T[:3, :3]
+            perturbed[:3, 3] = T[:3, 3] + error[:3, 3]
+            moved.append(replace(v, cam_to_world=perturbed))
+        views = moved
+    return replace(scene, views=tuple(views))
