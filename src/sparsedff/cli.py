@@ -392,6 +392,7 @@ def bench_run(
     surface_distance_weight: Annotated[
         float | None, typer.Option(help="λdist of the surface-distance term (0 = the paper's energy).", min=0.0)
     ] = None,
+    no_feature_init: Annotated[bool, typer.Option("--no-feature-init", help="Transfer without the feature-guided initial guess.")] = False,
     drop_views: Annotated[int, typer.Option(help="Target views withheld from the method (sensor fault).", min=0)] = 0,
     extrinsic_error_m: Annotated[float, typer.Option(help="Calibration error of every target view, metres.", min=0.0)] = 0.0,
     extrinsic_error_deg: Annotated[float, typer.Option(help="Calibration error of every target view, degrees.", min=0.0)] = 0.0,
@@ -406,7 +407,7 @@ def bench_run(
         settings = RunSettings(width=width, height=height, depth_noise_m=depth_noise_m, fit_iterations=fit_iterations,
                                restarts=restarts, iterations=iterations, surface_distance=surface_distance_weight,
                                sensor={"drop_views": drop_views, "extrinsic_m": extrinsic_error_m,
-                                       "extrinsic_deg": extrinsic_error_deg})
+                                       "extrinsic_deg": extrinsic_error_deg}, feature_init=not no_feature_init)
     except ValidationError as exc:
         first = exc.errors()[0]
         raise InputError("--" + str(first["loc"][0]).replace("_", "-"), first["msg"].lower()) from None

@@ -63,12 +63,12 @@ from typing import Any, Literal
 import numpy as np
 import numpy.typing as npt
 
-from sparsedff.versions import software_versions
 from sparsedff.model import FieldModel, FitConfig
 from sparsedff.pipeline import apply_features, fit_features
 from sparsedff.scene.geometry import PointCloud
 from sparsedff.sim.render import DepthNoise
 from sparsedff.sim.tabletop import SceneRequest
+from sparsedff.versions import software_versions
 
 FloatArray = npt.NDArray[np.float64]
 IntArray = npt.NDArray[np.int64]

@@ -46,11 +46,11 @@ from typing import Any
 import numpy as np
 from pydantic import BaseModel, ConfigDict, Field
 
-from sparsedff.versions import software_versions
 from sparsedff.bench.perturb import SensorPerturbation
 from sparsedff.bench.suite import Suite, TaskSpec, has_clutter, load_suite, source_request, target_request
 from sparsedff.errors import InputError
 from sparsedff.model import FitConfig
+from sparsedff.versions import software_versions
 
 #: The benchmark's methods: the full method, the paper's naive DFF, and the two ablations.
 METHODS: dict[str, dict[str, bool]] = {
@@ -99,6 +99,13 @@ class RunSettings(BaseModel):
     """λdist of the surface-distance term (``None``: the default; 0: the paper's energy)."""
     sensor: SensorPerturbation = SensorPerturbation()
     """Faults of the target scenes the method sees (dropped views, calibration error)."""
+    feature_init: bool = True
+    """The feature-guided rigid initial guess of ``transfer`` (``False``: the ablation)."""
+
+    def init_config(self) -> Any:
+        from sparsedff.hand.init import InitConfig
+
+        return InitConfig(feature_guided=self.feature_init)
 
     def fit_config(self, method: str) -> FitConfig:
         base = FitConfig()
@@ -345,7 +352,7 @@ def run_trial(
         features_s = extraction_s.setdefault(key, time.perf_counter() - t)
         target = apply_features(model, cloud, raw, label=str(entry.scene_dir))
         target = type(target)(target.cloud, target.features, {"features": features_s, **target.timing_s})
-        result = transfer_features(model, target, hand, settings.optimize_config(),
+        result = transfer_features(model, target, hand, settings.optimize_config(), settings.init_config(),
                                    inputs={"model": str(layout.model_dir(task.name, method)), "scene": str(entry.scene_dir)})
         folder = layout.trial_dir(task.name, trial)
         result.pose.write(folder / f"{method}.pose.json")
