@@ -8,8 +8,10 @@
 set -euo pipefail
 cd "$(dirname "$0")"
 
-# Debian packages: libusb for open3d, Mesa EGL for headless MuJoCo rendering.
+# Debian packages: libusb for open3d, Mesa EGL for headless MuJoCo rendering; for the tests
+# also headless Chromium (the HTML reports are checked in a real browser).
 debs=(libusb-1.0-0 libegl1 libegl-mesa0 libgl1-mesa-dri libopengl0)
+if [ "${1:-}" = "pytest" ]; then debs+=(chromium); fi
 missing=()
 for p in "${debs[@]}"; do
   dpkg-query -W -f='${Status}' "$p" 2>/dev/null | grep -q "install ok installed" || missing+=("$p")

@@ -76,6 +76,29 @@ def demo_region_feature(model: FieldModel, radius_m: float = 0.04) -> npt.NDArra
     return model.source.features[near].astype(np.float64).mean(0)
 
 
+@dataclass(frozen=True)
+class FieldViews:
+    """What the field pictures show: per scene (``source``, ``target``) the cleaned cloud with
+    its raw and refined features and pruning mask, their joint-PCA colours, and the demo
+    region's reference feature."""
+
+    sides: dict[str, _Side]
+    raw_colors: dict[str, npt.NDArray[np.float64]]
+    refined_colors: dict[str, npt.NDArray[np.float64]]
+    reference: npt.NDArray[np.float64]
+
+
+def field_views(model: FieldModel, source: Scene, target: Scene | None = None) -> FieldViews:
+    """Compute :class:`FieldViews` for a model, its source scene and an optional target."""
+    sides = {"source": _side(model, source)}
+    if target is not None:
+        sides["target"] = _side(model, target)
+    names = list(sides)
+    raw = dict(zip(names, pca_colors([sides[n].raw for n in names]), strict=True))
+    refined = dict(zip(names, pca_colors([sides[n].refined for n in names]), strict=True))
+    return FieldViews(sides, raw, refined, demo_region_feature(model))
+
+
 def field_pictures(
     model: FieldModel,
     out: Path,
@@ -83,21 +106,18 @@ def field_pictures(
     target: Scene | None = None,
     ply: bool = False,
     size: tuple[int, int] = (480, 400),
+    html: bool = False,
 ) -> list[Path]:
-    """Write the pictures of the module docstring into ``out`` (created); returns their paths."""
+    """Write the pictures of the module docstring into ``out`` (created); returns their paths.
+    ``html`` adds ``field.html``, the interactive report (:func:`sparsedff.viz.html.field_html`)."""
     from PIL import Image
 
     from sparsedff.scene.export import write_cloud_ply
 
     out = Path(out)
     out.mkdir(parents=True, exist_ok=True)
-    sides = {"source": _side(model, source)}
-    if target is not None:
-        sides["target"] = _side(model, target)
-    names = list(sides)
-    raw_colors = dict(zip(names, pca_colors([sides[n].raw for n in names]), strict=True))
-    refined_colors = dict(zip(names, pca_colors([sides[n].refined for n in names]), strict=True))
-    reference = demo_region_feature(model)
+    views = field_views(model, source, target)
+    sides, raw_colors, refined_colors, reference = views.sides, views.raw_colors, views.refined_colors, views.reference
 
     written: list[Path] = []
     panels = []
@@ -134,4 +154,8 @@ def field_pictures(
     panels.extend(sim_images)
     Image.fromarray(grid(panels, 3)).save(out / "field.png", optimize=True)
     written.append(out / "field.png")
+    if html:
+        from sparsedff.viz.html import field_html
+
+        written.append(field_html(model, views, out / "field.html"))
     return written

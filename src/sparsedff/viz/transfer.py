@@ -61,8 +61,9 @@ def energy_plot(history: dict[str, list[float | None]], size: tuple[int, int] = 
     return np.asarray(canvas.buffer_rgba())[..., :3].copy()
 
 
-def transfer_pictures(result_path: Path, out: Path, size: tuple[int, int] = (480, 400)) -> list[Path]:
+def transfer_pictures(result_path: Path, out: Path, size: tuple[int, int] = (480, 400), html: bool = False) -> list[Path]:
     """Write the pictures of the module docstring for a ``transfer`` result; returns their paths.
+    ``html`` adds ``transfer.html`` (:func:`sparsedff.viz.html.transfer_html`).
 
     Raises:
         InputError: when the result does not name a readable model and scene (``inputs``).
@@ -122,4 +123,10 @@ def transfer_pictures(result_path: Path, out: Path, size: tuple[int, int] = (480
         save("energy", energy_plot(record["history"], size))
     Image.fromarray(grid(panels, len(panels))).save(out / "transfer.png", optimize=True)
     written.append(out / "transfer.png")
+    if html:
+        from sparsedff.viz.html import transfer_html
+
+        ends = np.asarray(record["restart_positions"]) if record.get("restart_positions") else None
+        written.append(transfer_html(model, src_points, src_colors, tgt.points, tgt.colors / 255.0, pose, ends,
+                                     out / "transfer.html"))
     return written

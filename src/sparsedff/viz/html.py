@@ -1,0 +1,124 @@
+"""Self-contained interactive HTML reports (plotly, its JavaScript embedded: they work offline).
+
+* :func:`field_html` — the source (and target) clouds in 3D, coloured by the joint PCA of the
+  raw or the refined features (buttons switch), the pruned points, and the similarity to the
+  demo region, with the demo hand on the source.
+* :func:`transfer_html` — the demo hand on the source cloud and the optimised hand on the
+  target cloud, side by side, with the restarts' end points.
+"""
+
+from __future__ import annotations
+
+from pathlib import Path
+from typing import Any
+
+import numpy as np
+import numpy.typing as npt
+
+
+def _rgb(colors: npt.ArrayLike) -> list[str]:
+    c = (255 * np.clip(np.asarray(colors, dtype=np.float64), 0, 1)).round().astype(int)
+    return [f"rgb({r},{g},{b})" for r, g, b in c]
+
+
+def _points(points: npt.ArrayLike, colors: npt.ArrayLike, name: str, visible: bool = True, size: float = 2.0,
+            scene: str = "scene") -> Any:
+    import plotly.graph_objects as go
+
+    p = np.asarray(points, dtype=np.float64).reshape(-1, 3)
+    return go.Scatter3d(x=p[:, 0], y=p[:, 1], z=p[:, 2], mode="markers", name=name, visible=visible, scene=scene,
+                        marker={"size": size, "color": _rgb(colors)}, hoverinfo="name")
+
+
+def hand_mesh(hand: Any, pose: Any, color: str, name: str, scene: str = "scene") -> Any:
+    """A plotly ``Mesh3d`` of the hand's visual meshes at ``pose`` (posed by our FK)."""
+    import plotly.graph_objects as go
+    import torch
+
+    p, R, q = pose.to_arrays(hand)
+    with torch.no_grad():
+        T = hand.forward(torch.as_tensor(p)[None], torch.as_tensor(R)[None], torch.as_tensor(q)[None])[0].numpy()
+    vertices, faces, offset = [], [], 0
+    for mesh in hand.surface_meshes():
+        Tl = T[mesh.link]
+        vertices.append(np.asarray(mesh.vertices) @ Tl[:3, :3].T + Tl[:3, 3])
+        faces.append(np.asarray(mesh.faces) + offset)
+        offset += len(mesh.vertices)
+    v, f = np.concatenate(vertices), np.concatenate(faces)
+    return go.Mesh3d(x=v[:, 0], y=v[:, 1], z=v[:, 2], i=f[:, 0], j=f[:, 1], k=f[:, 2], color=color, opacity=0.85,
+                     name=name, scene=scene, flatshading=True, hoverinfo="name")
+
+
+def _write(fig: Any, path: Path) -> Path:
+    from sparsedff.atomic import atomic_file
+
+    path = Path(path)
+    with atomic_file(path) as tmp:
+        fig.write_html(str(tmp), include_plotlyjs=True, full_html=True)
+    return path
+
+
+_SCENE = {"aspectmode": "data", "xaxis": {"visible": False}, "yaxis": {"visible": False}, "zaxis": {"visible": False}}
+
+
+def field_html(model: Any, views: Any, path: Path, title: str = "sparsedff field") -> Path:
+    """Write :func:`field_html` of the module docstring from :class:`~sparsedff.viz.field.FieldViews`."""
+    import plotly.graph_objects as go
+
+    from sparsedff.hand import shadow_hand
+    from sparsedff.viz.colors import similarity_colors
+    from sparsedff.viz.field import PRUNED_RGB
+
+    traces, groups = [], []
+    shift = {}
+    x0 = 0.0
+    for name, side in views.sides.items():  # target placed beside the source
+        lo, hi = side.cloud.points.min(0), side.cloud.points.max(0)
+        shift[name] = np.array([x0 - lo[0], 0.0, 0.0])
+        x0 += float(hi[0] - lo[0]) + 0.1
+    for name, side in views.sides.items():
+        pts = side.cloud.points + shift[name]
+        kept = side.kept
+        sim, _ = similarity_colors(side.refined[kept], views.reference)
+        for group, points, colors in (
+            ("raw", pts, views.raw_colors[name]),
+            ("refined", pts, views.refined_colors[name]),
+            ("pruning", np.vstack([pts[kept], pts[~kept]]),
+             np.vstack([views.refined_colors[name][kept], np.tile(PRUNED_RGB, (int((~kept).sum()), 1))])),
+            ("similarity", pts[kept], sim),
+        ):
+            traces.append(_points(points, colors, f"{name} · {group}", visible=group == "refined"))
+            groups.append(group)
+    demo_hand = hand_mesh(shadow_hand(), model.demo, "orange", "demo hand")
+    demo_hand.update(x=np.asarray(demo_hand.x) + shift["source"][0])
+    traces.append(demo_hand)
+    groups.append("hand")
+    fig = go.Figure(traces)
+    buttons = []
+    for group in ("raw", "refined", "pruning", "similarity"):
+        visible = [g == group or g == "hand" for g in groups]
+        buttons.append({"label": group, "method": "update", "args": [{"visible": visible}]})
+    fig.update_layout(title=title, scene=_SCENE, margin={"l": 0, "r": 0, "t": 40, "b": 0},
+                      updatemenus=[{"type": "buttons", "direction": "right", "x": 0.0, "y": 1.06, "buttons": buttons}])
+    return _write(fig, path)
+
+
+def transfer_html(model: Any, source_points: Any, source_colors: Any, target_points: Any, target_colors: Any, pose: Any,
+                  restart_ends: Any, path: Path, title: str = "sparsedff transfer") -> Path:
+    """Write :func:`transfer_html` of the module docstring (colours in [0, 1])."""
+    from plotly.subplots import make_subplots
+
+    from sparsedff.hand import shadow_hand
+
+    hand = shadow_hand()
+    fig = make_subplots(rows=1, cols=2, specs=[[{"type": "scene"}, {"type": "scene"}]],
+                        subplot_titles=("source: demo hand", "target: optimised hand"))
+    fig.add_trace(_points(source_points, source_colors, "source cloud"), row=1, col=1)
+    fig.add_trace(hand_mesh(hand, model.demo, "orange", "demo hand"), row=1, col=1)
+    fig.add_trace(_points(target_points, target_colors, "target cloud", scene="scene2"), row=1, col=2)
+    fig.add_trace(hand_mesh(hand, pose, "royalblue", "optimised hand", scene="scene2"), row=1, col=2)
+    if restart_ends is not None and len(restart_ends):
+        fig.add_trace(_points(restart_ends, np.zeros((len(restart_ends), 3)), "restart ends", size=4, scene="scene2"),
+                      row=1, col=2)
+    fig.update_layout(title=title, scene=_SCENE, scene2=_SCENE, margin={"l": 0, "r": 0, "t": 60, "b": 0})
+    return _write(fig, path)

@@ -1,0 +1,84 @@
+"""The HTML reports in a real browser (headless Chromium from Debian, installed by ``setup.sh``
+for the tests): the page loads without console errors, the 3D plots are there, and a
+screenshot is not blank."""
+
+from __future__ import annotations
+
+import json
+import os
+import re
+import shutil
+import subprocess
+from pathlib import Path
+
+import numpy as np
+import pytest
+from PIL import Image
+
+from sparsedff.cli import main
+from sparsedff.sim.demo import demo_path
+
+CHROMIUM = shutil.which("chromium") or shutil.which("chromium-browser")
+if CHROMIUM is None and os.environ.get("CI"):
+    raise RuntimeError("CI needs headless Chromium for the browser tests (setup.sh pytest installs it)")
+pytestmark = pytest.mark.skipif(CHROMIUM is None, reason="no Chromium (run the tests through ./setup.sh pytest)")
+
+FLAGS = ["--headless=new", "--no-sandbox", "--disable-gpu", "--use-angle=swiftshader", "--enable-unsafe-swiftshader",
+         "--virtual-time-budget=15000", "--window-size=1000,700", "--hide-scrollbars"]
+
+#: Test-side instrumentation, put at the top of a copy of the page: errors and what was drawn.
+PROBE = """<script>
+window.__errors = [];
+window.addEventListener('error', e => window.__errors.push(String(e.message)));
+const __ce = console.error; console.error = (...a) => { window.__errors.push(a.map(String).join(' ')); __ce(...a); };
+window.addEventListener('load', () => setTimeout(() => {
+  document.body.setAttribute('data-errors', JSON.stringify(window.__errors));
+  document.body.setAttribute('data-plots', document.querySelectorAll('.js-plotly-plot').length);
+  document.body.setAttribute('data-canvases', document.querySelectorAll('canvas').length);
+  document.body.setAttribute('data-traces', [...document.querySelectorAll('.js-plotly-plot')].map(d => (d.data || []).length).join(','));
+}, 2000));
+</script>"""
+
+
+def open_in_chromium(page: Path, tmp: Path) -> tuple[dict, np.ndarray]:
+    """Load ``page`` (a copy with :data:`PROBE`) and return the probe's findings and a screenshot."""
+    probed = tmp / f"probed_{page.name}"
+    probed.write_text(page.read_text(encoding="utf-8").replace("<head>", "<head>" + PROBE, 1), encoding="utf-8")
+    url = probed.resolve().as_uri()
+    dom = subprocess.run([CHROMIUM, *FLAGS, "--dump-dom", url], capture_output=True, text=True, timeout=180).stdout
+    body = re.search(r"<body([^>]*)>", dom)
+    assert body, "the page did not load"
+    attrs = dict(re.findall(r'data-([a-z]+)="([^"]*)"', body.group(1)))
+    shot = tmp / f"{page.stem}.png"
+    subprocess.run([CHROMIUM, *FLAGS, f"--screenshot={shot}", url], capture_output=True, timeout=180, check=True)
+    return attrs, np.asarray(Image.open(shot).convert("RGB"))
+
+
+@pytest.fixture(scope="module")
+def reports(tmp_path_factory) -> dict[str, Path]:
+    tmp = tmp_path_factory.mktemp("html")
+    demo = tmp / "demo.json"
+    shutil.copy(demo_path("box1"), demo)
+    small = ["--width", "128", "--height", "96", "--quiet"]
+    assert main(["sim", "scene", "--object", "box1", "--out", str(tmp / "src"), *small]) == 0
+    assert main(["sim", "scene", "--object", "box2", "--yaw", "30", "--out", str(tmp / "tgt"), *small]) == 0
+    assert main(["fit", "--scene", str(tmp / "src"), "--demo", str(demo), "--out", str(tmp / "model"), "--iterations", "10",
+                 "--quiet"]) == 0
+    assert main(["transfer", "--model", str(tmp / "model"), "--scene", str(tmp / "tgt"), "--out", str(tmp / "result.json"),
+                 "--restarts", "2", "--iterations", "5", "--record", "--quiet"]) == 0
+    assert main(["viz", "field", "--model", str(tmp / "model"), "--scene", str(tmp / "tgt"), "--out", str(tmp / "f"),
+                 "--html", "--quiet"]) == 0
+    assert main(["viz", "transfer", "--result", str(tmp / "result.json"), "--out", str(tmp / "t"), "--html", "--quiet"]) == 0
+    return {"field": tmp / "f" / "field.html", "transfer": tmp / "t" / "transfer.html"}
+
+
+@pytest.mark.parametrize(("name", "traces"), [("field", 9), ("transfer", 5)])
+def test_report_loads_without_errors_and_draws_3d(reports, tmp_path, name, traces):
+    page = reports[name]
+    text = page.read_text(encoding="utf-8")
+    assert "Plotly.newPlot" in text and not re.search(r"<script[^>]+src=[\"']https?://", text), "plotly.js is embedded"
+    attrs, shot = open_in_chromium(page, tmp_path)
+    assert json.loads(attrs["errors"].replace("&quot;", '"')) == []
+    assert int(attrs["plots"]) == 1 and int(attrs["canvases"]) >= 1
+    assert int(attrs["traces"]) == traces
+    assert shot.std() > 5 and (shot < 200).any(axis=-1).mean() > 0.01, "the screenshot is blank"
