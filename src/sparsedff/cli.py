@@ -396,6 +396,7 @@ def bench_run(
     drop_views: Annotated[int, typer.Option(help="Target views withheld from the method (sensor fault).", min=0)] = 0,
     extrinsic_error_m: Annotated[float, typer.Option(help="Calibration error of every target view, metres.", min=0.0)] = 0.0,
     extrinsic_error_deg: Annotated[float, typer.Option(help="Calibration error of every target view, degrees.", min=0.0)] = 0.0,
+    html: Annotated[bool, typer.Option("--html", help="Also write report.html (table, chart, trial gallery).")] = False,
     quiet: Annotated[bool, typer.Option("--quiet", help="Print nothing.")] = False,
 ) -> None:
     """Run a grasp-transfer suite in simulation: fit, transfer and execute every trial and method."""
@@ -413,7 +414,7 @@ def bench_run(
         raise InputError("--" + str(first["loc"][0]).replace("_", "-"), first["msg"].lower()) from None
     command = "sparsedff " + " ".join(sys.argv[1:]) if sys.argv[1:3] == ["bench", "run"] else None
     results = main_run(out, suite, _csv(methods, "--methods"), trials, _csv(tasks, "--tasks"), workers, settings,
-                       quiet=quiet, command=command)
+                       quiet=quiet, command=command, html=html)
     rates = {}
     for row in results["rows"]:
         if row["success_rate"] is not None:

@@ -69,16 +69,27 @@ def reports(tmp_path_factory) -> dict[str, Path]:
     assert main(["viz", "field", "--model", str(tmp / "model"), "--scene", str(tmp / "tgt"), "--out", str(tmp / "f"),
                  "--html", "--quiet"]) == 0
     assert main(["viz", "transfer", "--result", str(tmp / "result.json"), "--out", str(tmp / "t"), "--html", "--quiet"]) == 0
-    return {"field": tmp / "f" / "field.html", "transfer": tmp / "t" / "transfer.html"}
+    from sparsedff.bench import grasp as G
+
+    suite = tmp / "suite.yaml"
+    suite.write_text("suite: tiny\ntasks:\n  - {name: box, demo: {object: box1}, target: {object: box1}, trials: 1, seed: 3,"
+                     " paper: {sparsedff: 1.0}}\n")
+    G.main_run(tmp / "bench", suite, ["sparsedff", "dff"], settings=G.RunSettings(width=128, height=96, fit_iterations=10,
+               restarts=2, iterations=4), quiet=True, html=True)
+    return {"field": tmp / "f" / "field.html", "transfer": tmp / "t" / "transfer.html", "benchmark": tmp / "bench" / "report.html"}
 
 
-@pytest.mark.parametrize(("name", "traces"), [("field", 9), ("transfer", 5)])
+@pytest.mark.parametrize(("name", "traces"), [("field", 9), ("transfer", 5), ("benchmark", 3)])
 def test_report_loads_without_errors_and_draws_3d(reports, tmp_path, name, traces):
     page = reports[name]
     text = page.read_text(encoding="utf-8")
     assert "Plotly.newPlot" in text and not re.search(r"<script[^>]+src=[\"']https?://", text), "plotly.js is embedded"
     attrs, shot = open_in_chromium(page, tmp_path)
     assert json.loads(attrs["errors"].replace("&quot;", '"')) == []
-    assert int(attrs["plots"]) == 1 and int(attrs["canvases"]) >= 1
+    assert int(attrs["plots"]) == 1
+    if name != "benchmark":  # 3D scenes draw on WebGL canvases; the bar chart is SVG
+        assert int(attrs["canvases"]) >= 1
+    else:
+        assert "<table>" in text and text.count("<figure>") == 2  # one pictured trial per method
     assert int(attrs["traces"]) == traces
     assert shot.std() > 5 and (shot < 200).any(axis=-1).mean() > 0.01, "the screenshot is blank"

@@ -566,6 +566,7 @@ def main_run(
     settings: RunSettings | None = None,
     quiet: bool = False,
     command: str | None = None,
+    html: bool = False,
 ) -> dict[str, Any]:
     """Everything ``sparsedff bench run`` does; returns the ``results.json`` content.
 
@@ -580,6 +581,8 @@ def main_run(
         settings: what every task and method shares (resolution, noise, iterations).
         quiet: no progress output (progress shows only on a TTY anyway).
         command: the command line to record in the report.
+        html: also write ``report.html`` (table, chart against the paper, one pictured trial
+            per task and method: its first failure, else its first trial).
 
     Raises:
         InputError: for an unknown suite, task or method, a bad suite file, non-positive
@@ -654,5 +657,33 @@ def main_run(
         tmp.write_text(json.dumps(results, indent=1, allow_nan=False) + "\n")
     with atomic_file(out / "report.md") as tmp:
         tmp.write_text(report)
+    if html:
+        from sparsedff.viz.html import benchmark_html
+
+        benchmark_html(results, out / "report.html", trial_gallery(records, layout))
     return results
+
+
+def trial_gallery(records: Sequence[Mapping[str, Any]], layout: Layout, size: tuple[int, int] = (240, 180)) -> dict[str, Any]:
+    """Caption → picture of one trial per (task, method): its first failure, else its first
+    trial, re-run with pictures (the simulation is deterministic)."""
+    from sparsedff.bench.corr import SceneCache
+    from sparsedff.hand.pose import read_pose
+    from sparsedff.sim.grasp import build_grasp_sim, render_trial
+    from sparsedff.sim.tabletop import SceneRequest
+
+    chosen: dict[tuple[str, str], Mapping[str, Any]] = {}
+    for r in sorted(records, key=lambda r: (r["task"], r["method"], r["success"], r["trial"])):
+        chosen.setdefault((r["task"], r["method"]), r)
+    cache = SceneCache(layout.cache)
+    out = {}
+    for (task, method), r in chosen.items():
+        request = SceneRequest.model_validate(r["target"])
+        entry = cache.scene(request, masks=not has_clutter(request))
+        gt = json.loads((entry.eval_dir / "gt.json").read_text())
+        pose, _ = read_pose(layout.trial_dir(task, r["trial"]) / f"{method}.pose.json")
+        outcome, image = render_trial(build_grasp_sim(gt), pose, size=size)
+        verdict = "success" if outcome.success else outcome.reason
+        out[f"{task} · {method} · trial {r['trial']}: {verdict}, lift {100 * outcome.lift_m:.1f} cm"] = image
+    return out
 

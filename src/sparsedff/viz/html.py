@@ -122,3 +122,68 @@ def transfer_html(model: Any, source_points: Any, source_colors: Any, target_poi
                       row=1, col=2)
     fig.update_layout(title=title, scene=_SCENE, scene2=_SCENE, margin={"l": 0, "r": 0, "t": 60, "b": 0})
     return _write(fig, path)
+
+
+def benchmark_html(results: dict[str, Any], path: Path, gallery: dict[str, npt.NDArray[np.uint8]] | None = None) -> Path:
+    """A benchmark report: the success table shaped like the paper's (rows = methods, columns =
+    tasks, the paper's rate in brackets), a grouped bar chart against the paper's numbers, and a
+    gallery of trial pictures (``gallery``: caption → RGB image, embedded as PNG)."""
+    import base64
+    import html as html_lib
+    import io
+
+    import plotly.graph_objects as go
+    from PIL import Image
+
+    rows = results["rows"]
+    tasks = list(dict.fromkeys(r["task"] for r in rows))
+    methods = list(dict.fromkeys(r["method"] for r in rows))
+    by = {(r["task"], r["method"]): r for r in rows}
+
+    def pct(v: float | None) -> str:
+        return "—" if v is None else f"{100 * v:.0f}"
+
+    head = "".join(f"<th>{html_lib.escape(t)}</th>" for t in tasks)
+    body = []
+    for m in methods:
+        cells = []
+        for t in tasks:
+            r = by.get((t, m))
+            if r is None or not r["trials"]:
+                cells.append("<td>—</td>")
+                continue
+            paper = r.get("paper_success_rate")
+            cells.append(f"<td>{pct(r['success_rate'])}{'' if paper is None else f' [{pct(paper)}]'}</td>")
+        body.append(f"<tr><th>{html_lib.escape(m)}</th>{''.join(cells)}</tr>")
+    table = f"<table><tr><th>method</th>{head}</tr>{''.join(body)}</table>"
+
+    fig = go.Figure()
+    for m in methods:
+        fig.add_trace(go.Bar(name=f"{m} (sim)", x=tasks, y=[100 * (by[(t, m)]["success_rate"] or 0) if (t, m) in by else None
+                                                             for t in tasks]))
+        paper = [by[(t, m)].get("paper_success_rate") if (t, m) in by else None for t in tasks]
+        if any(v is not None for v in paper):
+            fig.add_trace(go.Bar(name=f"{m} (paper, real robot)", x=tasks, y=[None if v is None else 100 * v for v in paper],
+                                 marker_pattern_shape="/"))
+    fig.update_layout(barmode="group", yaxis_title="success %", yaxis_range=[0, 105], height=480,
+                      margin={"l": 50, "r": 10, "t": 30, "b": 120})
+    chart = fig.to_html(include_plotlyjs=True, full_html=False)
+
+    pictures = []
+    for caption, image in (gallery or {}).items():
+        buffer = io.BytesIO()
+        Image.fromarray(image).save(buffer, format="PNG", optimize=True)
+        data = base64.b64encode(buffer.getvalue()).decode()
+        pictures.append(f'<figure><img src="data:image/png;base64,{data}"><figcaption>{html_lib.escape(caption)}'
+                        "</figcaption></figure>")
+    style = ("body{font-family:sans-serif;margin:20px} table{border-collapse:collapse} td,th{border:1px solid #ccc;"
+             "padding:4px 8px;text-align:center} figure{display:inline-block;margin:8px} img{max-width:480px}")
+    page = (f"<!DOCTYPE html><html><head><meta charset='utf-8'><title>{html_lib.escape(results['suite'])}</title>"
+            f"<style>{style}</style></head><body><h1>Benchmark {html_lib.escape(results['suite'])}</h1>"
+            "<p>Success rate in % over the trials in simulation; the paper's real-robot rate in brackets.</p>"
+            f"{table}<h2>Against the paper</h2>{chart}<h2>Trials</h2>{''.join(pictures) or '<p>none</p>'}</body></html>")
+    from sparsedff.atomic import atomic_file
+
+    with atomic_file(Path(path)) as tmp:
+        tmp.write_text(page, encoding="utf-8")
+    return Path(path)
