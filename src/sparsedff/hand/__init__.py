@@ -6,6 +6,8 @@
 * :mod:`~sparsedff.hand.surface` — query points on the hand's surface, denser on the fingers.
 * :mod:`~sparsedff.hand.energy` — the optimisation's energy terms and their paper weights.
 * :mod:`~sparsedff.hand.pose` — :class:`HandPose` and the ``sparsedff-hand-pose/1`` JSON file.
+* :mod:`~sparsedff.hand.init` — where the restarts start (:func:`initial_poses`).
+* :mod:`~sparsedff.hand.optimize` — the batched optimisation (:func:`optimize_grasp`).
 
 See ``docs/hand.md``.
 """
@@ -21,6 +23,7 @@ from sparsedff.hand.energy import (
     energy_terms,
     signed_distance,
 )
+from sparsedff.hand.init import InitConfig, InitialPoses, initial_poses
 from sparsedff.hand.model import (
     PRIMITIVE_TYPES,
     CollisionPrimitives,
@@ -32,6 +35,14 @@ from sparsedff.hand.model import (
     PosedPrimitives,
     shadow_hand,
     shadow_hand_mjcf,
+)
+from sparsedff.hand.optimize import (
+    OptimizeConfig,
+    OptimizeResult,
+    optimize_grasp,
+    query_points,
+    source_distances,
+    source_features,
 )
 from sparsedff.hand.pose import POSE_FORMAT, HandPose, read_pose
 from sparsedff.hand.surface import SurfaceSamplingConfig, sample_query_points
@@ -45,9 +56,13 @@ __all__ = [
     "EnergyWeights",
     "HandModel",
     "HandPose",
+    "InitConfig",
+    "InitialPoses",
     "JointInfo",
     "LinkMesh",
     "LinkPoints",
+    "OptimizeConfig",
+    "OptimizeResult",
     "PosedPrimitives",
     "SurfaceSamplingConfig",
     "e_feature",
@@ -56,9 +71,14 @@ __all__ = [
     "e_self_penetration",
     "e_surface_distance",
     "energy_terms",
+    "initial_poses",
+    "optimize_grasp",
+    "query_points",
     "read_pose",
     "sample_query_points",
     "shadow_hand",
     "shadow_hand_mjcf",
     "signed_distance",
+    "source_distances",
+    "source_features",
 ]
