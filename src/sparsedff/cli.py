@@ -38,6 +38,12 @@ app.add_typer(viz_app, name="viz")
 _out = Console(highlight=False, soft_wrap=True)
 
 
+def _option_error(exc) -> InputError:
+    """A pydantic ``ValidationError`` of command options → the first problem, naming its option."""
+    first = exc.errors()[0]
+    return InputError("--" + str(first["loc"][0]).replace("_", "-"), first["msg"].lower())
+
+
 def _say(quiet: bool, message: str) -> None:
     if not quiet:
         _out.print(message)
@@ -98,8 +104,7 @@ def sim_scene(
     try:
         request = SceneRequest(**fields)
     except ValidationError as exc:
-        first = exc.errors()[0]
-        raise InputError("--" + str(first["loc"][0]).replace("_", "-"), first["msg"].lower()) from None
+        raise _option_error(exc) from None
     gt = render_scene(request, out)
     per_view = gt["timing_s"]["render_per_view"]
     _say(
@@ -410,8 +415,7 @@ def bench_run(
                                sensor={"drop_views": drop_views, "extrinsic_m": extrinsic_error_m,
                                        "extrinsic_deg": extrinsic_error_deg}, feature_init=not no_feature_init)
     except ValidationError as exc:
-        first = exc.errors()[0]
-        raise InputError("--" + str(first["loc"][0]).replace("_", "-"), first["msg"].lower()) from None
+        raise _option_error(exc) from None
     command = "sparsedff " + " ".join(sys.argv[1:]) if sys.argv[1:3] == ["bench", "run"] else None
     results = main_run(out, suite, _csv(methods, "--methods"), trials, _csv(tasks, "--tasks"), workers, settings,
                        quiet=quiet, command=command, html=html)
