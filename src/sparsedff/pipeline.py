@@ -42,8 +42,8 @@ class SceneFeatures:
     timing_s: dict[str, float]
 
 
-def _cloud(scene: Scene, config: FitConfig) -> PointCloud:
-    """The cleaned cloud.
+def cleaned_cloud(scene: Scene, config: FitConfig) -> PointCloud:
+    """The cleaned cloud (before pruning) that the model's features are computed on.
 
     The object mask is used only if every view has one; then the table is not in the cloud and
     RANSAC table removal is skipped, as in the paper (SAM masks for single objects, RANSAC for
@@ -56,7 +56,7 @@ def _cloud(scene: Scene, config: FitConfig) -> PointCloud:
 
 def _raw_features(scene: Scene, config: FitConfig, backbone: Backbone) -> tuple[PointCloud, npt.NDArray[np.float32], float]:
     t = time.perf_counter()
-    cloud = _cloud(scene, config)
+    cloud = cleaned_cloud(scene, config)
     features = lift(scene, cloud, backbone)
     return cloud, features, time.perf_counter() - t
 

@@ -13,6 +13,18 @@ from sparsedff.sim.demo import demo_path
 from sparsedff.viz import cloud_image, grid, pca_colors, similarity_colors
 
 
+def _fitted(tmp_path, source: str, target: list[str], iterations: int) -> None:
+    """A tiny source scene (``src``), a target (``tgt``, from ``sim scene`` options) and a model
+    (``model``) fitted with the source's stored demo, under ``tmp_path``."""
+    demo = tmp_path / "demo.json"
+    shutil.copy(demo_path(source), demo)
+    small = ["--width", "128", "--height", "96", "--quiet"]
+    assert main(["sim", "scene", "--object", source, "--out", str(tmp_path / "src"), *small]) == 0
+    assert main(["sim", "scene", *target, "--out", str(tmp_path / "tgt"), *small]) == 0
+    assert main(["fit", "--scene", str(tmp_path / "src"), "--demo", str(demo), "--out", str(tmp_path / "model"),
+                 "--iterations", str(iterations), "--quiet"]) == 0
+
+
 def test_pca_colours_are_joint_bounded_and_deterministic(rng):
     a = rng.normal(size=(300, 12))
     b = np.concatenate([a[:50], rng.normal(size=(100, 12))])
@@ -49,13 +61,7 @@ def test_cloud_image_draws_the_points_and_grid_tiles(rng):
 
 
 def test_viz_field_writes_every_picture(tmp_path, capsys):
-    demo = tmp_path / "demo.json"
-    shutil.copy(demo_path("bowl1"), demo)
-    small = ["--width", "128", "--height", "96", "--quiet"]
-    assert main(["sim", "scene", "--object", "bowl1", "--out", str(tmp_path / "src"), *small]) == 0
-    assert main(["sim", "scene", "--object", "bowl2", "--yaw", "50", "--out", str(tmp_path / "tgt"), *small]) == 0
-    assert main(["fit", "--scene", str(tmp_path / "src"), "--demo", str(demo), "--out", str(tmp_path / "model"),
-                 "--iterations", "20", "--quiet"]) == 0
+    _fitted(tmp_path, "bowl1", ["--object", "bowl2", "--yaw", "50"], 20)
     out = tmp_path / "viz"
     assert main(["viz", "field", "--model", str(tmp_path / "model"), "--scene", str(tmp_path / "tgt"), "--out", str(out),
                  "--ply"]) == 0
@@ -73,13 +79,7 @@ def test_viz_field_writes_every_picture(tmp_path, capsys):
 def test_viz_transfer_draws_hands_restarts_and_energy_curves(tmp_path):
     import json
 
-    demo = tmp_path / "demo.json"
-    shutil.copy(demo_path("box1"), demo)
-    small = ["--width", "128", "--height", "96", "--quiet"]
-    assert main(["sim", "scene", "--object", "box1", "--out", str(tmp_path / "src"), *small]) == 0
-    assert main(["sim", "scene", "--object", "box1", "--yaw", "30", "--out", str(tmp_path / "tgt"), *small]) == 0
-    assert main(["fit", "--scene", str(tmp_path / "src"), "--demo", str(demo), "--out", str(tmp_path / "model"),
-                 "--iterations", "10", "--quiet"]) == 0
+    _fitted(tmp_path, "box1", ["--object", "box1", "--yaw", "30"], 10)
     result = tmp_path / "result.json"
     assert main(["transfer", "--model", str(tmp_path / "model"), "--scene", str(tmp_path / "tgt"), "--out", str(result),
                  "--restarts", "3", "--iterations", "12", "--record", "--quiet"]) == 0

@@ -371,11 +371,11 @@ class SceneCache:
                 normals = z["normals"] if "normals" in z.files else None
                 cloud = PointCloud(z["points"], z["colors"], z["view_id"], z["pixel"], normals)
                 return cloud, tuple(str(n) for n in z["view_names"])
-        from sparsedff.pipeline import _cloud
+        from sparsedff.pipeline import cleaned_cloud
         from sparsedff.scene.io import read_scene
 
         scene = read_scene(entry.scene_dir)
-        cloud = _cloud(scene, config)
+        cloud = cleaned_cloud(scene, config)
         names = tuple(v.name for v in scene.views)
         arrays = {"points": cloud.points, "colors": cloud.colors, "view_id": cloud.view_id, "pixel": cloud.pixel, "view_names": np.array(names)}
         if cloud.normals is not None:

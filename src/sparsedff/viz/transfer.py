@@ -73,7 +73,7 @@ def transfer_pictures(result_path: Path, out: Path, size: tuple[int, int] = (480
     from sparsedff.hand import shadow_hand
     from sparsedff.hand.pose import read_pose
     from sparsedff.model import load_model
-    from sparsedff.pipeline import scene_features
+    from sparsedff.pipeline import cleaned_cloud
     from sparsedff.scene.io import read_scene
 
     result_path = Path(result_path)
@@ -98,13 +98,13 @@ def transfer_pictures(result_path: Path, out: Path, size: tuple[int, int] = (480
     src_colors = np.full((len(src_points), 3), 0.6)
     source_dir = Path(str(model.info.get("scene", "")))
     if (source_dir / "scene.json").is_file():
-        cloud = scene_features(model, read_scene(source_dir)).cloud
+        cloud = cleaned_cloud(read_scene(source_dir), model.config)
         src_points, src_colors = cloud.points, cloud.colors / 255.0
     demo = hand_surface_points(hand, model.demo)
     save("source_demo", cloud_image(src_points, src_colors, "source: demo hand", size,
                                     overlay=(demo, np.tile(DEMO_RGB, (len(demo), 1)))))
 
-    tgt = scene_features(model, target).cloud
+    tgt = cleaned_cloud(target, model.config)
     mine = hand_surface_points(hand, pose)
     extra = [mine]
     colours = [np.tile(RESULT_RGB, (len(mine), 1))]
