@@ -249,6 +249,21 @@ CASES["suite: non-positive trials"] = _suite_case(
 CASES["suite: malformed YAML"] = _suite_case("suite: [s\n", "suite.yaml")
 
 
+@case("suite: unreadable target mesh")
+def _suite_bad_mesh(v: Inputs, tmp: Path):
+    (tmp / "junk.obj").write_text("v 0 0\nf 1 2 9\n")
+    suite = tmp / "suite.yaml"
+    suite.write_text("suite: s\ntasks:\n  - {name: a, demo: {object: box1}, target: {object: junk.obj}, trials: 1}\n")
+    return ["bench", "run", "--suite", str(suite), "--out", str(tmp / "out"), "--width", "64", "--height", "48"], \
+        "junk.obj", tmp / "out"
+
+
+@case("bench: missing-depth fraction of 1")
+def _all_depth_missing(v: Inputs, tmp: Path):
+    return ["bench", "run", "--suite", "paper-rigid", "--missing-depth-fraction", "1", "--out", str(tmp / "out")], \
+        "--missing-depth-fraction", tmp / "out"
+
+
 # ---------------------------------------------------------------------------------- outputs
 
 

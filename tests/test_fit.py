@@ -2,8 +2,14 @@
 
 from __future__ import annotations
 
+import hashlib
 import json
+import os
 import shutil
+import signal
+import subprocess
+import sys
+import time
 from pathlib import Path
 
 import numpy as np
@@ -104,6 +110,67 @@ def test_damaged_model_is_refused_with_one_line(model_dir, tmp_path, capsys, dam
     err = capsys.readouterr().err.strip().splitlines()
     assert code == 2 and len(err) == 1 and target.split("/")[-1] in err[0]
     assert not (tmp_path / "o.npy").exists()
+
+
+def _files(folder: Path) -> dict[str, str]:
+    return {p.relative_to(folder).as_posix(): hashlib.sha256(p.read_bytes()).hexdigest()
+            for p in sorted(folder.rglob("*")) if p.is_file()}
+
+
+def _cpu_s(pid: int) -> float:
+    fields = Path(f"/proc/{pid}/stat").read_text().rsplit(")", 1)[1].split()
+    return (int(fields[11]) + int(fields[12])) / os.sysconf("SC_CLK_TCK")
+
+
+@pytest.mark.parametrize("sig", [signal.SIGINT, signal.SIGTERM], ids=["SIGINT", "SIGTERM"])
+def test_interrupted_fit_keeps_the_previous_model(scenes, model_dir, tmp_path, sig):
+    """A real signal while φ trains: exit 130/143 with one line, the previous model unchanged
+    to the byte, nothing else left in the output's directory."""
+    out = tmp_path / "model"
+    shutil.copytree(model_dir, out)
+    before = _files(out)
+    proc = subprocess.Popen(
+        [sys.executable, "-m", "sparsedff.cli", "fit", "--scene", str(scenes / "src"), "--demo", str(scenes / "demo.json"),
+         "--out", str(out), "--iterations", "1000000", "--seed", "3", "--quiet"],
+        stderr=subprocess.PIPE, text=True, env={**os.environ, "MUJOCO_GL": "egl"})
+    deadline = time.time() + 120
+    while proc.poll() is None and _cpu_s(proc.pid) < 10 and time.time() < deadline:  # imports, features, then training
+        time.sleep(0.2)
+    assert proc.poll() is None, proc.stderr.read() if proc.stderr else ""
+    proc.send_signal(sig)
+    code = proc.wait(timeout=60)
+    err = (proc.stderr.read() if proc.stderr else "").strip().splitlines()
+    assert code == (130 if sig == signal.SIGINT else 143)
+    assert len(err) == 1 and err[0] == f"sparsedff: error: {'interrupted' if sig == signal.SIGINT else 'terminated'}"
+    assert _files(out) == before
+    load_model(out)
+    assert [p.name for p in tmp_path.iterdir()] == ["model"]
+
+
+def test_sigterm_while_the_model_is_written_keeps_the_previous_model(scenes, model_dir, tmp_path):
+    """SIGTERM delivered for real in the middle of writing the new model (right after its
+    weights are written): the partial directory is removed, the previous model stays."""
+    out = tmp_path / "model"
+    shutil.copytree(model_dir, out)
+    before = _files(out)
+    script = (
+        "import os, signal, sys\n"
+        "import sparsedff.model as model\n"
+        "write = model.save_refiner\n"
+        "def write_then_terminate(*args, **kwargs):\n"
+        "    write(*args, **kwargs)\n"
+        "    os.kill(os.getpid(), signal.SIGTERM)\n"
+        "model.save_refiner = write_then_terminate\n"
+        "from sparsedff.cli import main\n"
+        "sys.exit(main(sys.argv[1:]))\n"
+    )
+    proc = subprocess.run(
+        [sys.executable, "-c", script, "fit", "--scene", str(scenes / "src"), "--demo", str(scenes / "demo.json"),
+         "--out", str(out), "--iterations", ITERATIONS, "--seed", "3", "--quiet"],
+        capture_output=True, text=True, timeout=300, env={**os.environ, "MUJOCO_GL": "egl"})
+    assert proc.returncode == 143 and proc.stderr.strip() == "sparsedff: error: terminated"
+    assert _files(out) == before
+    assert [p.name for p in tmp_path.iterdir()] == ["model"]
 
 
 def test_fit_refuses_a_bad_demo(scenes, tmp_path, capsys):

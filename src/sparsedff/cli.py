@@ -1,13 +1,16 @@
 """The ``sparsedff`` command line (DESIGN §3.1).
 
 Exit codes: 0 done; 2 bad input or usage, with one line ``sparsedff: error: <what>`` on stderr;
-1 an internal error (set ``SPARSEDFF_DEBUG=1`` for the traceback). Commands that fail leave no
-partial output behind.
+1 an internal error (set ``SPARSEDFF_DEBUG=1`` for the traceback); 130 / 143 interrupted by
+SIGINT / SIGTERM, with one line ``sparsedff: error: interrupted`` / ``terminated``. Commands
+that fail or are interrupted leave no partial output behind: both signals unwind the command
+(:mod:`sparsedff.interrupt`), so the temporary outputs are removed and the previous ones stay.
 """
 
 from __future__ import annotations
 
 import os
+import signal
 import sys
 import traceback
 from dataclasses import replace
@@ -19,6 +22,7 @@ from rich.console import Console
 from typer.exceptions import TyperException
 
 from sparsedff.errors import InputError
+from sparsedff.interrupt import Interrupted, raise_interrupted, signal_actions
 
 app = typer.Typer(
     no_args_is_help=True,
@@ -399,8 +403,11 @@ def bench_run(
     ] = None,
     no_feature_init: Annotated[bool, typer.Option("--no-feature-init", help="Transfer without the feature-guided initial guess.")] = False,
     drop_views: Annotated[int, typer.Option(help="Target views withheld from the method (sensor fault).", min=0)] = 0,
-    extrinsic_error_m: Annotated[float, typer.Option(help="Calibration error of every target view, metres.", min=0.0)] = 0.0,
-    extrinsic_error_deg: Annotated[float, typer.Option(help="Calibration error of every target view, degrees.", min=0.0)] = 0.0,
+    extrinsic_noise_m: Annotated[float, typer.Option(help="Calibration error of every target view, metres.", min=0.0)] = 0.0,
+    extrinsic_noise_deg: Annotated[float, typer.Option(help="Calibration error of every target view, degrees.", min=0.0)] = 0.0,
+    missing_depth_fraction: Annotated[
+        float, typer.Option(help="Fraction of every target view's depth pixels lost, in blobs (sensor fault).", min=0.0)
+    ] = 0.0,
     html: Annotated[bool, typer.Option("--html", help="Also write report.html (table, chart, trial gallery).")] = False,
     quiet: Annotated[bool, typer.Option("--quiet", help="Print nothing.")] = False,
 ) -> None:
@@ -409,11 +416,14 @@ def bench_run(
 
     from sparsedff.bench.grasp import RunSettings, main_run
 
+    if missing_depth_fraction >= 1:
+        raise InputError("--missing-depth-fraction", f"must be below 1, got {missing_depth_fraction:g}")
     try:
         settings = RunSettings(width=width, height=height, depth_noise_m=depth_noise_m, fit_iterations=fit_iterations,
                                restarts=restarts, iterations=iterations, surface_distance=surface_distance_weight,
-                               sensor={"drop_views": drop_views, "extrinsic_m": extrinsic_error_m,
-                                       "extrinsic_deg": extrinsic_error_deg}, feature_init=not no_feature_init)
+                               sensor={"drop_views": drop_views, "extrinsic_m": extrinsic_noise_m,
+                                       "extrinsic_deg": extrinsic_noise_deg, "missing_depth": missing_depth_fraction},
+                               feature_init=not no_feature_init)
     except ValidationError as exc:
         raise _option_error(exc) from None
     command = "sparsedff " + " ".join(sys.argv[1:]) if sys.argv[1:3] == ["bench", "run"] else None
@@ -525,12 +535,16 @@ class _progress:
 def main(argv: list[str] | None = None) -> int:
     """Run the CLI; returns (and, as a console script, exits with) the exit code."""
     try:
-        result = app(args=argv, prog_name="sparsedff", standalone_mode=False)
+        with signal_actions({signal.SIGINT: raise_interrupted, signal.SIGTERM: raise_interrupted}):
+            result = app(args=argv, prog_name="sparsedff", standalone_mode=False)
     except typer.Exit as exc:
         return int(exc.exit_code)
     except (typer.Abort, KeyboardInterrupt):
         print("sparsedff: error: interrupted", file=sys.stderr)
         return 130
+    except Interrupted as exc:
+        print(f"sparsedff: error: {exc.message}", file=sys.stderr)
+        return exc.exit_code
     except TyperException as exc:  # usage errors: unknown command, missing or bad option
         message = exc.format_message().strip()
         if message:  # (no message: the help was shown for a bare group)

@@ -222,3 +222,27 @@ def test_sensor_faults_reach_the_method_only(tmp_path):
     truth = [json.loads((e.eval_dir / "gt.json").read_text()) for e in (damaged, clean)]
     assert truth[0]["qpos"] == truth[1]["qpos"] and truth[0]["object"] == truth[1]["object"]
     assert cache.scene(request, perturbation=SensorPerturbation()).key == clean.key
+
+    holes = cache.scene(request, perturbation=SensorPerturbation(missing_depth=0.3))
+    c = read_scene(holes.scene_dir)
+    for v in c.views:
+        ref = next(w for w in a.views if w.name == v.name)
+        valid, left = ref.depth_m > 0, v.depth_m > 0
+        assert not np.any(left & ~valid)
+        assert (valid & ~left).sum() == round(0.3 * valid.sum())
+        np.testing.assert_array_equal(v.depth_m[left], ref.depth_m[left])
+        np.testing.assert_array_equal(v.cam_to_world, ref.cam_to_world)
+
+
+def test_missing_depth_comes_in_blobs(rng):
+    from sparsedff.bench.perturb import MISSING_BLOB_PX, missing_depth_mask
+
+    valid = rng.random((120, 160)) < 0.9
+    mask = missing_depth_mask(valid, 0.25, rng)
+    assert mask.sum() == round(0.25 * valid.sum()) and not np.any(mask & ~valid)
+    # blobs: a missing pixel's valid neighbours are mostly missing too (independent dropout: 25 %)
+    right = mask[:, :-1] & valid[:, 1:]
+    assert (mask[:, 1:] & right).sum() / right.sum() > 0.8
+    assert missing_depth_mask(valid, 0.0, rng).sum() == 0
+    again = missing_depth_mask(valid, 0.25, np.random.default_rng(5)), missing_depth_mask(valid, 0.25, np.random.default_rng(5))
+    assert np.array_equal(*again) and MISSING_BLOB_PX > 1

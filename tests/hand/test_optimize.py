@@ -333,6 +333,26 @@ def test_successive_halving(shadow: HandModel, small_problem) -> None:
     assert np.isnan(r.history[10:, stopped]).all() and np.isfinite(r.history[:10, stopped]).all()
 
 
+def test_restarts_are_independent_so_halving_keeps_the_survivors_results(shadow: HandModel, small_problem) -> None:
+    """Every term is per batch element: a restart's trajectory is the same, bit for bit, in any
+    batch (alone, with others, or after the others stopped), so successive halving returns the
+    full run's pose whenever the full run's best restart survives (scripts/halving_study.py)."""
+    task, cfg, query, f_src, target, init = small_problem
+    full = optimize_grasp(shadow, target, f_src, query, task.tgt, init, cfg)
+    pick = [2, 0]
+    sub = InitialPoses(init.positions[pick], init.rotations[pick], init.q[pick], tuple(init.labels[i] for i in pick))
+    alone = optimize_grasp(shadow, target, f_src, query, task.tgt, sub, cfg.model_copy(update={"restarts": 2}))
+    assert np.array_equal(alone.final.positions, full.final.positions[pick])
+    assert np.array_equal(alone.final.rotations, full.final.rotations[pick])
+    assert np.array_equal(alone.final.q, full.final.q[pick])
+    assert np.array_equal(alone.history, full.history[:, pick])
+    halved = optimize_grasp(shadow, target, f_src, query, task.tgt, init, cfg.model_copy(update={"prune_at": (0.25, 0.5)}))
+    survivor = int(np.flatnonzero(halved.restart_iterations == cfg.iterations)[0])
+    assert np.array_equal(halved.final.positions[survivor], full.final.positions[survivor])
+    assert np.array_equal(halved.final.q[survivor], full.final.q[survivor])
+    assert np.array_equal(halved.history[:, survivor], full.history[:, survivor])
+
+
 def test_optimize_rejects_bad_inputs(shadow: HandModel, small_problem) -> None:
     task, cfg, query, f_src, target, init = small_problem
     with pytest.raises(ValueError, match="restarts"):

@@ -35,6 +35,7 @@ from __future__ import annotations
 
 import json
 import os
+import signal
 import sys
 import time
 from collections.abc import Callable, Mapping, Sequence
@@ -49,6 +50,7 @@ from pydantic import BaseModel, ConfigDict, Field
 from sparsedff.bench.perturb import SensorPerturbation
 from sparsedff.bench.suite import Suite, TaskSpec, has_clutter, load_suite, source_request, target_request
 from sparsedff.errors import InputError
+from sparsedff.interrupt import signal_actions
 from sparsedff.model import FitConfig
 from sparsedff.versions import software_versions
 
@@ -409,7 +411,11 @@ def _trial_job(args: tuple) -> list[dict[str, Any]]:
 def _map(fn: Callable[[tuple], Any], jobs: Sequence[tuple], workers: int, done: Callable[[Any], None]) -> list[Any]:
     """``fn`` over ``jobs`` in ``workers`` spawned processes (in this one for 1), calling
     ``done`` with each result as it arrives; the first error is raised after the others
-    finished."""
+    finished.
+
+    While the pool runs, SIGTERM has its default action (the CLI otherwise unwinds on it): this
+    process ends at once instead of waiting for the running jobs, the workers notice and exit
+    (:func:`_init_worker`), and the finished jobs' records are on disk for the resumed run."""
     out: list[Any] = []
     if workers <= 1:
         _init_worker()
@@ -420,7 +426,7 @@ def _map(fn: Callable[[tuple], Any], jobs: Sequence[tuple], workers: int, done: 
     import multiprocessing
 
     error: BaseException | None = None
-    with ProcessPoolExecutor(max_workers=workers, mp_context=multiprocessing.get_context("spawn"),
+    with signal_actions({signal.SIGTERM: signal.SIG_DFL}), ProcessPoolExecutor(max_workers=workers, mp_context=multiprocessing.get_context("spawn"),
                              initializer=_init_worker, initargs=(os.getpid(),)) as pool:
         futures = [pool.submit(fn, job) for job in jobs]
         for future in as_completed(futures):

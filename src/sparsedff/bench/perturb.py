@@ -5,6 +5,9 @@ scene, the execution the true simulation.
 * ``extrinsic_m`` / ``extrinsic_deg``: every view's ``cam_to_world`` composed with a random
   rigid error, a translation of exactly ``extrinsic_m`` in a random direction and a rotation of
   exactly ``extrinsic_deg`` about a random axis through the camera centre (a calibration error);
+* ``missing_depth``: that fraction of every view's valid depth pixels set to 0 (no reading), in
+  blobs about 16 pixels across, as a sensor loses depth on dark, shiny or grazing surfaces:
+  the pixels under a smooth random field's ``missing_depth`` quantile;
 * depth noise is the scene request's own ``depth_noise_m`` (``bench run --depth-noise-m``).
 """
 
@@ -13,7 +16,9 @@ from __future__ import annotations
 from dataclasses import replace
 
 import numpy as np
+import numpy.typing as npt
 from pydantic import BaseModel, ConfigDict, Field
+from scipy import ndimage
 
 from sparsedff.scene.types import Scene
 
@@ -26,10 +31,11 @@ class SensorPerturbation(BaseModel):
     drop_views: int = Field(0, ge=0)
     extrinsic_m: float = Field(0.0, ge=0)
     extrinsic_deg: float = Field(0.0, ge=0)
+    missing_depth: float = Field(0.0, ge=0, lt=1)
 
     @property
     def active(self) -> bool:
-        return bool(self.drop_views or self.extrinsic_m or self.extrinsic_deg)
+        return bool(self.drop_views or self.extrinsic_m or self.extrinsic_deg or self.missing_depth)
 
 
 def _unit(rng: np.random.Generator) -> np.ndarray:
@@ -40,6 +46,26 @@ def _unit(rng: np.random.Generator) -> np.ndarray:
 def _rotation(axis: np.ndarray, angle: float) -> np.ndarray:
     K = np.array([[0, -axis[2], axis[1]], [axis[2], 0, -axis[0]], [-axis[1], axis[0], 0]])
     return np.eye(3) + np.sin(angle) * K + (1 - np.cos(angle)) * K @ K
+
+
+#: Blob size of the missing depth, pixels (the random field's grid spacing).
+MISSING_BLOB_PX = 16
+
+
+def missing_depth_mask(valid: npt.NDArray[np.bool_], fraction: float, rng: np.random.Generator) -> npt.NDArray[np.bool_]:
+    """(H, W) bool: ``round(fraction · valid.sum())`` of the ``valid`` pixels, in blobs: those
+    where a bilinearly upsampled random field (grid spacing :data:`MISSING_BLOB_PX`) is lowest."""
+    h, w = valid.shape
+    count = int(round(fraction * int(valid.sum())))
+    if count == 0:
+        return np.zeros_like(valid)
+    grid = rng.random((h // MISSING_BLOB_PX + 2, w // MISSING_BLOB_PX + 2))
+    field = ndimage.zoom(grid, (h / (grid.shape[0] - 1), w / (grid.shape[1] - 1)), order=1)[:h, :w]
+    field = np.where(valid, field, np.inf)
+    order = np.argsort(field, axis=None, kind="stable")[:count]
+    mask = np.zeros(h * w, dtype=bool)
+    mask[order] = True
+    return mask.reshape(h, w)
 
 
 def perturb_scene(scene: Scene, perturbation: SensorPerturbation, seed: int) -> Scene:
@@ -67,4 +93,11 @@ def perturb_scene(scene: Scene, perturbation: SensorPerturbation, seed: int) -> 
             perturbed[:3, 3] = T[:3, 3] + error[:3, 3]
             moved.append(replace(v, cam_to_world=perturbed))
         views = moved
+    if perturbation.missing_depth:
+        holed = []
+        for v in views:
+            depth = np.array(v.depth_m, dtype=np.float64)
+            depth[missing_depth_mask(depth > 0, perturbation.missing_depth, rng)] = 0.0
+            holed.append(replace(v, depth_m=depth))
+        views = holed
     return replace(scene, views=tuple(views))

@@ -140,7 +140,7 @@ def load_suite(name_or_path: str | Path) -> Suite:
 
     Raises:
         InputError: naming the file, for a missing or malformed file, an invalid field, an
-            unknown library object or a missing mesh or pose file.
+            unknown library object, a missing or unreadable mesh or a missing pose file.
     """
     text = str(name_or_path)
     if text in SUITE_ALIASES:
@@ -154,6 +154,7 @@ def parse_suite(path: Path) -> Suite:
     """Read and validate a suite YAML file (never executes anything: ``yaml.safe_load``)."""
     import yaml
 
+    from sparsedff.sim.meshes import load_mesh_object
     from sparsedff.sim.objects import LIBRARY_NAMES
 
     try:
@@ -177,9 +178,15 @@ def parse_suite(path: Path) -> Suite:
     for i, task in enumerate(suite.tasks):
         for role, spec in (("demo", task.demo), ("target", task.target)):
             resolved = suite.resolve(spec.object)
-            if resolved not in LIBRARY_NAMES and not Path(resolved).is_file():
+            if resolved in LIBRARY_NAMES:
+                continue
+            if not Path(resolved).is_file():
                 kind = "mesh file not found" if Path(spec.object).suffix else "not a library object or a mesh file"
                 raise InputError(path, f"tasks.{i}.{role}.object: {spec.object!r}: {kind}")
+            try:  # read now, so that a bad mesh fails before any output is written
+                load_mesh_object(Path(resolved), spec.scale)
+            except InputError as exc:
+                raise InputError(path, f"tasks.{i}.{role}.object: {exc.source}: {exc.problem}") from None
         if task.demo.pose is not None and not Path(suite.resolve(task.demo.pose)).is_file():
             raise InputError(path, f"tasks.{i}.demo.pose: {task.demo.pose!r}: file not found")
     return suite
