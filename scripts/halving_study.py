@@ -63,8 +63,8 @@ def _job(args: tuple) -> dict[str, Any]:
     import torch
 
     from sparsedff.bench.corr import SceneCache
-    from sparsedff.bench.grasp import Layout, RunSettings, _model
-    from sparsedff.bench.suite import has_clutter, load_suite, target_request
+    from sparsedff.bench.grasp import Layout, RunSettings, _model, _truth_pose, pose_error
+    from sparsedff.bench.suite import has_clutter, load_suite, source_request, target_request
     from sparsedff.hand import HandPose, shadow_hand
     from sparsedff.pipeline import apply_features
     from sparsedff.sim.grasp import execute_grasp
@@ -79,11 +79,15 @@ def _job(args: tuple) -> dict[str, Any]:
     request = target_request(suite, task, trial, settings.width, settings.height, settings.depth_noise_m)
     entry = cache.scene(request, masks=not has_clutter(request), perturbation=settings.sensor)
     gt = json.loads((entry.eval_dir / "gt.json").read_text())
+    src_request = source_request(suite, task, settings.width, settings.height)
+    source_gt = json.loads((cache.scene(src_request, masks=not has_clutter(src_request)).eval_dir / "gt.json").read_text())
     model = _model(layout.model_dir(task.name, "sparsedff"))
+    truth = _truth_pose(task, model.demo, source_gt, gt)
     cloud, raw, _ = cache.features(entry, model.config)
     target = apply_features(model, cloud, raw, label=str(entry.scene_dir))
     hand = shadow_hand()
-    full = transfer_features(model, target, hand, settings.optimize_config(), settings.init_config()).optimization
+    everything = settings.optimize_config().model_copy(update={"prune_at": ()})
+    full = transfer_features(model, target, hand, everything, settings.init_config()).optimization
     totals = full.restart_energies["total"]
     picks = {"full": full.best_index}
     cost = {"full": 1.0}
@@ -94,11 +98,12 @@ def _job(args: tuple) -> dict[str, Any]:
     for index in sorted(set(picks.values())):
         pose = HandPose.from_arrays(hand, full.final.positions[index], full.final.rotations[index], full.final.q[index])
         outcome = execute_grasp(gt, pose, hand=hand)
-        outcomes[str(index)] = {"success": outcome.success, "reason": outcome.reason, "total": float(totals[index])}
+        outcomes[str(index)] = {"success": outcome.success, "reason": outcome.reason, "total": float(totals[index]),
+                                "pose_error": None if truth is None else pose_error(hand, pose, truth[0], truth[1])}
     record: dict[str, Any] = {"task": task_name, "trial": trial, "picks": picks, "cost": cost, "outcomes": outcomes,
                               "optimize_s": full.timing_s["optimize"]}
     if verify:
-        config = settings.optimize_config().model_copy(update={"prune_at": SCHEDULES[0]})
+        config = everything.model_copy(update={"prune_at": SCHEDULES[0]})
         halved = transfer_features(model, target, hand, config, settings.init_config()).optimization
         key = ",".join(f"{f:.3g}" for f in SCHEDULES[0])
         same = halved.best_index == picks[key]
@@ -131,6 +136,7 @@ def main() -> None:
             for n, (t, i) in enumerate(pairs)]
     with ProcessPoolExecutor(max_workers=args.workers, mp_context=multiprocessing.get_context("spawn")) as pool:
         records = list(pool.map(_job, jobs))
+    args.out.write_text(json.dumps({"records": records}, indent=1) + "\n")
     keys = list(records[0]["picks"])
     summary = {}
     for key in keys:
@@ -138,10 +144,16 @@ def main() -> None:
         differs = [f"{r['task']}/{r['trial']}" for r in records if r["picks"][key] != r["picks"]["full"]]
         summary[key] = {"success_rate": float(np.mean(wins)), "restart_iterations": float(np.mean([r["cost"][key] for r in records])),
                         "differs": differs}
+        errors = [e for r in records if (e := r["outcomes"][str(r["picks"][key])]["pose_error"]) is not None]
+        if errors:
+            names = sorted({k for e in errors for k in e})
+            summary[key]["pose_error_median"] = {k: float(np.median([e[k] for e in errors if k in e])) for k in names}
     args.out.write_text(json.dumps({"summary": summary, "records": records}, indent=1) + "\n")
     print(f"{'schedule':>22} {'success':>8} {'cost':>6} {'differs':>8}")
     for key, s in summary.items():
-        print(f"{key:>22} {100 * s['success_rate']:7.1f}% {s['restart_iterations']:6.3f} {len(s['differs']):8d}")
+        error = s.get("pose_error_median")
+        detail = "" if not error else "  pose (median) " + ", ".join(f"{k} {v:.4g}" for k, v in error.items())
+        print(f"{key:>22} {100 * s['success_rate']:7.1f}% {s['restart_iterations']:6.3f} {len(s['differs']):8d}{detail}")
     checks = [r["verify"] for r in records if "verify" in r]
     for c in checks:
         print("verify", c)

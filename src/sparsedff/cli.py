@@ -298,6 +298,12 @@ def transfer_command(
         typer.Option(help="λdist of the surface-distance term, per metre (0 = the paper's energy).", min=0.0),
     ] = None,
     record: Annotated[bool, typer.Option("--record", help="Keep the optimisation's history in the result (for viz).")] = False,
+    threads: Annotated[
+        int | None, typer.Option(help="Threads of the optimiser (default: torch's, one per core).", min=1)
+    ] = None,
+    no_halving: Annotated[
+        bool, typer.Option("--no-halving", help="Run every restart to the end (no successive halving; 3-4× slower).")
+    ] = False,
     hand: HandOption = None,
     hand_root: HandRootOption = None,
     quiet: Annotated[bool, typer.Option("--quiet", help="Print nothing.")] = False,
@@ -315,12 +321,15 @@ def transfer_command(
     fitted = replace(fitted, demo=fitted_demo)
     target = read_scene(scene)
     opt_updates: dict[str, object] = {
-        k: v for k, v in (("restarts", restarts), ("iterations", iterations), ("seed", seed)) if v is not None
+        k: v for k, v in (("restarts", restarts), ("iterations", iterations), ("seed", seed), ("threads", threads))
+        if v is not None
     }
     if surface_distance_weight is not None:
         opt_updates["weights"] = OptimizeConfig().weights.model_copy(update={"surface_distance": surface_distance_weight})
     if record:
         opt_updates["record_terms"] = True
+    if no_halving:
+        opt_updates["prune_at"] = ()
     init_updates: dict[str, object] = {"feature_guided": not no_feature_init}
     if seed is not None:
         init_updates["seed"] = seed
@@ -402,6 +411,7 @@ def bench_run(
         float | None, typer.Option(help="λdist of the surface-distance term (0 = the paper's energy).", min=0.0)
     ] = None,
     no_feature_init: Annotated[bool, typer.Option("--no-feature-init", help="Transfer without the feature-guided initial guess.")] = False,
+    no_halving: Annotated[bool, typer.Option("--no-halving", help="Transfer without successive halving of the restarts.")] = False,
     drop_views: Annotated[int, typer.Option(help="Target views withheld from the method (sensor fault).", min=0)] = 0,
     extrinsic_noise_m: Annotated[float, typer.Option(help="Calibration error of every target view, metres.", min=0.0)] = 0.0,
     extrinsic_noise_deg: Annotated[float, typer.Option(help="Calibration error of every target view, degrees.", min=0.0)] = 0.0,
@@ -423,7 +433,7 @@ def bench_run(
                                restarts=restarts, iterations=iterations, surface_distance=surface_distance_weight,
                                sensor={"drop_views": drop_views, "extrinsic_m": extrinsic_noise_m,
                                        "extrinsic_deg": extrinsic_noise_deg, "missing_depth": missing_depth_fraction},
-                               feature_init=not no_feature_init)
+                               feature_init=not no_feature_init, halving=not no_halving)
     except ValidationError as exc:
         raise _option_error(exc) from None
     command = "sparsedff " + " ".join(sys.argv[1:]) if sys.argv[1:3] == ["bench", "run"] else None
@@ -441,11 +451,27 @@ def bench_run(
 def bench_perf(
     out: Annotated[Path, typer.Option("--out", help="PERF.json to write.")],
     cache: Annotated[Path | None, typer.Option(help="Where to keep the rendered scene pair (default: temporary).")] = None,
+    scaling: Annotated[
+        bool, typer.Option("--scaling", help="Only the scaling figures: time and peak memory vs points, Q, B, views (added to PERF.json).")
+    ] = False,
+    plot: Annotated[Path | None, typer.Option(help="With --scaling: also draw the curves into this PNG.")] = None,
     quiet: Annotated[bool, typer.Option("--quiet", help="Print nothing.")] = False,
 ) -> None:
     """Performance figures: fit and transfer times, and side-by-side ratios against the paper's configuration."""
     from sparsedff.bench.perf import format_table, main_perf
 
+    if plot is not None and not scaling:
+        raise InputError("--plot", "needs --scaling")
+    if scaling:
+        from sparsedff.bench.scaling import format_scaling, main_scaling, plot_scaling, write_scaling
+
+        figures = main_scaling(say=None if quiet else _out.print)
+        write_scaling(out, figures)
+        if plot is not None:
+            plot_scaling(figures, plot)
+        _say(quiet, format_scaling(figures))
+        _say(quiet, f"wrote {out}" + (f" and {plot}" if plot is not None else ""))
+        return
     figures = main_perf(out, cache)
     _say(quiet, format_table(figures))
     _say(quiet, f"wrote {out}")

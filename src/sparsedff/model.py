@@ -56,6 +56,10 @@ class PruneConfig(BaseModel):
     mode: str = Field("feature", pattern="^(feature|geometric)$")
     """``feature`` votes as in the paper; ``geometric`` counts all neighbours, as the paper's
     released code does."""
+    max_neighbors: int | None = Field(64, ge=1)
+    """In a cloud denser than this many neighbours within r per point (no voxel down-sampling),
+    only a random subset of the points votes (``sparsedff.field.prune.vote_pairs``): O(N) instead
+    of O(N²) time and memory. The default 4 mm voxel cloud has about 20 and is voted exactly."""
 
 
 class FieldConfig(BaseModel):

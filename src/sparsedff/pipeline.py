@@ -122,9 +122,11 @@ def fit_features(
     t_refine = time.perf_counter() - t
 
     t = time.perf_counter()
+    fused = len(cloud)
     delta = None
     if config.prune.enabled:
-        delta = calibrate_delta(cloud.points, features, config.prune.radius_m, config.prune.delta_quantile)
+        delta = calibrate_delta(cloud.points, features, config.prune.radius_m, config.prune.delta_quantile,
+                                config.prune.max_neighbors)
         keep = _prune(cloud, features, config, delta)
         cloud, features = cloud.select(keep), features[keep]
     t_prune = time.perf_counter() - t
@@ -132,6 +134,7 @@ def fit_features(
     info = {
         "scene": label,
         "points": len(cloud),
+        "fused_points": fused,
         "positive_pairs": None if refiner is None else refiner.n_pairs,
         "positive_radius_m": None if refiner is None else refiner.positive_radius,
         "timing_s": {"refine": t_refine, "prune": t_prune},
@@ -214,4 +217,4 @@ def pruning_mask(model: FieldModel, cloud: PointCloud, features: npt.NDArray[np.
 
 def _prune(cloud: PointCloud, features: npt.NDArray[np.float32], config: FitConfig, delta: float) -> npt.NDArray[np.bool_]:
     p = config.prune
-    return prune(cloud.points, features, p.keep_fraction, p.radius_m, delta, p.delta_quantile, p.mode)
+    return prune(cloud.points, features, p.keep_fraction, p.radius_m, delta, p.delta_quantile, p.mode, p.max_neighbors)

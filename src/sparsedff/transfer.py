@@ -123,7 +123,8 @@ def transfer_features(
     timing["total"] = sum(timing[k] for k in ("features", "refine", "prune", "field", "init", "optimize"))
     record = {
         "software": software_versions(),
-        "config": {"optimize": optimize.model_dump(mode="json"), "init": (init or InitConfig()).model_dump(mode="json"),
+        "config": {"optimize": {**optimize.model_dump(mode="json"), "threads": result.threads},
+                   "init": (init or InitConfig()).model_dump(mode="json"),
                    "fit": model.config.model_dump(mode="json")},
     }
     if result.term_history is not None:

@@ -31,3 +31,19 @@ def test_train_step_figures_count_the_paper_configuration():
 
 def test_cpu_name_is_a_string():
     assert isinstance(perf.cpu_name(), str) and perf.cpu_name()
+
+
+def test_format_table_lists_the_optimiser_variants():
+    variants = {f"threads={t} halving={h}": {"optimize_s": 1.0 + t, "best_index": 0, "total": 0.01}
+                for t in (1, 2) for h in ("off", "on")}
+    figures = {
+        "fit_s": 20.0, "fit_iterations": 2000, "transfer_s": 5.0, "transfer_s_excluding_backbone": 2.5,
+        "optimize_s_300it": 2.4, "restarts": 16, "query_points": 500, "optimize_variants": variants,
+        "field_query_speedup_vs_dense": 55.0, "field_query": {"points": 6736},
+        "train_step_speedup_vs_paper_config": 6.0,
+        "paper_config_quality": {"ours": 0.38, "paper_config": 0.47, "no_refinement": 0.63},
+        "threads": {"torch": 2}, "cpu": "cpu", "cpu_count": 2,
+    }
+    table = perf.format_table(figures).splitlines()
+    assert len(table) == 7 + 4
+    assert any("threads=2 halving=on" in line and "3.0 s" in line for line in table)

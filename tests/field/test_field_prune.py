@@ -10,9 +10,11 @@ import pytest
 from sparsedff.field.prune import (
     calibrate_delta,
     keep_count,
+    mean_neighbors,
     neighbor_feature_distances,
     prune,
     prune_votes,
+    vote_pairs,
 )
 
 
@@ -131,3 +133,45 @@ def test_invalid_arguments(rng):
         prune_votes(x, f[:5], 0.01, 1.0)
     with pytest.raises(ValueError):
         prune_votes(x, f, 0.0, 1.0)
+
+
+def _dense_patch(rng: np.random.Generator, n: int, outliers: float = 0.1) -> tuple[np.ndarray, np.ndarray]:
+    """n points on a 10 × 10 cm patch (about 600 neighbours within 1 cm at n = 20 000) with a
+    smooth feature, a fraction ``outliers`` of them with random features."""
+    x = np.c_[rng.uniform(0, 0.1, (n, 2)), np.zeros(n)]
+    f = np.c_[np.cos(x[:, :2] * 30.0), np.sin(x[:, :2] * 30.0)].astype(np.float32)
+    bad = rng.random(n) < outliers
+    f[bad] = rng.normal(size=(int(bad.sum()), 4))
+    return x, f / np.linalg.norm(f, axis=1, keepdims=True)
+
+
+def test_vote_pairs_are_all_pairs_while_the_cloud_is_sparse_enough(rng):
+    x, f = _dense_patch(rng, 2000)
+    assert mean_neighbors(x, 0.01) < 64
+    voting = vote_pairs(x, f, 0.01, max_neighbors=64)
+    pairs, dist = neighbor_feature_distances(x, f, 0.01)
+    assert not voting.directed and voting.voter_fraction == 1.0
+    np.testing.assert_array_equal(voting.pairs, pairs)
+    np.testing.assert_array_equal(voting.dist, dist)
+    np.testing.assert_array_equal(prune(x, f), prune(x, f, max_neighbors=None))
+
+
+def test_a_dense_cloud_is_voted_by_a_subset_with_the_same_outcome(rng):
+    x, f = _dense_patch(rng, 20000)
+    density = mean_neighbors(x, 0.01)
+    exact_density = (2 * len(neighbor_feature_distances(x, f, 0.01, with_features=False)[0])) / len(x)
+    assert density == pytest.approx(exact_density, rel=0.05) and density > 400
+    voting = vote_pairs(x, f, 0.01, max_neighbors=64)
+    assert voting.directed and voting.voter_fraction == pytest.approx(64 / density, rel=0.1)
+    assert len(voting.pairs) < 1.2 * 64 * len(x)
+    assert np.all(np.linalg.norm(x[voting.pairs[:, 0]] - x[voting.pairs[:, 1]], axis=1) < 0.01)
+    assert np.all(voting.pairs[:, 0] != voting.pairs[:, 1])
+    np.testing.assert_allclose(voting.dist, np.linalg.norm(f[voting.pairs[:, 0]] - f[voting.pairs[:, 1]], axis=1), atol=1e-3)
+    delta = calibrate_delta(x, f, 0.01, max_neighbors=None)
+    assert calibrate_delta(x, f, 0.01) == pytest.approx(delta, rel=0.05)
+    thinned, exact = prune(x, f, delta=delta), prune(x, f, delta=delta, max_neighbors=None)
+    assert np.mean(thinned == exact) > 0.95
+    votes = prune_votes(x, f, 0.01, delta)
+    full = prune_votes(x, f, 0.01, delta, max_neighbors=None)
+    assert np.corrcoef(votes, full)[0, 1] > 0.9
+    assert np.array_equal(votes, prune_votes(x, f, 0.01, delta))  # deterministic

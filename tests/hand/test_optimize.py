@@ -15,6 +15,7 @@ from sparsedff.hand.energy import e_feature
 from sparsedff.hand.init import InitConfig, InitialPoses, initial_poses, rotation_about
 from sparsedff.hand.model import HandModel
 from sparsedff.hand.optimize import (
+    HALVING,
     FastFieldQuery,
     OptimizeConfig,
     _Adam,
@@ -256,7 +257,7 @@ def test_subsample_points(rng: np.random.Generator) -> None:
 def small_problem(shadow: HandModel):
     """A target field, demo features and 4 restarts, one with joints far out of range."""
     task = make_task(shadow, 11)
-    cfg = OptimizeConfig(restarts=4, iterations=40, surface=SurfaceSamplingConfig(num_points=200))
+    cfg = OptimizeConfig(restarts=4, iterations=40, surface=SurfaceSamplingConfig(num_points=200), prune_at=(), threads=1)
     query = query_points(shadow, cfg)
     f_src = source_features(shadow, FeatureField(task.src, task.f_src_points), task.demo, query)
     target = FeatureField(task.tgt, task.f_tgt_points)
@@ -328,9 +329,18 @@ def test_successive_halving(shadow: HandModel, small_problem) -> None:
     assert sorted(r.restart_iterations.tolist()) == [10, 10, 20, 40]
     running = np.isfinite(r.history).sum(1)
     assert running[0] == 4 and running[10] == 2 and running[20] == 1
-    assert r.best_index == int(np.argmin(r.restart_totals)) and r.restart_totals.shape == (4,)
+    assert r.best_index == int(np.flatnonzero(r.restart_iterations == 40)[0]) and r.restart_totals.shape == (4,)
     stopped = int(np.flatnonzero(r.restart_iterations == 10)[0])
     assert np.isnan(r.history[10:, stopped]).all() and np.isfinite(r.history[:10, stopped]).all()
+
+
+def test_default_halves_the_restarts_down_to_one(shadow: HandModel, small_problem) -> None:
+    task, _, query, f_src, target, init = small_problem
+    cfg = OptimizeConfig(restarts=4, iterations=40, surface=SurfaceSamplingConfig(num_points=200))
+    assert cfg.prune_at == HALVING
+    r = optimize_grasp(shadow, target, f_src, query, task.tgt, init, cfg)
+    assert sorted(r.restart_iterations.tolist()) == [4, 4, 8, 40]  # 4 → 2 at 10 %, → 1 at 20 %
+    assert r.restart_iterations[r.best_index] == 40
 
 
 def test_restarts_are_independent_so_halving_keeps_the_survivors_results(shadow: HandModel, small_problem) -> None:

@@ -103,6 +103,9 @@ class RunSettings(BaseModel):
     """Faults of the target scenes the method sees (dropped views, calibration error)."""
     feature_init: bool = True
     """The feature-guided rigid initial guess of ``transfer`` (``False``: the ablation)."""
+    halving: bool = True
+    """Successive halving of the restarts (``transfer``'s default; ``False``: every restart to
+    the end, ``--no-halving``)."""
 
     def init_config(self) -> Any:
         from sparsedff.hand.init import InitConfig
@@ -119,6 +122,8 @@ class RunSettings(BaseModel):
         from sparsedff.hand.optimize import OptimizeConfig
 
         update: dict[str, Any] = {k: v for k, v in (("restarts", self.restarts), ("iterations", self.iterations)) if v is not None}
+        if not self.halving:
+            update["prune_at"] = ()
         if self.surface_distance is not None:
             update["weights"] = OptimizeConfig().weights.model_copy(update={"surface_distance": self.surface_distance})
         return OptimizeConfig().model_copy(update=update)

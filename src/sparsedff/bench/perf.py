@@ -4,7 +4,8 @@ On a fixed built-in scene pair (``box1`` on its canonical source scene, and tria
 ``box1_to_box1`` task of ``paper-rigid``), with the default settings:
 
 * ``fit_s`` (and its stages) and ``transfer_s`` with ``transfer_breakdown_s``;
-* ``optimize_s_300it`` at ``restarts`` × ``query_points``;
+* ``optimize_s_300it`` at ``restarts`` × ``query_points``, and ``optimize_variants``: the same
+  optimisation with 1 and 2 threads, with and without successive halving;
 * ``field_query_speedup_vs_dense``: the optimiser's field evaluation (the kNN field through
   :class:`~sparsedff.hand.optimize.FastFieldQuery`, forward and backward) against the paper
   configuration's dense inverse-distance weighting over **all** target points
@@ -148,7 +149,7 @@ def main_perf(out: Path, cache: Path | None = None, quiet: bool = True) -> dict[
     from sparsedff.pipeline import apply_features, fit, fit_features, raw_features, target_field
     from sparsedff.scene.io import read_scene
     from sparsedff.sim.demo import stored_demo
-    from sparsedff.transfer import transfer
+    from sparsedff.transfer import transfer, transfer_features
 
     suite = load_suite(PERF_SUITE)
     task = next(t for t in suite.tasks if t.name == PERF_TASK)
@@ -170,6 +171,15 @@ def main_perf(out: Path, cache: Path | None = None, quiet: bool = True) -> dict[
     result = transfer(model, target_scene, hand, opt)
     timing = result.pose.timing_s or {}
     breakdown = {k: float(timing.get(k, 0.0)) for k in ("features", "refine", "prune", "field", "init", "optimize")}
+
+    # the optimiser with one and two threads, with and without successive halving, same inputs
+    variants = {}
+    for threads in (1, 2):
+        for halving in (False, True):
+            cfg = opt.model_copy(update={"threads": threads, **({} if halving else {"prune_at": ()})})
+            run = transfer_features(model, result.target, hand, cfg).optimization
+            variants[f"threads={threads} halving={'on' if halving else 'off'}"] = {
+                "optimize_s": float(run.timing_s["total"]), "best_index": run.best_index, "total": float(run.energy["total"])}
 
     # the optimiser's field evaluation against the dense all-points IDW, on the initial poses' queries
     tgt_features = result.target
@@ -214,6 +224,7 @@ def main_perf(out: Path, cache: Path | None = None, quiet: bool = True) -> dict[
         "transfer_breakdown_s": breakdown,
         "transfer_s_excluding_backbone": float(timing.get("total", 0.0)) - breakdown["features"],
         "optimize_s_300it": float(result.optimization.timing_s["total"]) * 300.0 / max(opt.iterations, 1),
+        "optimize_variants": variants,
         "restarts": opt.restarts,
         "query_points": len(query),
         "target_points": len(tgt_features.cloud),
@@ -223,7 +234,7 @@ def main_perf(out: Path, cache: Path | None = None, quiet: bool = True) -> dict[
         "train_step": step_figures,
         "paper_config_quality": quality,
         "threads": {"torch": torch.get_num_threads(), "refine": config.refine.threads if config.refine else None,
-                    "optimize": opt.threads},
+                    "optimize": result.optimization.threads},
         "cpu": cpu_name(),
         "cpu_count": os.cpu_count(),
         "scene_pair": {"suite": PERF_SUITE, "task": PERF_TASK, "trial": 0},
@@ -241,6 +252,8 @@ def format_table(figures: dict[str, Any]) -> str:
         ("fit", f"{f['fit_s']:.1f} s ({f['fit_iterations']} φ iterations)"),
         ("transfer", f"{f['transfer_s']:.1f} s (without the backbone {f['transfer_s_excluding_backbone']:.1f} s)"),
         ("optimise, 300 it", f"{f['optimize_s_300it']:.1f} s at B = {f['restarts']}, Q = {f['query_points']}"),
+        *((f"  {name}", f"{v['optimize_s']:.1f} s (best restart {v['best_index']}, E {v['total']:.5f})")
+          for name, v in f["optimize_variants"].items()),
         ("field vs dense IDW", f"{f['field_query_speedup_vs_dense']:.0f}× ({f['field_query']['points']} points)"),
         ("φ step vs paper config", f"{f['train_step_speedup_vs_paper_config']:.1f}× (C = 768)"),
         ("quality (median cm)", f"ours {q['ours']:.2f}, paper config {q['paper_config']:.2f} at equal time, raw {q['no_refinement']:.2f}"),

@@ -17,13 +17,15 @@ paper's released code, kept for comparison (it removes sparse outliers, not feat
 
 Neighbour pairs come from one kd-tree (scipy's ``query_pairs``, in C); feature distances are
 computed blockwise over the pair list (see :func:`neighbor_feature_distances`), with no loop
-over points.
+over points. In a cloud much denser than the vote needs (no voxel down-sampling) a random
+subset of the points votes, which bounds the pairs at about ``max_neighbors`` per point
+(:func:`vote_pairs`).
 """
 
 from __future__ import annotations
 
 import math
-from typing import Literal
+from typing import Literal, NamedTuple
 
 import numpy as np
 import numpy.typing as npt
@@ -42,6 +44,8 @@ _ROWS = 128
 DEFAULT_RADIUS = 0.01
 #: Default quantile of the neighbour feature distances taken as δ by :func:`prune`.
 DEFAULT_QUANTILE = 0.5
+#: Default bound on the mean voting neighbours per point (:func:`vote_pairs`).
+DEFAULT_MAX_NEIGHBORS = 64
 
 
 def _inputs(
@@ -143,12 +147,88 @@ def _sorted_pair_distances(
     return np.sqrt(np.maximum(d2, 0.0)).astype(np.float32)
 
 
+class VotePairs(NamedTuple):
+    """The neighbour pairs that vote (:func:`vote_pairs`).
+
+    Attributes:
+        pairs: (M, 2) int64: unordered pairs, each once (every neighbour votes for the other),
+            or, when ``directed``, (receiver, voter) pairs.
+        dist: (M,) float32 feature distances, or ``None`` when not asked for.
+        directed: whether the cloud was thinned (see :func:`vote_pairs`).
+        voter_fraction: the fraction of the points that vote (1 unless thinned).
+    """
+
+    pairs: IntArray
+    dist: npt.NDArray[np.float32] | None
+    directed: bool
+    voter_fraction: float
+
+
+def mean_neighbors(points: npt.ArrayLike, radius: float, sample: int = 2048, seed: int = 0) -> float:
+    """Mean number of other points within ``radius`` of a point, estimated on a deterministic
+    random sample of at most ``sample`` points (exact when N ≤ ``sample``)."""
+    x = np.ascontiguousarray(points, dtype=np.float64)
+    n = x.shape[0]
+    if n < 2:
+        return 0.0
+    rows = np.random.default_rng(seed).choice(n, size=min(n, sample), replace=False)
+    counts = cKDTree(x).query_ball_point(x[rows], radius, return_length=True)
+    return float(np.mean(counts) - 1.0)
+
+
+def vote_pairs(
+    points: npt.ArrayLike,
+    features: npt.ArrayLike,
+    radius: float,
+    with_features: bool = True,
+    max_neighbors: int | None = DEFAULT_MAX_NEIGHBORS,
+    seed: int = 0,
+) -> VotePairs:
+    """The pairs whose votes :func:`prune_votes` counts, bounded in number.
+
+    While a point has on average at most ``max_neighbors`` neighbours within ``radius``
+    (:func:`mean_neighbors`; the default 4 mm voxel cloud has about 20 within 1 cm) these are
+    all neighbour pairs, exactly as :func:`neighbor_feature_distances` gives them. In a denser
+    cloud (no voxel down-sampling: the pairs grow as N², 125 M for 200 k points on one object)
+    only a deterministic random subset of the points votes, a fraction ``max_neighbors / mean``
+    of them, so that every point still receives votes from about ``max_neighbors`` neighbours
+    spread over its whole r-ball: its vote is the same neighbourhood statistic, estimated on a
+    sample, in O(N · max_neighbors) time and memory.
+
+    Args:
+        points: (N, 3) world points, metres.
+        features: (N, C) features.
+        radius: strict bound ``‖x_i − x_j‖ < radius``, metres.
+        with_features: compute the feature distances.
+        max_neighbors: the bound (``None``: never thin).
+        seed: seed of the voters' subset.
+    """
+    if max_neighbors is not None and max_neighbors < 1:
+        raise ValueError(f"max_neighbors must be at least 1, got {max_neighbors}")
+    x, f = _inputs(points, features)
+    density = mean_neighbors(x, radius, seed=seed) if max_neighbors is not None else 0.0
+    if max_neighbors is None or density <= max_neighbors:
+        pairs, dist = neighbor_feature_distances(x, f, radius, with_features)
+        return VotePairs(pairs, dist, False, 1.0)
+    fraction = max_neighbors / density
+    order = _morton_order(x, radius)
+    xs = x[order]
+    voters = np.flatnonzero(np.random.default_rng(seed).random(x.shape[0]) < fraction)
+    found = cKDTree(xs).sparse_distance_matrix(cKDTree(xs[voters]), radius, output_type="ndarray")
+    pairs = np.stack([found["i"].astype(np.int64), voters[found["j"]]], axis=1)
+    pairs = pairs[(found["v"] < radius) & (pairs[:, 0] != pairs[:, 1])]
+    pairs = pairs[np.argsort(pairs[:, 0], kind="stable")]
+    dist = _sorted_pair_distances(f[order], pairs) if with_features else None
+    return VotePairs(order[pairs], dist, True, float(voters.shape[0] / x.shape[0]))
+
+
 def prune_votes(
     points: npt.ArrayLike,
     features: npt.ArrayLike,
     radius: float = DEFAULT_RADIUS,
     delta: float | None = None,
     mode: Literal["feature", "geometric"] = "feature",
+    max_neighbors: int | None = DEFAULT_MAX_NEIGHBORS,
 ) -> IntArray:
     """Votes ``V(x_i)`` of every point (see the module docstring).
 
@@ -159,6 +239,8 @@ def prune_votes(
         delta: feature threshold δ (strict ``<``) on the features' own scale; required for
             ``mode="feature"``, ignored for ``"geometric"``.
         mode: ``"feature"`` (the paper) or ``"geometric"`` (every neighbour within r votes).
+        max_neighbors: see :func:`vote_pairs` (in a thinned cloud the counts are the votes of
+            the voting subset).
 
     Returns:
         (N,) int64 vote counts.
@@ -166,23 +248,19 @@ def prune_votes(
     x, f = _inputs(points, features)
     if mode == "feature" and delta is None:
         raise ValueError("mode='feature' needs a feature threshold delta")
-    pairs, dist = neighbor_feature_distances(x, f, radius, with_features=mode == "feature")
-    return _count_votes(x.shape[0], pairs, dist, delta, mode)
+    return _count_votes(x.shape[0], vote_pairs(x, f, radius, mode == "feature", max_neighbors), delta, mode)
 
 
-def _count_votes(
-    n: int,
-    pairs: IntArray,
-    dist: npt.NDArray[np.float32] | None,
-    delta: float | None,
-    mode: str,
-) -> IntArray:
+def _count_votes(n: int, voting: VotePairs, delta: float | None, mode: str) -> IntArray:
+    pairs = voting.pairs
     if mode == "feature":
-        assert dist is not None and delta is not None
-        pairs = pairs[dist < delta]
+        assert voting.dist is not None and delta is not None
+        pairs = pairs[voting.dist < delta]
     elif mode != "geometric":
         raise ValueError(f"mode must be 'feature' or 'geometric', got {mode!r}")
-    votes = np.bincount(pairs[:, 0], minlength=n) + np.bincount(pairs[:, 1], minlength=n)
+    votes = np.bincount(pairs[:, 0], minlength=n)
+    if not voting.directed:
+        votes = votes + np.bincount(pairs[:, 1], minlength=n)
     return votes.astype(np.int64)
 
 
@@ -191,15 +269,16 @@ def calibrate_delta(
     features: npt.ArrayLike,
     radius: float = DEFAULT_RADIUS,
     quantile: float = DEFAULT_QUANTILE,
+    max_neighbors: int | None = DEFAULT_MAX_NEIGHBORS,
 ) -> float:
     """δ as the ``quantile`` of the feature distances ``‖f_i − f_j‖`` over all neighbour pairs
-    closer than ``radius``.
+    closer than ``radius`` (over the voting pairs of :func:`vote_pairs` in a dense cloud).
 
     So ``δ`` follows the features' scale and the cloud's local feature variation: with
     ``quantile = q`` a fraction ``q`` of the neighbour pairs vote (ties aside), whatever the
     backbone. Returns ``inf`` (every neighbour votes) when the cloud has no neighbour pairs.
     """
-    _, dist = neighbor_feature_distances(points, features, radius)
+    dist = vote_pairs(points, features, radius, max_neighbors=max_neighbors).dist
     assert dist is not None
     return _quantile(dist, quantile)
 
@@ -226,6 +305,7 @@ def prune(
     delta: float | None = None,
     quantile: float = DEFAULT_QUANTILE,
     mode: Literal["feature", "geometric"] = "feature",
+    max_neighbors: int | None = DEFAULT_MAX_NEIGHBORS,
 ) -> BoolArray:
     """(N,) bool keep mask: drop the points with the fewest votes (paper §3.2: the bottom 20 %).
 
@@ -241,14 +321,15 @@ def prune(
         delta: feature threshold δ; ``None`` = :func:`calibrate_delta` at ``quantile``.
         quantile: the quantile used when ``delta`` is ``None``.
         mode: ``"feature"`` or ``"geometric"`` (see :func:`prune_votes`).
+        max_neighbors: see :func:`vote_pairs`.
     """
     x, f = _inputs(points, features)
     n = x.shape[0]
     keep = keep_count(n, keep_fraction)
-    pairs, dist = neighbor_feature_distances(x, f, radius, with_features=mode == "feature")
-    if dist is not None and delta is None:
-        delta = _quantile(dist, quantile)
-    votes = _count_votes(n, pairs, dist, delta, mode)
+    voting = vote_pairs(x, f, radius, mode == "feature", max_neighbors)
+    if voting.dist is not None and delta is None:
+        delta = _quantile(voting.dist, quantile)
+    votes = _count_votes(n, voting, delta, mode)
     order = np.argsort(votes, kind="stable")
     mask = np.ones((n,), dtype=np.bool_)
     mask[order[: n - keep]] = False

@@ -21,9 +21,10 @@ joint is reported.
 
 **Restarts** are independent: the loss is the sum of the restarts' energies and Adam works per
 element. After the last step all restarts are clamped and evaluated once more, exactly (all
-object points); the lowest total wins.
+object points); the lowest total among the restarts that ran to the end wins.
 
-**Speed** (the energy is unchanged by all of these; measurements in ``docs/hand.md``):
+**Speed** (the energy each restart minimises is unchanged by all of these; measurements in ``docs/performance.md`` and
+``docs/profile-optimize.md``):
 
 * penetration uses at most ``max_penetration_points`` object points during the iterations (a
   deterministic random subset, seed ``config.seed``); their summed depth is scaled by
@@ -34,11 +35,14 @@ object points); the lowest total wins.
   neighbours reused between iterations while provably unchanged; equal to ``field.query`` and
   ``e_feature`` up to float rounding, tested). Any other callable ``(…, 3) → (…, C)`` is
   called as it is, with :func:`~sparsedff.hand.energy.e_feature`;
-* float32 and one intra-op thread by default (``config.threads``), for torch and for
+* float32, and the process's torch thread count (``config.threads``) for torch and for
   pykdtree's own OpenMP runtime (:func:`~sparsedff.field.field.kdtree_threads`); a small Adam of
   our own (:class:`_Adam`, the same update as ``torch.optim.Adam``);
-* optionally, successive halving (``prune_at``): at the given fractions of the iterations the
-  worse half of the running restarts stops. Off by default.
+* successive halving (``prune_at``, default :data:`HALVING`): at 10, 20, 30 and 50 % of the
+  iterations the worse half of the running restarts (by total energy) stops. This changes which
+  restart can win, not how any restart moves: the restarts are independent, so a restart that
+  runs to the end ends exactly where it would without halving (tested). ``prune_at=()`` runs
+  every restart to the end.
 
 Run ``python -m sparsedff.hand.optimize`` for the timing of a synthetic workload
 (:func:`benchmark`); its profile, and why the result must stay bit-identical (the optimisation
@@ -80,6 +84,11 @@ FloatArray = npt.NDArray[np.float64]
 #: ``progress(done, total)`` after each iteration.
 Progress = Callable[[int, int], None]
 
+#: The default successive-halving schedule (``OptimizeConfig.prune_at``), chosen by measurement
+#: (``scripts/halving_study.py``, docs/performance.md).
+HALVING: tuple[float, ...] = (0.1, 0.2, 0.3, 0.5)
+
+
 class OptimizeConfig(BaseModel):
     """Settings of :func:`optimize_grasp`; defaults follow the paper where it gives a value."""
 
@@ -119,12 +128,18 @@ class OptimizeConfig(BaseModel):
     )
     seed: int = Field(0, description="Seed of the penetration subset.")
     threads: int | None = Field(
-        1, ge=1, description="torch intra-op threads (1 was fastest on the 2-core machine; None = leave)."
+        None,
+        ge=1,
+        description="torch intra-op and pykdtree threads (None = :func:`default_threads`: the process's "
+        "torch thread count, at most 2; on the 2-core machine 2 are 1.6× faster than 1 when the other "
+        "core is idle and several times slower when it is busy, docs/performance.md).",
     )
     prune_at: tuple[Annotated[float, Field(gt=0, lt=1)], ...] = Field(
-        (),
+        HALVING,
         description="Fractions of the iterations at which the worse half of the running restarts "
-        "stops (successive halving; () = all restarts run every iteration).",
+        "stops (successive halving: 16 → 8 → 4 → 2 → 1, 23 % of the restart-iterations; () = all "
+        "restarts run every iteration). Measured on the paper suite's 150 trials: the same 78.0 % "
+        "success as without (docs/performance.md).",
     )
     clamp: bool = Field(True, description="Clamp the joints to their limits at the end (reported).")
     trajectory_every: int = Field(
@@ -134,6 +149,13 @@ class OptimizeConfig(BaseModel):
         False, description="Record every energy term of every restart at every iteration "
         "(OptimizeResult.term_history; for pictures of the optimisation)."
     )
+
+
+def default_threads() -> int:
+    """The optimiser's thread count when ``OptimizeConfig.threads`` is ``None``: the process's
+    torch intra-op thread count (one per core unless set, e.g. 1 in the benchmark's workers),
+    at most 2 (the loop's tensors are small: more threads only add synchronisation)."""
+    return max(1, min(2, torch.get_num_threads()))
 
 
 # ---------------------------------------------------------------------- rotations
@@ -522,6 +544,7 @@ class OptimizeResult:
         term_history: with ``config.record_terms``, each unweighted term (``feature``,
             ``penetration``, ``self_penetration``, ``joint_limits``, ``surface_distance`` when
             on) as (iterations, B) before each step (nan once a restart stopped); else ``None``.
+        threads: the thread count the loop ran with (``config.threads`` resolved).
     """
 
     pose: HandPose
@@ -538,6 +561,7 @@ class OptimizeResult:
     timing_s: dict[str, float]
     trajectory: Trajectory | None = None
     term_history: dict[str, FloatArray] | None = None
+    threads: int | None = None
 
     @property
     def restart_totals(self) -> FloatArray:
@@ -733,7 +757,8 @@ def optimize_grasp(
             full.index_copy_(0, index, p.detach())
 
     start = time.perf_counter()
-    with torch_threads(cfg.threads), kdtree_threads(cfg.threads):
+    threads = cfg.threads if cfg.threads is not None else default_threads()
+    with torch_threads(threads), kdtree_threads(threads):
         last = np.zeros(B)
         for it in range(cfg.iterations):
             if it in prune_steps and active.size > 1:
@@ -783,7 +808,8 @@ def optimize_grasp(
                 t_final, R_final, q_final, torch.as_tensor(x_all), 1.0
             )
     totals = terms.total(cfg.weights).numpy()
-    best = int(np.argmin(totals))
+    finished = np.flatnonzero(stopped == cfg.iterations)  # successive halving: the survivors compete
+    best = int(finished[np.argmin(totals[finished])])
     restart_energies = {
         "total": totals,
         "feature": terms.feature.numpy(),
@@ -832,6 +858,7 @@ def optimize_grasp(
         timing_s=timing,
         trajectory=_trajectory(snaps, best) if snaps else None,
         term_history=term_history,
+        threads=threads,
     )
 
 
