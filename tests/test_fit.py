@@ -112,6 +112,15 @@ def test_damaged_model_is_refused_with_one_line(model_dir, tmp_path, capsys, dam
     assert not (tmp_path / "o.npy").exists()
 
 
+def test_align_views_is_part_of_the_model(scenes, tmp_path):
+    out = tmp_path / "aligned"
+    assert main(["fit", "--scene", str(scenes / "src"), "--demo", str(scenes / "demo.json"), "--out", str(out),
+                 "--iterations", "20", "--align-views", "--quiet"]) == 0
+    model = load_model(out)
+    assert model.config.cloud.align_views and json.loads((out / "config.json").read_text())["config"]["cloud"]["align_views"]
+    assert len(model.source.points) > 500
+
+
 def _files(folder: Path) -> dict[str, str]:
     return {p.relative_to(folder).as_posix(): hashlib.sha256(p.read_bytes()).hexdigest()
             for p in sorted(folder.rglob("*")) if p.is_file()}

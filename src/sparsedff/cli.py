@@ -219,6 +219,9 @@ def fit_command(
     no_refine: Annotated[bool, typer.Option("--no-refine", help="Skip the refinement network φ.")] = False,
     no_prune: Annotated[bool, typer.Option("--no-prune", help="Skip feature-voting pruning.")] = False,
     clamp: Annotated[bool, typer.Option("--clamp", help="Clamp demo joints outside their limits (with a warning).")] = False,
+    align_views: Annotated[
+        bool, typer.Option("--align-views", help="Refine the views' calibration by multi-view ICP (source and targets).")
+    ] = False,
     hand: HandOption = None,
     hand_root: HandRootOption = None,
     quiet: Annotated[bool, typer.Option("--quiet", help="Print nothing.")] = False,
@@ -240,6 +243,8 @@ def fit_command(
         updates["refine"] = config.refine.model_copy(update=refine_updates)
     if no_prune:
         updates["prune"] = config.prune.model_copy(update={"enabled": False})
+    if align_views:
+        updates["cloud"] = config.cloud.model_copy(update={"align_views": True})
     config = config.model_copy(update=updates)
 
     pose, warnings = read_pose(demo, _hand(hand, hand_root), clamp=clamp)
@@ -412,6 +417,7 @@ def bench_run(
     ] = None,
     no_feature_init: Annotated[bool, typer.Option("--no-feature-init", help="Transfer without the feature-guided initial guess.")] = False,
     no_halving: Annotated[bool, typer.Option("--no-halving", help="Transfer without successive halving of the restarts.")] = False,
+    align_views: Annotated[bool, typer.Option("--align-views", help="Refine the views' calibration by multi-view ICP.")] = False,
     drop_views: Annotated[int, typer.Option(help="Target views withheld from the method (sensor fault).", min=0)] = 0,
     extrinsic_noise_m: Annotated[float, typer.Option(help="Calibration error of every target view, metres.", min=0.0)] = 0.0,
     extrinsic_noise_deg: Annotated[float, typer.Option(help="Calibration error of every target view, degrees.", min=0.0)] = 0.0,
@@ -433,7 +439,7 @@ def bench_run(
                                restarts=restarts, iterations=iterations, surface_distance=surface_distance_weight,
                                sensor={"drop_views": drop_views, "extrinsic_m": extrinsic_noise_m,
                                        "extrinsic_deg": extrinsic_noise_deg, "missing_depth": missing_depth_fraction},
-                               feature_init=not no_feature_init, halving=not no_halving)
+                               feature_init=not no_feature_init, halving=not no_halving, align_views=align_views)
     except ValidationError as exc:
         raise _option_error(exc) from None
     command = "sparsedff " + " ".join(sys.argv[1:]) if sys.argv[1:3] == ["bench", "run"] else None

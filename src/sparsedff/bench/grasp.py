@@ -103,6 +103,9 @@ class RunSettings(BaseModel):
     """Faults of the target scenes the method sees (dropped views, calibration error)."""
     feature_init: bool = True
     """The feature-guided rigid initial guess of ``transfer`` (``False``: the ablation)."""
+    align_views: bool = False
+    """Refine the views' calibration by multi-view ICP before fusing, in source and target
+    (``CloudConfig.align_views``; ``--align-views``)."""
     halving: bool = True
     """Successive halving of the restarts (``transfer``'s default; ``False``: every restart to
     the end, ``--no-halving``)."""
@@ -114,6 +117,8 @@ class RunSettings(BaseModel):
 
     def fit_config(self, method: str) -> FitConfig:
         base = FitConfig()
+        if self.align_views:
+            base = base.model_copy(update={"cloud": base.cloud.model_copy(update={"align_views": True})})
         if self.fit_iterations is not None and base.refine is not None:
             base = base.model_copy(update={"refine": base.refine.model_copy(update={"iterations": self.fit_iterations})})
         return method_config(method, base)

@@ -23,8 +23,8 @@ joint is reported.
 element. After the last step all restarts are clamped and evaluated once more, exactly (all
 object points); the lowest total among the restarts that ran to the end wins.
 
-**Speed** (the energy each restart minimises is unchanged by all of these; measurements in ``docs/performance.md`` and
-``docs/profile-optimize.md``):
+**Speed** (the energy each restart minimises is unchanged by all of these; measurements in
+``docs/performance.md`` and ``docs/profile-optimize.md``):
 
 * penetration uses at most ``max_penetration_points`` object points during the iterations (a
   deterministic random subset, seed ``config.seed``); their summed depth is scaled by

@@ -288,6 +288,12 @@ class CloudConfig(BaseModel):
     remove_outliers: bool = Field(True, description="Statistical outlier removal.")
     outlier_nb_neighbors: int = Field(20, ge=1, description="Neighbours for outlier statistics.")
     outlier_std_ratio: float = Field(2.0, gt=0, description="Outlier threshold in std devs.")
+    align_views: bool = Field(
+        False,
+        description="First refine the views' calibration by multi-view ICP (sparsedff.scene.align, "
+        "for calibration errors of millimetres and a degree; off by default: it adds about 2 s "
+        "and 1–2 mm of error on exactly calibrated scenes).",
+    )
     voxel_m: float | None = Field(
         0.004,
         ge=0,
@@ -301,13 +307,17 @@ class CloudConfig(BaseModel):
 
 
 def prepare_cloud(scene: Scene, config: CloudConfig | None = None) -> PointCloud:
-    """The standard cleaning pipeline: fuse (workspace crop, optional mask) → table removal →
-    outlier removal → voxel down-sampling → optional normals.
+    """The standard cleaning pipeline: optional view alignment → fuse (workspace crop, optional
+    mask) → table removal → outlier removal → voxel down-sampling → optional normals.
 
     Raises:
         InputError: naming the scene when no point is left after a stage.
     """
     cfg = config or CloudConfig()
+    if cfg.align_views:
+        from sparsedff.scene.align import align_views
+
+        scene = align_views(scene)[0]
     cloud = fuse(scene, use_mask=cfg.use_mask, crop=cfg.crop)
 
     def nonempty(stage: str, result: PointCloud, before: int) -> PointCloud:
