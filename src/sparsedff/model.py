@@ -59,7 +59,8 @@ class PruneConfig(BaseModel):
     max_neighbors: int | None = Field(64, ge=1)
     """In a cloud denser than this many neighbours within r per point (no voxel down-sampling),
     only a random subset of the points votes (``sparsedff.field.prune.vote_pairs``): O(N) instead
-    of O(N²) time and memory. The default 4 mm voxel cloud has about 20 and is voted exactly."""
+    of O(N²) time and memory. The default 4 mm voxel clouds have 25–42 (the paper benchmark's
+    156) and are voted exactly."""
 
 
 class FieldConfig(BaseModel):

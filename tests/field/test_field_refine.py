@@ -22,7 +22,8 @@ from sparsedff.field import (
     torch_threads,
     train_refiner,
 )
-from sparsedff.field.refine import ProjectionHead, median_point_spacing, time_train_steps
+from sparsedff.field.prune import mean_neighbors
+from sparsedff.field.refine import ProjectionHead, median_point_spacing, pair_candidates, time_train_steps
 
 
 def brute_force_pairs(x: np.ndarray, v: np.ndarray, radius: float) -> set[tuple[int, int]]:
@@ -345,3 +346,28 @@ def test_load_rejects_bad_files(trained, tmp_path):
     expect("NaN", tmp_path / "nan.safetensors")
     save_file(state, str(tmp_path / "format.safetensors"), metadata={"format": "other"})
     expect("not a refiner file", tmp_path / "format.safetensors")
+
+
+def test_pair_candidates_thin_only_a_dense_cloud(rng):
+    sparse = np.c_[rng.uniform(0, 0.25, (3000, 2)), np.zeros(3000)]  # ~15 neighbours within 1 cm
+    assert pair_candidates(sparse, 0.01, 64) is None and pair_candidates(sparse, 0.01, None) is None
+    dense = np.c_[rng.uniform(0, 0.25, (60000, 2)), np.zeros(60000)]  # ~300
+    subset = pair_candidates(dense, 0.01, 64)
+    assert subset is not None and np.all(np.diff(subset) > 0)
+    assert len(subset) / len(dense) == pytest.approx(64 / mean_neighbors(dense, 0.01), rel=0.1)
+    assert np.array_equal(subset, pair_candidates(dense, 0.01, 64))
+
+
+def test_training_on_a_dense_cloud_uses_pairs_of_the_subset(rng):
+    n = 60000
+    x = np.c_[rng.uniform(0, 0.25, (n, 2)), np.zeros(n)]
+    v = rng.integers(0, 4, n)
+    f = rng.normal(size=(n, 8)).astype(np.float32)
+    config = RefineConfig(iterations=3, batch_pairs=32)
+    trained = train_refiner(f, x, v, config)
+    subset = pair_candidates(x, 0.01, config.max_pair_density, config.seed)
+    expected = find_positive_pairs(x[subset], v[subset], 0.01)
+    assert trained.n_pairs == len(expected) < len(find_positive_pairs(x, v, 0.01)) / 10
+    unbounded = train_refiner(f[:3000], x[:3000], v[:3000], config.model_copy(update={"max_pair_density": None}))
+    bounded = train_refiner(f[:3000], x[:3000], v[:3000], config)
+    assert unbounded.n_pairs == bounded.n_pairs and np.array_equal(unbounded.losses, bounded.losses)

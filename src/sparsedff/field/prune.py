@@ -187,8 +187,9 @@ def vote_pairs(
     """The pairs whose votes :func:`prune_votes` counts, bounded in number.
 
     While a point has on average at most ``max_neighbors`` neighbours within ``radius``
-    (:func:`mean_neighbors`; the default 4 mm voxel cloud has about 20 within 1 cm) these are
-    all neighbour pairs, exactly as :func:`neighbor_feature_distances` gives them. In a denser
+    (:func:`mean_neighbors`; the paper benchmark's 156 clouds on the default 4 mm voxel grid
+    have 25–42 within 1 cm) these are all neighbour pairs, exactly as
+    :func:`neighbor_feature_distances` gives them. In a denser
     cloud (no voxel down-sampling: the pairs grow as N², 125 M for 200 k points on one object)
     only a deterministic random subset of the points votes, a fraction ``max_neighbors / mean``
     of them, so that every point still receives votes from about ``max_neighbors`` neighbours

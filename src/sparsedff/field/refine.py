@@ -68,6 +68,7 @@ from torch import nn
 
 from sparsedff.atomic import atomic_file
 from sparsedff.errors import InputError
+from sparsedff.field.prune import mean_neighbors
 from sparsedff.field.threads import torch_threads
 
 Float32Array = npt.NDArray[np.float32]
@@ -140,6 +141,14 @@ class RefineConfig(BaseModel):
     max_neighbors: PositiveInt | None = None
     """Keep at most this many nearest other-view points per point and view pair when finding
     positives (bounds memory on dense clouds); ``None`` = every pair within the radius."""
+
+    max_pair_density: PositiveInt | None = 64
+    """In a cloud with on average more than this many points within the positive radius of a
+    point (no voxel down-sampling), positive pairs are searched among a random subset of the
+    points, a fraction ``max_pair_density / mean`` of them (:func:`pair_candidates`): the search
+    is O(N²) in a dense cloud (143 s for 200 k points on a 25 cm patch) while training draws only
+    ``iterations × batch_pairs`` pairs. The default 4 mm voxel clouds have 25–42 and use every
+    point. ``None`` = never."""
 
     exclude_radius_factor: Annotated[float, Field(ge=0)] | None = 2.0
     """Items whose points lie within this multiple of the positive radius of the anchor's point
@@ -377,6 +386,22 @@ def find_positive_pairs(
     return np.stack([key // n, key % n], axis=1).astype(np.int64)
 
 
+def pair_candidates(
+    points: npt.ArrayLike, radius: float, max_density: int | None, seed: int = 0
+) -> IntArray | None:
+    """The points among which :func:`train_refiner` searches positive pairs: ``None`` (all of
+    them) while a point has on average at most ``max_density`` points within ``radius``
+    (:func:`sparsedff.field.prune.mean_neighbors`), else the sorted indices of a deterministic
+    random subset, a fraction ``max_density / mean`` of the points."""
+    if max_density is None:
+        return None
+    x = _as_points(points)
+    density = mean_neighbors(x, radius, seed=seed)
+    if density <= max_density:
+        return None
+    return np.flatnonzero(np.random.default_rng([seed, 3]).random(x.shape[0]) < max_density / density).astype(np.int64)
+
+
 def _bounded_knn(
     query: npt.NDArray[np.float64], data: npt.NDArray[np.float64], radius: float, k: int
 ) -> tuple[IntArray, IntArray]:
@@ -564,7 +589,8 @@ def train_refiner(
     """Train φ (with a projection head g) on one scene by cross-view contrastive learning.
 
     Each iteration samples ``batch_pairs`` positive pairs uniformly without replacement from all
-    cross-view pairs closer than the positive radius (:func:`find_positive_pairs`) and takes an
+    cross-view pairs closer than the positive radius (:func:`find_positive_pairs`; in a dense
+    cloud, among the points of :func:`pair_candidates`) and takes an
     Adam step on :func:`info_nce_loss` of ``g(φ(f))`` for both sides of every pair, with items
     whose points lie within ``exclude_radius_factor × radius`` of the anchor's point (other than
     its positive) masked out of the anchor's denominator. Deterministic for ``config.seed`` (and
@@ -595,7 +621,11 @@ def train_refiner(
     if not np.isfinite(f).all():
         raise InputError(source, "features contain NaN or infinite values")
     radius = resolve_positive_radius(x, v, config)
-    pairs = find_positive_pairs(x, v, radius, config.max_neighbors)
+    subset = pair_candidates(x, radius, config.max_pair_density, config.seed)
+    if subset is None:
+        pairs = find_positive_pairs(x, v, radius, config.max_neighbors)
+    else:  # subset is increasing, so the pairs stay (i < j) and lexicographically sorted
+        pairs = subset[find_positive_pairs(x[subset], v[subset], radius, config.max_neighbors)]
     if pairs.shape[0] < config.min_pairs:
         raise InputError(
             source,
