@@ -62,14 +62,21 @@ def _baseline_job() -> dict[str, Any]:
     return {"peak_rss_mb": peak_rss_mb()}
 
 
-def _render_job(folder: str, views: int, width: int, height: int) -> dict[str, Any]:
+def _perf_task() -> tuple[Any, Any]:
+    """The perf bench's suite and task (:data:`sparsedff.bench.perf.PERF_TASK`)."""
     from sparsedff.bench.perf import PERF_SUITE, PERF_TASK
-    from sparsedff.bench.suite import load_suite, source_request, target_request
+    from sparsedff.bench.suite import load_suite
+
+    suite = load_suite(PERF_SUITE)
+    return suite, next(t for t in suite.tasks if t.name == PERF_TASK)
+
+
+def _render_job(folder: str, views: int, width: int, height: int) -> dict[str, Any]:
+    from sparsedff.bench.suite import source_request, target_request
     from sparsedff.sim.cameras import CameraRig
     from sparsedff.sim.tabletop import render_scene
 
-    suite = load_suite(PERF_SUITE)
-    task = next(t for t in suite.tasks if t.name == PERF_TASK)
+    suite, task = _perf_task()
     rig = CameraRig(count=views, width=width, height=height)
     root = Path(folder)
     render_scene(source_request(suite, task, width, height), root / "source", rig=rig)
@@ -99,7 +106,7 @@ def _fit_job(scene: str, out: str, voxel_m: float | None, iterations: int | None
     if iterations is not None and config.refine is not None:
         config = config.model_copy(update={"refine": config.refine.model_copy(update={"iterations": iterations})})
     source = read_scene(scene)
-    demo = stored_demo("box1", shadow_hand())
+    demo = stored_demo(_perf_task()[1].demo.object, shadow_hand())
     t = time.perf_counter()
     model = fit(source, demo, config)
     save_model(model, Path(out))
