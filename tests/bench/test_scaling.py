@@ -4,6 +4,7 @@ themselves are a benchmark, docs/performance.md)."""
 from __future__ import annotations
 
 import json
+from pathlib import Path
 
 import numpy as np
 import pytest
@@ -11,9 +12,17 @@ import pytest
 from sparsedff.bench import scaling as S
 
 
+def _rss_mb() -> float:
+    for line in Path("/proc/self/status").read_text().splitlines():
+        if line.startswith("VmRSS:"):
+            return int(line.split()[1]) / 1024.0
+    raise AssertionError("no VmRSS")
+
+
 def test_peak_rss_sees_an_allocation():
     before = S.peak_rss_mb()
-    block = np.ones(300 * 2**20 // 8)  # 300 MiB, touched
+    size_mb = max(0.0, before - _rss_mb()) + 300.0  # lifts the resident size 300 MiB above the old peak
+    block = np.ones(int(size_mb * 2**20) // 8)
     after = S.peak_rss_mb()
     assert block[-1] == 1.0 and np.isfinite(before) and after - before > 250
 
