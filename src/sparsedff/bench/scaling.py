@@ -199,8 +199,7 @@ def main_scaling(
             for k in axes["views"]
         ]
         # points: the resolution that gives about N object points with no voxel down-sampling
-        _isolated(_render_job, str(root / "probe"), K, width0, height0)
-        n0 = _isolated(_count_job, str(root / "probe" / "source"), 0.0)["points"]
+        n0 = _isolated(_count_job, str(root / "default" / "source"), 0.0)["points"]  # the default rig and size
         points = []
         for n in axes["points"]:
             width, height = _resolution(math.sqrt(n / n0), base)
