@@ -18,7 +18,7 @@ import numpy.typing as npt
 from sparsedff.errors import InputError
 from sparsedff.features import Backbone, backbone_options, lift, make_backbone
 from sparsedff.field.field import FeatureField
-from sparsedff.field.prune import calibrate_delta, prune
+from sparsedff.field.prune import calibrate_and_prune, prune
 from sparsedff.field.refine import TrainedRefiner, train_refiner
 from sparsedff.hand.pose import HandPose
 from sparsedff.model import FieldModel, FitConfig, SourceCloud
@@ -125,9 +125,9 @@ def fit_features(
     fused = len(cloud)
     delta = None
     if config.prune.enabled:
-        delta = calibrate_delta(cloud.points, features, config.prune.radius_m, config.prune.delta_quantile,
-                                config.prune.max_neighbors)
-        keep = _prune(cloud, features, config, delta)
+        p = config.prune
+        keep, delta = calibrate_and_prune(cloud.points, features, p.keep_fraction, p.radius_m, p.delta_quantile, p.mode,
+                                          p.max_neighbors)
         cloud, features = cloud.select(keep), features[keep]
     t_prune = time.perf_counter() - t
 

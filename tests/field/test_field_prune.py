@@ -8,6 +8,7 @@ import numpy as np
 import pytest
 
 from sparsedff.field.prune import (
+    calibrate_and_prune,
     calibrate_delta,
     keep_count,
     mean_neighbors,
@@ -175,3 +176,12 @@ def test_a_dense_cloud_is_voted_by_a_subset_with_the_same_outcome(rng):
     full = prune_votes(x, f, 0.01, delta, max_neighbors=None)
     assert np.corrcoef(votes, full)[0, 1] > 0.9
     assert np.array_equal(votes, prune_votes(x, f, 0.01, delta))  # deterministic
+
+
+@pytest.mark.parametrize("mode", ["feature", "geometric"])
+def test_calibrate_and_prune_equals_the_two_steps(rng, mode):
+    for n in (2000, 20000):  # exact and thinned voting
+        x, f = _dense_patch(rng, n)
+        mask, delta = calibrate_and_prune(x, f, 0.8, 0.01, 0.5, mode)
+        assert delta == calibrate_delta(x, f, 0.01, 0.5)
+        np.testing.assert_array_equal(mask, prune(x, f, 0.8, 0.01, delta, mode=mode))

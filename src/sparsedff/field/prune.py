@@ -325,13 +325,36 @@ def prune(
         max_neighbors: see :func:`vote_pairs`.
     """
     x, f = _inputs(points, features)
-    n = x.shape[0]
-    keep = keep_count(n, keep_fraction)
     voting = vote_pairs(x, f, radius, mode == "feature", max_neighbors)
     if voting.dist is not None and delta is None:
         delta = _quantile(voting.dist, quantile)
-    votes = _count_votes(n, voting, delta, mode)
+    return _keep_mask(_count_votes(x.shape[0], voting, delta, mode), keep_fraction)
+
+
+def calibrate_and_prune(
+    points: npt.ArrayLike,
+    features: npt.ArrayLike,
+    keep_fraction: float = 0.8,
+    radius: float = DEFAULT_RADIUS,
+    quantile: float = DEFAULT_QUANTILE,
+    mode: Literal["feature", "geometric"] = "feature",
+    max_neighbors: int | None = DEFAULT_MAX_NEIGHBORS,
+) -> tuple[BoolArray, float]:
+    """:func:`calibrate_delta` and :func:`prune` with that δ, from one neighbour search: the
+    keep mask and δ (which ``fit`` keeps for the target scenes; computed in ``"geometric"``
+    mode too)."""
+    x, f = _inputs(points, features)
+    voting = vote_pairs(x, f, radius, True, max_neighbors)
+    assert voting.dist is not None
+    delta = _quantile(voting.dist, quantile)
+    return _keep_mask(_count_votes(x.shape[0], voting, delta, mode), keep_fraction), delta
+
+
+def _keep_mask(votes: IntArray, keep_fraction: float) -> BoolArray:
+    """Drop the ``N − keep_count(N, keep_fraction)`` points with the fewest votes (ties: the
+    lower index first)."""
+    n = votes.shape[0]
     order = np.argsort(votes, kind="stable")
     mask = np.ones((n,), dtype=np.bool_)
-    mask[order[: n - keep]] = False
+    mask[order[: n - keep_count(n, keep_fraction)]] = False
     return mask
