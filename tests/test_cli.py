@@ -136,3 +136,18 @@ def test_sim_grasp_reports_a_far_hand_as_a_failure(tmp_path, capsys):
     assert code == 0, err
     outcome = json.loads((tmp_path / "o.json").read_text())
     assert outcome["success"] is False and outcome["lift_m"] < 0.01 and "failure" in out
+
+
+def test_sim_touch_judges_the_stored_touch_and_refuses_an_unknown_part(tmp_path, capsys):
+    from sparsedff.sim.demo import demo_path
+
+    code, _, err = run_cli(["sim", "scene", "--object", "monkey", "--articulation", "0", "--out", str(tmp_path / "s"),
+                            "--width", "64", "--height", "48", "--quiet"], capsys)
+    assert code == 0, err
+    pose = demo_path("monkey", "rear")
+    code, out, err = run_cli(["sim", "touch", "--scene", str(tmp_path / "s"), "--pose", str(pose), "--part", "rear",
+                              "--out", str(tmp_path / "o.json")], capsys)
+    assert code == 0, err
+    assert out.startswith("success: touched; palm and ") and json.loads((tmp_path / "o.json").read_text())["success"]
+    code, out, err = run_cli(["sim", "touch", "--scene", str(tmp_path / "s"), "--pose", str(pose), "--part", "tail"], capsys)
+    assert code == 2 and err.count("\n") == 1 and "no body part 'tail'" in err

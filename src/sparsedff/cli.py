@@ -139,17 +139,43 @@ def sim_grasp(
     _say(quiet, f"{'success' if outcome.success else 'failure'}: {outcome.reason}; lift {outcome.lift_m:.3f} m{where}")
 
 
+@sim_app.command("touch")
+def sim_touch(
+    scene: Annotated[Path, typer.Option("--scene", help="Simulated scene directory (with gt.json).")],
+    pose: Annotated[Path, typer.Option("--pose", help="Hand pose or transfer result JSON.")],
+    part: Annotated[str, typer.Option("--part", help="Body part of the toy to touch (head, rear).")],
+    out: Annotated[Path | None, typer.Option("--out", help="Outcome JSON to write.")] = None,
+    quiet: Annotated[bool, typer.Option("--quiet", help="Print nothing.")] = False,
+) -> None:
+    """Execute a hand pose as a touch (approach, dwell) and report whether it touches the body part alone."""
+    from sparsedff.hand import shadow_hand
+    from sparsedff.hand.pose import read_pose
+    from sparsedff.sim.touch import execute_touch
+
+    hand = shadow_hand()
+    touch_pose, warnings = read_pose(pose, hand, clamp=True)
+    for w in warnings:
+        print(f"sparsedff: warning: {pose}: {w}", file=sys.stderr)
+    outcome = execute_touch(scene, touch_pose, part, hand=hand, out=out, source=pose)
+    where = f", wrote {out}" if out is not None else ""
+    fingers = ", ".join(outcome.fingers_on_part) or "no finger"
+    elsewhere = f"; also touches {', '.join(outcome.elsewhere)}" if outcome.elsewhere else ""
+    palm = "palm and " if outcome.palm_on_part else ""
+    _say(quiet, f"{'success' if outcome.success else 'failure'}: {outcome.reason}; {palm}{fingers} on the {part}{elsewhere}{where}")
+
+
 @sim_app.command("demo")
 def sim_demo(
     scene: Annotated[Path, typer.Option("--scene", help="Simulated scene directory (with gt.json).")],
     out: Annotated[Path, typer.Option("--out", help="Demo hand pose JSON to write.")],
     seed: Annotated[int, typer.Option(help="Seed of the candidate search.")] = 0,
+    touch: Annotated[str | None, typer.Option("--touch", help="Search a touch of this body part (head, rear) instead of a grasp.")] = None,
     quiet: Annotated[bool, typer.Option("--quiet", help="Print nothing.")] = False,
 ) -> None:
-    """Search a demonstration grasp on the scene's object that passes the lift test robustly."""
-    from sparsedff.sim.demo import synthesize_demo
+    """Search a demonstration grasp (or, with --touch, a touch of a body part) that passes its test robustly."""
+    from sparsedff.sim.demo import synthesize_demo, synthesize_touch_demo
 
-    demo = synthesize_demo(scene, seed=seed)
+    demo = synthesize_demo(scene, seed=seed) if touch is None else synthesize_touch_demo(scene, touch, seed=seed)
     demo.write(out)
     _say(quiet, f"wrote {out}")
 
@@ -401,7 +427,7 @@ def bench_corr(
 @bench_app.command("run")
 def bench_run(
     out: Annotated[Path, typer.Option("--out", help="Output directory (results.json, report.md, work/).")],
-    suite: Annotated[str, typer.Option(help="paper, paper-rigid, paper-deformable, or a suite YAML file.")] = "paper",
+    suite: Annotated[str, typer.Option(help="paper, paper-rigid, paper-deformable, paper-beyond, rigid-reposing, or a suite YAML file.")] = "paper",
     methods: Annotated[str | None, typer.Option(help="Comma-separated of sparsedff,dff,no-refine,no-prune (default all).")] = None,
     trials: Annotated[int | None, typer.Option(help="Trials per task instead of the suite's.")] = None,
     tasks: Annotated[str | None, typer.Option(help="Comma-separated task names of the suite (default all).")] = None,

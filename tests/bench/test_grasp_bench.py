@@ -83,6 +83,29 @@ def test_tiny_run_writes_results_and_resumes_without_recomputing(tmp_path):
         G.main_run(out, path, ["sparsedff"], trials=1, settings=TINY.model_copy(update={"restarts": 3}), quiet=True)
 
 
+TOUCH_SUITE = """
+suite: tiny-touch
+tasks:
+  - {name: caress, action: touch, part: head, demo: {object: monkey}, target: {object: monkey_hug}, trials: 1, seed: 4}
+"""
+
+
+def test_a_touch_task_runs_end_to_end_and_is_judged_by_the_part_it_touches(tmp_path):
+    path = tmp_path / "suite.yaml"
+    path.write_text(TOUCH_SUITE)
+    out = tmp_path / "run"
+    results = G.main_run(out, path, ["dff"], trials=1, settings=TINY, quiet=True)
+    (row,) = results["rows"]
+    assert row["trials"] == 1 and row["median_lift_m"] is None and results["config"]["prepared"][0]["demo"] == "stored"
+    layout = G.Layout(out / "work")
+    record = json.loads(layout.record("caress", 0, "dff").read_text())
+    assert record["lift_m"] is None and record["touch"]["part"] == "head"
+    assert record["success"] == (record["reason"] == "touched")
+    outcome = json.loads((layout.trial_dir("caress", 0) / "dff.outcome.json").read_text())
+    assert outcome["format"] == "sparsedff-touch-outcome/1" and outcome["part"] == "head"
+    assert "| caress | dff | " in (out / "report.md").read_text()
+
+
 @pytest.mark.parametrize(
     ("kwargs", "message"),
     [

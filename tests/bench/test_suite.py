@@ -60,6 +60,21 @@ def test_clutter_is_detected_from_the_request():
     scene = next(t for t in suite.tasks if t.name == "monkey_to_monkey_scene")
     assert S.has_clutter(S.target_request(suite, scene, 0))
     assert not S.has_clutter(S.source_request(suite, scene))
+    beyond = S.load_suite("paper-beyond")
+    hug, alone, clutter = beyond.tasks
+    assert S.has_clutter(S.target_request(beyond, hug, 0)), "the companion bear is a distractor too"
+    assert not S.has_clutter(S.target_request(beyond, alone, 0)) and S.has_clutter(S.target_request(beyond, clutter, 0))
+
+
+def test_beyond_suite_holds_the_papers_touches():
+    suite = S.load_suite("paper-beyond")
+    assert [(t.action, t.part, t.demo.object, t.target.object, t.target.clutter) for t in suite.tasks] == [
+        ("touch", "head", "monkey", "monkey_hug", None),
+        ("touch", "rear", "monkey", "small_bear", None),
+        ("touch", "rear", "monkey", "small_bear", 4),
+    ]
+    assert all(t.trials == 10 and not t.paper for t in suite.tasks), "the paper reports no rates for these"
+    assert all(t.action == "grasp" and t.part is None for t in S.load_suite("paper").tasks)
 
 
 def _write(tmp_path, text: str):
@@ -105,6 +120,13 @@ tasks:
         ("suite: [unclosed\n", "malformed YAML"),
         ("- just a list\n", "mapping"),
         ("!!python/object/apply:os.system ['true']\n", "malformed YAML"),
+        ("suite: x\ntasks:\n  - {name: a, action: touch, demo: {object: monkey}, target: {object: monkey}}\n", "body part"),
+        ("suite: x\ntasks:\n  - {name: a, part: head, demo: {object: monkey}, target: {object: monkey}}\n", "body part"),
+        ("suite: x\ntasks:\n  - {name: a, action: touch, part: tail, demo: {object: monkey}, target: {object: monkey}}\n",
+         "no body part 'tail'"),
+        ("suite: x\ntasks:\n  - {name: a, action: touch, part: head, demo: {object: box1}, target: {object: monkey}}\n",
+         "no body part 'head'"),
+        ("suite: x\ntasks:\n  - {name: a, action: poke, demo: {object: box1}, target: {object: box1}}\n", "action"),
     ],
 )
 def test_bad_suites_are_refused_naming_the_file(tmp_path, text, message):

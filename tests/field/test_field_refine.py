@@ -251,6 +251,21 @@ def test_training_is_deterministic(rng):
     assert not np.array_equal(a.losses, c.losses)
 
 
+def test_scene_centring_uses_each_scenes_own_mean(rng):
+    points, view_id, f, _ = two_view_problem(rng, side=10)
+    cfg = RefineConfig(iterations=20, positive_radius=0.005, batch_pairs=32, hidden=(32,), seed=2)
+    centred = train_refiner(f, points, view_id, cfg)
+    scene = train_refiner(f, points, view_id, cfg.model_copy(update={"input_norm": "scene-center"}))
+    # trained on the same normalised input, so identical on the source scene itself
+    np.testing.assert_allclose(scene.apply(f), centred.apply(f), atol=1e-6)
+    offset = rng.normal(size=(1, f.shape[1])).astype(np.float32)
+    shifted = f[::3] + offset  # another scene: other points, another mean
+    expected = centred.phi(torch.from_numpy(shifted - shifted.mean(0) + centred.phi.mean.numpy()))
+    np.testing.assert_allclose(scene.apply(shifted), expected.detach().numpy(), atol=1e-5)
+    assert not np.allclose(centred.apply(shifted), scene.apply(shifted), atol=1e-3)
+    np.testing.assert_allclose(scene.apply(shifted), scene.apply(f[::3] - 2 * offset), atol=1e-5)
+
+
 def test_training_leaves_global_state_alone(rng):
     points, view_id, f, _ = two_view_problem(rng, side=8)
     torch.manual_seed(123)

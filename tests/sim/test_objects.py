@@ -37,6 +37,7 @@ SIZES = {
     "beer_barrel": (None, (0.08, 0.10), (0.09, 0.11)),
     "monkey": ((0.25, 0.30), None, None),
     "monkey_scene": ((0.25, 0.30), None, None),
+    "monkey_hug": ((0.25, 0.30), None, None),
     "small_bear": (None, None, (0.13, 0.17)),
     "big_bear": (None, None, (0.27, 0.33)),
 }
@@ -44,7 +45,7 @@ SIZES = {
 MASSES = {"box1": (0.35, 0.45), "box2": (0.35, 0.55), "drill": (0.9, 1.1),
           "bowl1": (0.2, 0.4), "bowl2": (0.2, 0.4), "catbowl": (0.2, 0.4),
           "mug": (0.25, 0.4), "floating_mug": (0.25, 0.4), "beer_barrel": (0.25, 0.4),
-          "monkey": (0.1, 0.4), "monkey_scene": (0.1, 0.4), "small_bear": (0.1, 0.4),
+          "monkey": (0.1, 0.4), "monkey_scene": (0.1, 0.4), "monkey_hug": (0.1, 0.4), "small_bear": (0.1, 0.4),
           "big_bear": (0.1, 0.4)}
 
 
@@ -131,7 +132,7 @@ def object_vertices(asset: ObjectAsset) -> np.ndarray:
 def test_names_and_unknown_name() -> None:
     assert LIBRARY_NAMES == ("box1", "box2", "drill", "bowl1", "bowl2", "catbowl", "mug",
                              "floating_mug", "beer_barrel", "monkey", "small_bear", "big_bear",
-                             "monkey_scene")
+                             "monkey_scene", "monkey_hug")
     assert DEFAULT_CLUTTER == {"monkey_scene": 4}
     with pytest.raises(ValueError, match="valid names: box1, box2"):
         make_object("teapot")

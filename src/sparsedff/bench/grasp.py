@@ -168,20 +168,28 @@ def _demo_pose(suite: Suite, task: TaskSpec, gt: dict[str, Any], request: Any, l
     ``searched``); a searched demo is kept in the work directory."""
     from sparsedff.hand import shadow_hand
     from sparsedff.hand.pose import read_pose
-    from sparsedff.sim.demo import DEMO_OBJECTS, canonical_source_request, stored_demo, synthesize_demo
+    from sparsedff.sim.demo import (
+        DEMO_OBJECTS,
+        TOUCH_DEMOS,
+        canonical_source_request,
+        stored_demo,
+        synthesize_demo,
+        synthesize_touch_demo,
+    )
 
     hand = shadow_hand()
     if task.demo.pose is not None:
         return read_pose(suite.resolve(task.demo.pose), hand)[0], "file"
     same = ("width", "height", "depth_noise_m", "seed")
-    if task.demo.object in DEMO_OBJECTS and request.model_dump(exclude=set(same)) == canonical_source_request(
+    stored = task.demo.object in DEMO_OBJECTS if task.part is None else (task.demo.object, task.part) in TOUCH_DEMOS
+    if stored and request.model_dump(exclude=set(same)) == canonical_source_request(
         task.demo.object
     ).model_dump(exclude=set(same)):
-        return stored_demo(task.demo.object, hand), "stored"
+        return stored_demo(task.demo.object, hand, task.part), "stored"
     path = layout.demo(task.name)
     if path.is_file():
         return read_pose(path, hand)[0], "searched"
-    demo = synthesize_demo(gt, seed=task.seed)
+    demo = synthesize_demo(gt, seed=task.seed) if task.part is None else synthesize_touch_demo(gt, task.part, seed=task.seed)
     demo.write(path)
     return demo, "searched"
 
@@ -337,6 +345,7 @@ def run_trial(
     from sparsedff.hand import shadow_hand
     from sparsedff.pipeline import apply_features
     from sparsedff.sim.grasp import execute_grasp
+    from sparsedff.sim.touch import execute_touch
     from sparsedff.transfer import transfer_features
 
     todo = [m for m in methods if not layout.record(task.name, trial, m).is_file()]
@@ -368,13 +377,21 @@ def run_trial(
                                    inputs={"model": str(layout.model_dir(task.name, method)), "scene": str(entry.scene_dir)})
         folder = layout.trial_dir(task.name, trial)
         result.pose.write(folder / f"{method}.pose.json")
-        outcome = execute_grasp(gt, result.pose, hand=hand, out=folder / f"{method}.outcome.json")
+        out = folder / f"{method}.outcome.json"
         energy = result.pose.energy or {}
         truth = _truth_pose(task, model.demo, source_gt, gt)
         accuracy = None if truth is None else pose_error(hand, result.pose, truth[0], truth[1])
+        if task.part is None:
+            outcome = execute_grasp(gt, result.pose, hand=hand, out=out)
+            executed = {"lift_m": outcome.lift_m, "slip_m": outcome.slip_m}
+        else:
+            touch = execute_touch(gt, result.pose, task.part, hand=hand, out=out)
+            outcome, executed = touch, {"lift_m": None, "slip_m": None, "touch": {
+                "part": touch.part, "palm_on_part": touch.palm_on_part, "fingers_on_part": touch.fingers_on_part,
+                "elsewhere": touch.elsewhere, "max_depth_m": touch.max_depth_m}}
         record = {
             "task": task.name, "trial": trial, "method": method, "success": outcome.success, "reason": outcome.reason,
-            "lift_m": outcome.lift_m, "slip_m": outcome.slip_m, "initial_penetration_m": outcome.initial_penetration_m,
+            **executed, "initial_penetration_m": outcome.initial_penetration_m,
             "transfer_s": (result.pose.timing_s or {}).get("total"), "timing_s": result.pose.timing_s,
             "grasp_s": sum(outcome.timing_s.values()), "energy": energy, "target": request.model_dump(mode="json"),
             "render_s": render_s, "seed": [task.seed, trial], "pose_error": accuracy,
@@ -498,7 +515,7 @@ def summarise(suite: Suite, methods: Sequence[str], records: Sequence[Mapping[st
                 "task": task.name, "method": method, "trials": len(rs), "successes": wins,
                 "success_rate": wins / len(rs) if rs else None,
                 "median_transfer_s": float(np.median(times)) if times else None,
-                "median_lift_m": float(np.median([r["lift_m"] for r in rs])) if rs else None,
+                "median_lift_m": float(np.median(lifts)) if (lifts := [r["lift_m"] for r in rs if r["lift_m"] is not None]) else None,
                 "failures": reasons, "seeds": [r["seed"] for r in rs], "planned_trials": task.trials,
                 "paper_success_rate": task.paper.get(method),
                 **_accuracy([r.get("pose_error") for r in rs]),
@@ -687,6 +704,7 @@ def trial_gallery(records: Sequence[Mapping[str, Any]], layout: Layout, size: tu
     from sparsedff.hand.pose import read_pose
     from sparsedff.sim.grasp import build_grasp_sim, render_trial
     from sparsedff.sim.tabletop import SceneRequest
+    from sparsedff.sim.touch import render_touch
 
     chosen: dict[tuple[str, str], Mapping[str, Any]] = {}
     for r in sorted(records, key=lambda r: (r["task"], r["method"], r["success"], r["trial"])):
@@ -698,8 +716,13 @@ def trial_gallery(records: Sequence[Mapping[str, Any]], layout: Layout, size: tu
         entry = cache.scene(request, masks=not has_clutter(request))
         gt = json.loads((entry.eval_dir / "gt.json").read_text())
         pose, _ = read_pose(layout.trial_dir(task, r["trial"]) / f"{method}.pose.json")
-        outcome, image = render_trial(build_grasp_sim(gt), pose, size=size)
-        verdict = "success" if outcome.success else outcome.reason
-        out[f"{task} · {method} · trial {r['trial']}: {verdict}, lift {100 * outcome.lift_m:.1f} cm"] = image
+        part = (r.get("touch") or {}).get("part")
+        if part is None:
+            outcome, image = render_trial(build_grasp_sim(gt), pose, size=size)
+            verdict = f"{'success' if outcome.success else outcome.reason}, lift {100 * outcome.lift_m:.1f} cm"
+        else:
+            touch, image = render_touch(build_grasp_sim(gt), pose, part, size=size)
+            verdict = "success" if touch.success else f"{touch.reason} {', '.join(touch.elsewhere)}".rstrip()
+        out[f"{task} · {method} · trial {r['trial']}: {verdict}"] = image
     return out
 

@@ -13,7 +13,9 @@ A suite is a YAML file::
 
 The built-in suites ``paper-rigid`` and ``paper-deformable`` mirror the paper's Tables 1 and 2
 task by task (package data ``sparsedff/data/suites/*.yaml``, with the paper's real-robot
-success rates under ``paper:``); ``paper`` is both. ``rigid-reposing`` moves box1, mug, bowl1
+success rates under ``paper:``); ``paper`` is both. ``paper-beyond`` holds the paper's §4.2
+contact poses (``action: touch``: head caressing, butt patting; the paper reports no rates for
+them). ``rigid-reposing`` moves box1, mug, bowl1
 and drill to random poses, for the pose-accuracy figures. A user's suite names its own mesh
 paths (relative to the YAML file) the same way. The demo grasp of a task is, in this order,
 ``demo.pose`` (a pose file, relative to the YAML file), the stored demo of a library object
@@ -29,7 +31,7 @@ from __future__ import annotations
 
 import importlib.resources
 from pathlib import Path
-from typing import Annotated
+from typing import Annotated, Literal
 
 import numpy as np
 from pydantic import BaseModel, ConfigDict, Field, ValidationError, field_validator, model_validator
@@ -38,8 +40,9 @@ from sparsedff.errors import InputError
 from sparsedff.sim.tabletop import SceneRequest
 
 #: The built-in suites (files ``sparsedff/data/suites/<name>.yaml``); ``paper`` = the paper's
-#: Tables 1 and 2; ``rigid-reposing`` = issue 4's pose-accuracy targets.
-BUILTIN_SUITES = ("paper-rigid", "paper-deformable", "rigid-reposing")
+#: Tables 1 and 2; ``paper-beyond`` = its §4.2 touches; ``rigid-reposing`` = issue 4's
+#: pose-accuracy targets.
+BUILTIN_SUITES = ("paper-rigid", "paper-deformable", "paper-beyond", "rigid-reposing")
 SUITE_ALIASES = {"paper": ("paper-rigid", "paper-deformable")}
 
 Range = Annotated[tuple[float, float], Field(description="[low, high]")]
@@ -89,6 +92,11 @@ class TaskSpec(BaseModel):
     model_config = ConfigDict(extra="forbid", frozen=True)
 
     name: str = Field(pattern=r"^[A-Za-z0-9_.-]+$")
+    action: Literal["grasp", "touch"] = "grasp"
+    """``grasp``: the lift test (:mod:`sparsedff.sim.grasp`); ``touch``: a contact pose judged
+    by the body part it touches (:mod:`sparsedff.sim.touch`, paper §4.2)."""
+    part: str | None = None
+    """The body part a ``touch`` task aims at, on the demo and the target toy (``head``, ``rear``)."""
     demo: ObjectSpec
     target: ObjectSpec
     trials: int = Field(10, gt=0)
@@ -101,6 +109,8 @@ class TaskSpec(BaseModel):
     def _demo_only_pose(self) -> TaskSpec:
         if self.target.pose is not None:
             raise ValueError("target.pose: a pose is given for the demo only")
+        if (self.action == "touch") != (self.part is not None):
+            raise ValueError("part: a touch task names the body part it touches, a grasp task none")
         return self
 
 
@@ -155,7 +165,7 @@ def parse_suite(path: Path) -> Suite:
     import yaml
 
     from sparsedff.sim.meshes import load_mesh_object
-    from sparsedff.sim.objects import LIBRARY_NAMES
+    from sparsedff.sim.objects import LIBRARY_NAMES, make_object
 
     try:
         data = yaml.safe_load(path.read_text(encoding="utf-8"))
@@ -179,7 +189,11 @@ def parse_suite(path: Path) -> Suite:
         for role, spec in (("demo", task.demo), ("target", task.target)):
             resolved = suite.resolve(spec.object)
             if resolved in LIBRARY_NAMES:
+                if task.part is not None and task.part not in {r.name for r in make_object(resolved).regions}:
+                    raise InputError(path, f"tasks.{i}.{role}.object: {spec.object!r} has no body part {task.part!r}")
                 continue
+            if task.part is not None:
+                raise InputError(path, f"tasks.{i}.{role}.object: a mesh file has no named body parts")
             if not Path(resolved).is_file():
                 kind = "mesh file not found" if Path(spec.object).suffix else "not a library object or a mesh file"
                 raise InputError(path, f"tasks.{i}.{role}.object: {spec.object!r}: {kind}")
@@ -237,10 +251,9 @@ def target_request(
 
 
 def has_clutter(request: SceneRequest) -> bool:
-    """Whether the scene holds distractors (then the method gets no object mask, as in the
-    paper's multi-object scenes, and removes the table by RANSAC instead)."""
-    from sparsedff.sim.objects import DEFAULT_CLUTTER
+    """Whether the scene holds distractors or companions (then the method gets no object mask,
+    as in the paper's multi-object scenes, and removes the table by RANSAC instead)."""
+    from sparsedff.sim.tabletop import scene_extras
 
-    n = request.clutter if request.clutter is not None else DEFAULT_CLUTTER.get(request.object, 0)
-    return n > 0
+    return len(scene_extras(request)[1]) > 0
 

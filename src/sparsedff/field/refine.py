@@ -107,11 +107,13 @@ class RefineConfig(BaseModel):
     residual_scale: PositiveFloat = 1.0
     """α, the weight of the MLP branch of the residual φ."""
 
-    input_norm: Literal["none", "center", "standardize"] = "center"
-    """Fixed normalisation ẑ = (f − μ)/s of the input, with statistics of the training features:
+    input_norm: Literal["none", "center", "scene-center", "standardize"] = "center"
+    """Normalisation ẑ = (f − μ)/s of the input, with statistics of the training features:
     ``"none"`` (μ = 0, s = 1), ``"center"`` (μ = mean feature, s = one global RMS of the centred
     entries, which keeps the relative weight of the channels) or ``"standardize"`` (per-channel
-    mean and standard deviation)."""
+    mean and standard deviation). ``"scene-center"`` is ``"center"`` with μ taken from each scene
+    that :meth:`TrainedRefiner.apply` refines (its mean feature) instead of the source's; s stays
+    the training one."""
 
     temperature: PositiveFloat = 0.02
     """τ of the contrastive loss (SimCLR: 0.07; the paper's released code: 0.007). 0.02 by
@@ -260,7 +262,7 @@ class Refiner(nn.Module):
         else:
             mean = f.mean(0)
             centred = f - mean
-            if self.input_norm == "center":
+            if self.input_norm in ("center", "scene-center"):
                 rms = centred.square().mean().sqrt()
                 scale = torch.full((self.in_dim,), float(rms), dtype=torch.float64)
             else:
@@ -558,7 +560,10 @@ class TrainedRefiner:
         return self.phi.out_dim
 
     def apply(self, features: npt.ArrayLike | torch.Tensor) -> Float32Array:
-        """Refine (N, C) features → (N, D) float32 unit-norm features (batched, no gradient)."""
+        """Refine (N, C) features → (N, D) float32 unit-norm features (batched, no gradient).
+
+        With ``input_norm="scene-center"`` the rows must be one whole scene's features: their mean
+        replaces the training mean μ."""
         if isinstance(features, torch.Tensor):
             f = features.detach().to(torch.float32)
         else:
@@ -567,9 +572,11 @@ class TrainedRefiner:
             raise ValueError(f"features must be (N, {self.in_dim}), got {tuple(f.shape)}")
         out = torch.empty((f.shape[0], self.out_dim), dtype=torch.float32)
         step = self.config.apply_batch
+        scene_mean = self.phi.input_norm == "scene-center" and f.shape[0] > 0
+        mean = f.to(torch.float64).mean(0).to(torch.float32) if scene_mean else self.phi.mean
         with torch_threads(self.config.threads), torch.no_grad():
             for s in range(0, f.shape[0], step):
-                out[s : s + step] = self.phi(f[s : s + step])
+                out[s : s + step] = self.phi.forward_normalized((f[s : s + step] - mean) / self.phi.scale)
         return out.numpy()
 
     def save(self, path: str | os.PathLike[str]) -> None:

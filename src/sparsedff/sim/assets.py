@@ -154,6 +154,36 @@ class BodySpec:
 
 
 @dataclass(frozen=True)
+class BodyRegion:
+    """A named body part that a touch (paper §4.2: head caressing, butt patting) aims at.
+
+    A surface point belongs to the region when it lies on one of ``bodies`` (all bodies when
+    ``None``) and, if ``radius`` is set, within ``radius`` of ``centre``, a point in the frame
+    of body ``frame`` (the root's by default). The head of a toy is its ``head`` body; its rear
+    is a ball around the back of the torso, whatever body (torso, tail, legs) is there.
+
+    Attributes:
+        name: the part's name (``head``, ``rear``).
+        bodies: body names, or ``None`` for every body.
+        frame: the body whose frame ``centre`` is in (``None``: the root).
+        centre: (3,) ball centre, metres, in ``frame``'s frame.
+        radius: ball radius, metres (``None``: no ball, the whole of ``bodies``).
+    """
+
+    name: str
+    bodies: tuple[str, ...] | None = None
+    frame: str | None = None
+    centre: tuple[float, float, float] = (0.0, 0.0, 0.0)
+    radius: float | None = None
+
+    def __post_init__(self) -> None:
+        if self.bodies is None and self.radius is None:
+            raise ValueError(f"region {self.name!r}: give its bodies, a ball radius, or both")
+        if self.radius is not None and not self.radius > 0:
+            raise ValueError(f"region {self.name!r}: the radius must be positive")
+
+
+@dataclass(frozen=True)
 class ObjectAsset:
     """A whole object: a tree of bodies, the root first.
 
@@ -162,12 +192,14 @@ class ObjectAsset:
         category: object family; part labels are comparable within a category.
         bodies: root first, every parent before its children.
         friction: MuJoCo (sliding, torsional, rolling) friction of every collision shape.
+        regions: named body parts for touch tasks (:class:`BodyRegion`), by name.
     """
 
     name: str
     category: Category
     bodies: tuple[BodySpec, ...] = field(default_factory=tuple)
     friction: tuple[float, float, float] = (1.0, 0.005, 0.0001)
+    regions: tuple[BodyRegion, ...] = ()
 
     def __post_init__(self) -> None:
         if not self.bodies or self.bodies[0].parent is not None:
@@ -181,6 +213,18 @@ class ObjectAsset:
             if body.parent is not None and body.joint is None:
                 raise ValueError(f"body {body.name!r} needs a joint to its parent")
             seen.add(body.name)
+        for region in self.regions:
+            unknown = {*(region.bodies or ()), *([region.frame] if region.frame else [])} - seen
+            if unknown:
+                raise ValueError(f"region {region.name!r} names unknown bodies {sorted(unknown)}")
+
+    def region(self, name: str) -> BodyRegion:
+        """The named region (``KeyError`` listing the known ones if absent)."""
+        for region in self.regions:
+            if region.name == name:
+                return region
+        known = ", ".join(r.name for r in self.regions) or "none"
+        raise KeyError(f"{self.name} has no body part {name!r} (known: {known})")
 
     @property
     def articulated(self) -> bool:

@@ -23,6 +23,7 @@ from scipy.spatial.transform import Rotation
 
 from sparsedff.sim.assets import (
     PART_VOCABULARY,
+    BodyRegion,
     BodySpec,
     CollisionShape,
     JointSpec,
@@ -111,7 +112,10 @@ def scale_asset(asset: ObjectAsset, s: float) -> ObjectAsset:
             collisions=tuple(shape(c) for c in b.collisions),
         )
 
-    return replace(asset, bodies=tuple(body(b) for b in asset.bodies))
+    def region(r: BodyRegion) -> BodyRegion:
+        return replace(r, centre=_mul3(r.centre, s), radius=None if r.radius is None else r.radius * s)
+
+    return replace(asset, bodies=tuple(body(b) for b in asset.bodies), regions=tuple(region(r) for r in asset.regions))
 
 
 def joint_names(asset: ObjectAsset, prefix: str) -> list[str]:

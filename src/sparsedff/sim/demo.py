@@ -68,11 +68,28 @@ from sparsedff.sim.grasp import (
 )
 from sparsedff.sim.objects import LIBRARY_NAMES, make_object
 from sparsedff.sim.tabletop import SceneRequest
+from sparsedff.sim.touch import TouchConfig, TouchOutcome, on_region, region_of, run_touch
 
 FloatArray = npt.NDArray[np.float64]
 
 #: The objects whose demos ship as package data (the benchmark's source objects).
 DEMO_OBJECTS: tuple[str, ...] = ("box1", "drill", "bowl1", "mug", "monkey", "small_bear", "big_bear")
+#: The stored touch demos (paper §4.2), as (object, body part): the monkey's head and rear.
+TOUCH_DEMOS: tuple[tuple[str, str], ...] = (("monkey", "head"), ("monkey", "rear"))
+
+#: Finger shapes of a touch (a caress, a pat): the range of each joint's target, as
+#: :data:`SHADOW_SYNERGY`: slightly curled fingers, the thumb along the palm.
+TOUCH_SYNERGY: dict[str, tuple[float, float]] = {
+    "J3": (-0.2, 0.2),
+    "J2": (0.0, 0.8),
+    "J1": (0.0, 0.8),
+    "LFJ4": (0.0, 0.3),
+    "THJ4": (0.0, 0.8),
+    "THJ3": (0.0, 0.6),
+    "THJ2": (-0.2, 0.2),
+    "THJ1": (-0.3, 0.3),
+    "THJ0": (-0.5, 0.0),
+}
 
 #: Closing synergy of the Shadow Hand: the range each joint's closed target is drawn from,
 #: radians, keyed by full joint name or by the finger joint suffix (``J3``: spread, ``J2``
@@ -166,6 +183,56 @@ class DemoConfig(BaseModel):
     """The execution protocol the candidates are judged by (the benchmark's)."""
 
 
+class TouchDemoConfig(BaseModel):
+    """Settings of the touch demo search (:func:`synthesize_touch_demo`; one setting for every toy).
+
+    The palm is aimed as in :class:`DemoConfig` (the aim point in front of it), then the flat
+    hand is lowered along the palm normal from the pre-touch until it first touches the object
+    and pressed ``press_m`` further (a palm laid on the part, not sunk into a bulge beside it);
+    the fingers curl from the flat hand toward a random :data:`TOUCH_SYNERGY` shape until they
+    touch, and the pose must pass the touch test (:func:`~sparsedff.sim.touch.run_touch`) and
+    ``perturbations`` perturbed copies of it with at most ``allowed_failures`` failures.
+    """
+
+    model_config = ConfigDict(extra="forbid", frozen=True)
+
+    max_candidates: int = Field(3000, ge=1)
+    """Palm poses sampled before giving up."""
+    keep: int = Field(3, ge=1)
+    """Robust candidates to find before choosing the best."""
+    perturbations: int = Field(8, ge=0)
+    """Pose perturbations each touching candidate is re-tested under."""
+    allowed_failures: int = Field(2, ge=0)
+    """Perturbed trials that may fail in a robust candidate."""
+    perturb_translation_m: float = Field(0.003, ge=0.0)
+    """Size of each perturbation's translation (random direction), metres (smaller than a
+    grasp's: a touch has no closing to absorb a pose error along the palm normal)."""
+    perturb_rotation_deg: float = Field(3.0, ge=0.0)
+    """Size of each perturbation's rotation (random axis through the palm origin), degrees."""
+    approach_tilt_deg: float = Field(15.0, ge=0.0)
+    """Spread of the palm normal around the inward surface normal, degrees (Gaussian σ)."""
+    max_approach_up: float = Field(-0.3, ge=-1.0, le=1.0)
+    """Largest world-z component of the approach direction (the palm normal): a touch comes
+    from above (a pat on a toy's rear, a caress of its head)."""
+    offset_x_m: tuple[float, float] = (-0.01, 0.03)
+    """Range of the aim point's palm-frame x (across the palm), metres."""
+    standoff_m: tuple[float, float] = (0.0, 0.0)
+    """Gap between the palm face and the aim point before the landing (which then sets the
+    depth), metres."""
+    along_m: tuple[float, float] = (0.01, 0.07)
+    """Range of the aim point's palm-frame z (along the fingers; the palm is about 0–9 cm), metres."""
+    press_m: tuple[float, float] = (0.002, 0.006)
+    """Range of how far the palm is pressed in beyond its first contact, metres."""
+    landing_step_m: float = Field(0.002, gt=0.0)
+    """Step of the palm's landing search, metres."""
+    clearance_m: float = Field(0.002, ge=0.0)
+    """Deepest penetration the hand may have at the pre-touch, metres."""
+    sweep_s: float = Field(0.8, gt=0.0)
+    """Duration of the fingers' curling sweep, seconds."""
+    touch: TouchConfig = TouchConfig()
+    """The protocol and criterion the candidates are judged by (the benchmark's)."""
+
+
 @dataclass(frozen=True)
 class _HandChains:
     """The hand's fingers: for each joint and collision geom, its finger and link.
@@ -211,14 +278,14 @@ def _chains(sim: GraspSim) -> _HandChains:
     return _HandChains(fingers, joint_finger, geom_link, stop, thumb)
 
 
-def _synergy_ranges(hand: HandModel) -> FloatArray:
-    """(J, 2) range of each joint's closed target (:data:`SHADOW_SYNERGY`)."""
+def _synergy_ranges(hand: HandModel, synergy: dict[str, tuple[float, float]] = SHADOW_SYNERGY) -> FloatArray:
+    """(J, 2) range of each joint's closed target (:data:`SHADOW_SYNERGY` or another synergy)."""
     out = np.zeros((hand.num_joints, 2))
     coupled = {c.joint for c in hand.couplings}
     for i, name in enumerate(hand.joint_names):
-        key = name if name in SHADOW_SYNERGY else name[-2:]
-        if key in SHADOW_SYNERGY:
-            out[i] = SHADOW_SYNERGY[key]
+        key = name if name in synergy else name[-2:]
+        if key in synergy:
+            out[i] = synergy[key]
         elif name not in coupled:
             raise InputError(name, "demo synthesis knows the closing synergy of the Shadow Hand only")
     return out
@@ -260,7 +327,8 @@ def _aim_points(sim: GraspSim, parts: Sequence[str], rng: np.random.Generator, n
 
 
 def _sample_palm(
-    point: FloatArray, normal: FloatArray, rng: np.random.Generator, config: DemoConfig, palm_face_y: float
+    point: FloatArray, normal: FloatArray, rng: np.random.Generator, config: DemoConfig | TouchDemoConfig,
+    palm_face_y: float,
 ) -> tuple[FloatArray, FloatArray] | None:
     """A palm pose ``(position, R_world_palm)`` aiming at ``point`` on a surface of ``normal``."""
     tilt = np.deg2rad(config.approach_tilt_deg)
@@ -529,6 +597,153 @@ def synthesize_demo(
                     hand=hand.name, extra={"demo": record})
 
 
+def _region_aim_points(sim: GraspSim, part: str, rng: np.random.Generator, n: int = 4000) -> tuple[FloatArray, FloatArray]:
+    """Samples (N, 3) on body part ``part``'s visual surface with outward normals (N, 3), world
+    frame, current state, area-uniform."""
+    region = region_of(sim, part)
+    tris, nrms, owner = [], [], []
+    for body in sim.asset.bodies:
+        if region.bodies is not None and body.name not in region.bodies:
+            continue
+        bid = mujoco.mj_name2id(sim.model, mujoco.mjtObj.mjOBJ_BODY, f"object/{body.name}")
+        R, pos = sim.data.xmat[bid].reshape(3, 3), sim.data.xpos[bid]
+        for visual in body.visuals:
+            tri = visual.vertices[visual.faces] @ R.T + pos
+            cross = np.cross(tri[:, 1] - tri[:, 0], tri[:, 2] - tri[:, 0])
+            area = 0.5 * np.linalg.norm(cross, axis=1)
+            keep = area > 1e-12
+            tris.append(tri[keep])
+            nrms.append(cross[keep] / (2 * area[keep, None]))
+            owner += [body.name] * int(keep.sum())
+    if not tris:
+        raise InputError(sim.asset.name, f"body part {part!r} has no surface")
+    tri, nrm = np.concatenate(tris), np.concatenate(nrms)
+    points, face = sample_triangles(tri, 4 * n, rng)
+    inside = np.asarray([on_region(sim, region, owner[f], x) for f, x in zip(face, points, strict=True)])
+    if not inside.any():
+        raise InputError(sim.asset.name, f"body part {part!r} has no surface in its ball")
+    return points[inside][:n], nrm[face[inside]][:n]
+
+
+def _pretouch_clear(sim: GraspSim, pose: HandPose, config: TouchDemoConfig) -> bool:
+    """Whether the hand, shaped as the pose, fits at the pre-touch and half-way in."""
+    q = np.asarray([pose.joints[n] for n in sim.hand.joint_names])
+    for back in (config.touch.backoff_m, 0.5 * config.touch.backoff_m):
+        sim.reset()
+        sim.place_hand(pose.position + back * pose.rotation[:, 1], pose.rotation, q)
+        if max(sim.penetration()) > config.clearance_m:
+            return False
+    return True
+
+
+def _land_palm(sim: GraspSim, position: FloatArray, R: FloatArray, config: TouchDemoConfig) -> FloatArray | None:
+    """Lower the flat hand along the palm normal (−y) from the pre-touch until it first touches
+    the object; the palm position there, or ``None`` if the table or nothing comes first."""
+    q_open = open_joints(sim.hand)
+    back = config.touch.backoff_m
+    for k in range(int(2 * back / config.landing_step_m) + 1):
+        p = position + (back - k * config.landing_step_m) * R[:, 1]
+        sim.reset()
+        sim.place_hand(p, R, q_open)
+        obj, table = sim.penetration()
+        if table > 0:
+            return None
+        if obj > 0:
+            return p
+    return None
+
+
+def synthesize_touch_demo(
+    scene: str | Path | dict[str, Any],
+    part: str,
+    seed: int = 0,
+    config: TouchDemoConfig | None = None,
+    hand: HandModel | None = None,
+    progress: Callable[[dict[str, int]], None] | None = None,
+) -> HandPose:
+    """Search a demonstration touch of body part ``part`` that passes the touch test robustly.
+
+    The palm is aimed at a random point of the part (:func:`_sample_palm`, pressed in by
+    ``standoff_m``), the fingers curl toward a random :data:`TOUCH_SYNERGY` shape until they
+    touch something (:func:`close_until_contact`), and the pose must pass
+    :func:`~sparsedff.sim.touch.run_touch` and its perturbed copies. The best robust candidate
+    (most perturbation passes, then most fingers on the part, then the shallowest contact) among
+    the first ``keep`` is the demo; ``extra["demo"]`` records the search.
+
+    Raises:
+        InputError: the object has no such part, or no robust touch within ``max_candidates``.
+    """
+    config = config or TouchDemoConfig()
+    hand = hand or shadow_hand()
+    t0 = time.perf_counter()
+    gt = load_gt(scene)
+    sim = build_grasp_sim(gt, GraspConfig(), hand)
+    rng = np.random.default_rng(seed)
+    sim.reset()
+    mujoco.mj_forward(sim.model, sim.data)
+    points, normals = _region_aim_points(sim, part, rng)
+    ranges = _synergy_ranges(hand, TOUCH_SYNERGY)
+    chains = _chains(sim)
+    face_y = _palm_face_y(hand)
+    need = max(0, config.perturbations - config.allowed_failures)
+    counts = {"candidates": 0, "clear": 0, "touched": 0, "robust": 0}
+    found: list[tuple[tuple[int, int, float], HandPose, TouchOutcome, int]] = []
+    for _ in range(config.max_candidates):
+        if progress is not None and counts["candidates"]:
+            progress(dict(counts))
+        counts["candidates"] += 1
+        i = int(rng.integers(len(points)))
+        sampled = _sample_palm(points[i], normals[i], rng, config, face_y)
+        q_shape = couple_joints(hand, rng.uniform(ranges[:, 0], ranges[:, 1]))
+        if sampled is None:
+            continue
+        position, R = sampled
+        landed = _land_palm(sim, position, R, config)
+        if landed is None:
+            continue
+        position = landed - rng.uniform(*config.press_m) * R[:, 1]
+        q, _ = close_until_contact(sim, position, R, q_shape, config.sweep_s, chains)
+        pose = HandPose(position=position, quaternion_wxyz=matrix_to_quat_np(R),
+                        joints={n: float(v) for n, v in zip(hand.joint_names, q, strict=True)}, hand=hand.name)
+        if not _pretouch_clear(sim, pose, config):
+            continue
+        counts["clear"] += 1
+        outcome = run_touch(sim, pose, part, config.touch)
+        if not outcome.success:
+            continue
+        counts["touched"] += 1
+        trials = [run_touch(sim, perturb(pose, rng, config.perturb_translation_m, config.perturb_rotation_deg), part,
+                            config.touch) for _ in range(config.perturbations)]
+        passes = sum(t.success for t in trials)
+        if passes < need:
+            continue
+        counts["robust"] += 1
+        found.append(((passes, len(outcome.fingers_on_part), -float(outcome.max_depth_m or 0.0)), pose, outcome, passes))
+        if len(found) >= config.keep:
+            break
+    if not found:
+        raise InputError(
+            gt.get("request", {}).get("object", "scene"),
+            f"no robust touch of its {part} found after {counts['candidates']} candidates "
+            f"({counts['touched']} touched it alone, none robust to {config.perturbations} perturbations)",
+        )
+    _, best, outcome, passes = max(found, key=lambda c: c[0])
+    record = {
+        "seed": seed,
+        "object": sim.asset.name,
+        "action": "touch",
+        "part": part,
+        "request": sim.request.model_dump(mode="json"),
+        "counts": counts,
+        "perturbation_passes": f"{passes}/{config.perturbations}",
+        "fingers_on_part": outcome.fingers_on_part,
+        "max_depth_m": outcome.max_depth_m,
+        "search_s": time.perf_counter() - t0,
+    }
+    return HandPose(position=best.position, quaternion_wxyz=best.quaternion_wxyz, joints=best.joints,
+                    hand=hand.name, extra={"demo": record})
+
+
 # ---------------------------------------------------------------------- stored demos
 
 
@@ -540,16 +755,20 @@ def canonical_source_request(name: str) -> SceneRequest:
     return SceneRequest(object=name, articulation=0 if make_object(name).articulated else None)
 
 
-def demo_path(name: str) -> Path:
-    """Where the stored demo of library object ``name`` lives (package data)."""
-    return Path(str(importlib.resources.files("sparsedff").joinpath("data", "demos", f"{name}.json")))
+def demo_path(name: str, part: str | None = None) -> Path:
+    """Where the stored demo of library object ``name`` lives (package data): its grasp, or
+    with ``part`` its touch of that body part (``<name>.touch-<part>.json``)."""
+    stem = name if part is None else f"{name}.touch-{part}"
+    return Path(str(importlib.resources.files("sparsedff").joinpath("data", "demos", f"{stem}.json")))
 
 
-def stored_demo(name: str, hand: HandModel | None = None) -> HandPose:
-    """The stored demo of a library object, on its :func:`canonical_source_request` scene."""
-    path = demo_path(name)
+def stored_demo(name: str, hand: HandModel | None = None, part: str | None = None) -> HandPose:
+    """The stored demo of a library object (its grasp, or its touch of ``part``), on its
+    :func:`canonical_source_request` scene."""
+    path = demo_path(name, part)
     if not path.is_file():
-        raise InputError(name, f"no stored demo (they exist for {', '.join(DEMO_OBJECTS)})")
+        known = ", ".join(DEMO_OBJECTS) if part is None else ", ".join(f"{o} {p}" for o, p in TOUCH_DEMOS)
+        raise InputError(name, f"no stored {'demo' if part is None else f'touch demo of the {part}'} (they exist for {known})")
     return read_pose(path, hand or shadow_hand())[0]
 
 
@@ -571,22 +790,25 @@ def replacement_trials(
     seed: int = 0,
     xy_m: float = 0.08,
     config: GraspConfig | None = None,
-) -> list[GraspOutcome]:
+    part: str | None = None,
+) -> list[GraspOutcome] | list[TouchOutcome]:
     """Execute a demo after re-placing its source object: random x/y in ±``xy_m`` and yaw.
 
     Each trial settles the object at the new placement (same articulation), moves the demo
-    with the object's settled pose, and runs the lift test.
+    with the object's settled pose, and runs the lift test (or, with ``part``, the touch test
+    of that body part).
     """
     config = config or GraspConfig()
     T_old = np.asarray(settled_gt(request)["object"]["world_from_object"])
     rng = np.random.default_rng(seed)
-    out = []
+    out: list[Any] = []
     for _ in range(trials):
         x, y = rng.uniform(-xy_m, xy_m, size=2)
         moved = request.model_copy(update={"position": (float(x), float(y), 0.0), "yaw_deg": float(rng.uniform(0, 360))})
         gt = settled_gt(moved)
         pose = replace_demo(demo, T_old, np.asarray(gt["object"]["world_from_object"]))
-        out.append(run_trial(build_grasp_sim(gt, config), pose, config))
+        sim = build_grasp_sim(gt, config)
+        out.append(run_trial(sim, pose, config) if part is None else run_touch(sim, pose, part))
     return out
 
 
@@ -601,7 +823,10 @@ def regenerate_demos(
     log: Callable[[str], None] | None = None,
 ) -> dict[str, dict[str, Any]]:
     """Re-make the stored demos: search each object's demo on its canonical source scene,
-    keep it only if it passes ``check_trials`` re-placements, and write ``<name>.json``.
+    keep it only if it passes ``check_trials`` re-placements, and write ``<name>.json``. A name
+    ``object:part`` is a touch demo of that body part (:data:`TOUCH_DEMOS`;
+    :func:`synthesize_touch_demo`, re-placements judged by the touch test), written to
+    ``<object>.touch-<part>.json``.
 
     A search that finds nothing, or a demo that fails a re-placement, moves on to the next
     seed (at most ``attempts`` seeds; the last demo found is kept whatever its re-placement
@@ -610,7 +835,7 @@ def regenerate_demos(
     defaults to the package's ``data/demos``.
     """
     out = Path(out_dir) if out_dir is not None else demo_path(DEMO_OBJECTS[0]).parent
-    jobs = [(name, out, seed, config, check_trials, attempts) for name in names]
+    jobs = [(name, out, seed, config if ":" not in name else None, check_trials, attempts) for name in names]
     summary: dict[str, dict[str, Any]] = {}
     if workers > 1:
         with ProcessPoolExecutor(max_workers=workers) as pool:
@@ -624,13 +849,15 @@ def regenerate_demos(
         assert record is not None
         summary[name] = record
         if log is not None:
-            keys = ("seed", "counts", "perturbation_passes", "contact_parts", "replacement", "search_s")
-            log(json.dumps({name: {k: record[k] for k in keys}}))
+            keys = ("seed", "counts", "perturbation_passes", "contact_parts", "fingers_on_part", "replacement", "search_s")
+            log(json.dumps({name: {k: record[k] for k in keys if k in record}}))
     return summary
 
 
 #: The command that regenerates the stored demos (recorded in each file).
 REGENERATE_COMMAND = "python -m sparsedff.sim.demo --workers 2"
+#: The command that regenerates the stored touch demos.
+REGENERATE_TOUCH_COMMAND = "python -m sparsedff.sim.demo --workers 2 " + " ".join(f"{o}:{p}" for o, p in TOUCH_DEMOS)
 
 
 def _regenerate_one(
@@ -638,17 +865,18 @@ def _regenerate_one(
 ) -> tuple[str, dict[str, Any] | None, str | None]:
     """One object of :func:`regenerate_demos` → (name, record, None) or (name, None, error)."""
     name, out, seed, config, check_trials, attempts = job
-    request = canonical_source_request(name)
+    obj, _, part = name.partition(":")
+    request = canonical_source_request(obj)
     gt = settled_gt(request)
     demo, outcomes, wins, error = None, [], 0, None
     for attempt in range(attempts):
         try:
-            found = synthesize_demo(gt, seed + attempt, config)
+            found = synthesize_demo(gt, seed + attempt, config) if not part else synthesize_touch_demo(gt, part, seed + attempt)
         except InputError as exc:
             error = exc.problem
             continue
         demo = found
-        outcomes = replacement_trials(request, demo, check_trials, seed=seed)
+        outcomes = replacement_trials(request, demo, check_trials, seed=seed, part=part or None)
         wins = sum(o.success for o in outcomes)
         if wins == check_trials:
             break
@@ -660,19 +888,21 @@ def _regenerate_one(
         "successes": wins,
         "xy_m": [-0.08, 0.08],
         "yaw_deg": [0, 360],
-        "lift_m": [round(o.lift_m, 4) for o in outcomes],
+        **({"lift_m": [round(o.lift_m, 4) for o in outcomes]} if not part else
+           {"reasons": [o.reason for o in outcomes]}),
     }
-    record["regenerate"] = REGENERATE_COMMAND
+    record["regenerate"] = REGENERATE_COMMAND if not part else REGENERATE_TOUCH_COMMAND
     final = HandPose(position=demo.position, quaternion_wxyz=demo.quaternion_wxyz, joints=demo.joints,
                      hand=demo.hand, extra={"demo": record})
-    final.write(out / f"{name}.json")
+    final.write(out / demo_path(obj, part or None).name)
     return name, record, None
 
 
 def main(argv: Sequence[str] | None = None) -> None:
     """``python -m sparsedff.sim.demo [NAME ...] [--workers N] [--out DIR]``: regenerate demos."""
     parser = argparse.ArgumentParser(prog="python -m sparsedff.sim.demo", description=main.__doc__)
-    parser.add_argument("names", nargs="*", default=list(DEMO_OBJECTS), help="library objects (default: the benchmark's sources)")
+    parser.add_argument("names", nargs="*", default=list(DEMO_OBJECTS),
+                        help="library objects, or object:part for a touch demo (default: the benchmark's grasp sources)")
     parser.add_argument("--workers", type=int, default=1, help="objects searched in parallel processes")
     parser.add_argument("--out", type=Path, default=None, help="directory to write (default: the package data)")
     args = parser.parse_args(argv)

@@ -41,7 +41,7 @@ import time
 from collections.abc import Callable, Sequence
 from dataclasses import dataclass, field
 from pathlib import Path
-from typing import Any, Literal
+from typing import Any, Literal, TypeVar
 
 import mujoco
 import numpy as np
@@ -57,12 +57,13 @@ from sparsedff.hand.pose import HandPose
 from sparsedff.hand.transforms import matrix_to_quat_np
 from sparsedff.sim import builder
 from sparsedff.sim.assets import ObjectAsset, VisualPart
-from sparsedff.sim.objects import DEFAULT_CLUTTER, make_clutter, make_object
-from sparsedff.sim.tabletop import GT_FORMAT, OBJECT_PREFIX, SceneRequest, load_asset, simulate
+from sparsedff.sim.objects import make_object
+from sparsedff.sim.tabletop import GT_FORMAT, OBJECT_PREFIX, SceneRequest, load_asset, scene_extras, simulate
 
 FloatArray = npt.NDArray[np.float64]
 
 OUTCOME_FORMAT = "sparsedff-grasp-outcome/1"
+T = TypeVar("T")
 #: Name prefix of everything the hand brings into the scene.
 HAND_PREFIX = "hand/"
 #: The mocap body the hand's root is welded to.
@@ -539,10 +540,8 @@ def _scene_spec(request: SceneRequest, physics: builder.PhysicsConfig) -> tuple[
         articulation = builder.draw_articulation(asset, OBJECT_PREFIX, request.articulation)
     spec = builder.new_spec(physics, builder.TableConfig(), (request.width, request.height))
     builder.add_object(spec, asset, OBJECT_PREFIX, builder.Placement(scale=scale, articulation=articulation), physics)
-    n_clutter = DEFAULT_CLUTTER.get(request.object, 0) if request.clutter is None else request.clutter
-    rng = np.random.default_rng(request.seed)
-    for i in range(n_clutter):
-        builder.add_object(spec, make_clutter(rng), f"clutter{i}", builder.Placement(), physics)
+    for i, item in enumerate(scene_extras(request)[1]):
+        builder.add_object(spec, item, f"clutter{i}", builder.Placement(), physics)
     return spec, builder.scale_asset(asset, scale)
 
 
@@ -752,21 +751,21 @@ def run_trial(
     )
 
 
-def render_trial(
+def render_phases(
     sim: GraspSim,
-    pose: HandPose,
-    phases: Sequence[str] = ("squeeze", "hold"),
+    execute: Callable[[Callable[[str], None]], T],
+    phases: Sequence[str],
     azimuths_deg: Sequence[float] = (0.0, 90.0),
     size: tuple[int, int] = (320, 240),
-    config: GraspConfig | None = None,
     distance_m: float = 0.45,
     elevation_deg: float = -30.0,
-) -> tuple[GraspOutcome, npt.NDArray[np.uint8]]:
-    """Run a trial and picture it: one row per phase end, one column per view.
+) -> tuple[T, npt.NDArray[np.uint8]]:
+    """Run ``execute(on_phase)`` (a trial that calls ``on_phase(name)`` at the end of each
+    phase) and picture it: one row per phase in ``phases``, one column per view.
 
     The views look at the object's centre of mass from ``distance_m`` at ``elevation_deg``
     (negative: from above) and the given azimuths (MuJoCo's free camera). Only visual geoms
-    are drawn. Returns the outcome and the (rows·H, columns·W, 3) RGB image.
+    are drawn. Returns the trial's result and the (rows·H, columns·W, 3) RGB image.
     """
     width, height = size
     renderer = mujoco.Renderer(sim.model, height=height, width=width)
@@ -788,11 +787,27 @@ def render_trial(
         rows.append(np.concatenate(views, axis=1))
 
     try:
-        outcome = run_trial(sim, pose, config, on_phase=snap)
+        result = execute(snap)
     finally:
         renderer.close()
     image = np.concatenate(rows, axis=0) if rows else np.zeros((0, 0, 3), dtype=np.uint8)
-    return outcome, image
+    return result, image
+
+
+def render_trial(
+    sim: GraspSim,
+    pose: HandPose,
+    phases: Sequence[str] = ("squeeze", "hold"),
+    azimuths_deg: Sequence[float] = (0.0, 90.0),
+    size: tuple[int, int] = (320, 240),
+    config: GraspConfig | None = None,
+    distance_m: float = 0.45,
+    elevation_deg: float = -30.0,
+) -> tuple[GraspOutcome, npt.NDArray[np.uint8]]:
+    """Run a lift trial and picture it (:func:`render_phases`): one row per phase end in
+    ``phases`` (:data:`PHASES`), one column per view."""
+    return render_phases(sim, lambda snap: run_trial(sim, pose, config, on_phase=snap), phases, azimuths_deg, size,
+                         distance_m, elevation_deg)
 
 
 def _config_record(config: GraspConfig, physics: builder.PhysicsConfig) -> dict[str, Any]:

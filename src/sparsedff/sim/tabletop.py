@@ -28,7 +28,7 @@ from sparsedff.sim import builder
 from sparsedff.sim.assets import PART_VOCABULARY, ObjectAsset
 from sparsedff.sim.cameras import CameraRig, add_cameras, rig_cameras
 from sparsedff.sim.meshes import load_mesh_object
-from sparsedff.sim.objects import DEFAULT_CLUTTER, LIBRARY_NAMES, make_clutter, make_object
+from sparsedff.sim.objects import COMPOSITIONS, DEFAULT_CLUTTER, LIBRARY_NAMES, Composition, make_clutter, make_object
 from sparsedff.sim.render import DepthNoise, ViewRenderer
 
 GT_FORMAT = "sparsedff-gt/1"
@@ -120,11 +120,17 @@ def build(request: SceneRequest, rig: CameraRig, physics: builder.PhysicsConfig 
     spec = builder.new_spec(physics, builder.TableConfig(), (rig.width, rig.height))
     builder.add_object(spec, asset, OBJECT_PREFIX, builder.Placement(xy, quat, scale, articulation), physics)
 
-    n_clutter = DEFAULT_CLUTTER.get(request.object, 0) if request.clutter is None else request.clutter
-    rng = np.random.default_rng(request.seed)
-    clutter = [make_clutter(rng) for _ in range(n_clutter)]
+    composition, clutter, rng = scene_extras(request)
+    n_companions = len(composition.companions)
+    turn = np.deg2rad(request.yaw_deg)
+    rot = np.array([[np.cos(turn), -np.sin(turn)], [np.sin(turn), np.cos(turn)]])
+    for i, companion in enumerate(composition.companions):
+        pos = tuple(float(v) for v in np.asarray(xy) + rot @ np.asarray(companion.offset))
+        yaw = builder.yaw_quaternion(request.yaw_deg + companion.yaw_deg)
+        builder.add_object(spec, clutter[i], f"clutter{i}", builder.Placement(pos, yaw), physics)
     footprint = _footprint_radius(asset) * scale
-    for i, (item, pos) in enumerate(zip(clutter, _clutter_positions(rng, xy, footprint, n_clutter), strict=True)):
+    spots = _clutter_positions(rng, xy, footprint, len(clutter) - n_companions)
+    for i, (item, pos) in enumerate(zip(clutter[n_companions:], spots, strict=True), start=n_companions):
         yaw = builder.yaw_quaternion(float(rng.uniform(0.0, 360.0)))
         builder.add_object(spec, item, f"clutter{i}", builder.Placement(pos, yaw), physics)
 
@@ -134,10 +140,11 @@ def build(request: SceneRequest, rig: CameraRig, physics: builder.PhysicsConfig 
     for name, angle in articulation.items():
         data.qpos[model.jnt_qposadr[mujoco.mj_name2id(model, mujoco.mjtObj.mjOBJ_JOINT, name)]] = angle
     builder.rest_on_table(model, data, OBJECT_PREFIX)
+    root = model.jnt_qposadr[mujoco.mj_name2id(model, mujoco.mjtObj.mjOBJ_JOINT, f"{OBJECT_PREFIX}/root")]
     if request.position is not None:
-        root = model.jnt_qposadr[mujoco.mj_name2id(model, mujoco.mjtObj.mjOBJ_JOINT, f"{OBJECT_PREFIX}/root")]
         data.qpos[root + 2] = max(data.qpos[root + 2], request.position[2])
-    for i in range(n_clutter):
+    data.qpos[root + 2] += composition.lift_m
+    for i in range(len(clutter)):
         builder.rest_on_table(model, data, f"clutter{i}")
     return Tabletop(model, data, asset, clutter, settle_s=0.0)
 
@@ -148,6 +155,17 @@ def simulate(request: SceneRequest, rig: CameraRig | None = None) -> Tabletop:
     table = build(request, rig)
     table.settle_s = builder.settle(table.model, table.data)
     return table
+
+
+def scene_extras(request: SceneRequest) -> tuple[Composition, list[ObjectAsset], np.random.Generator]:
+    """The objects a scene holds besides its object: the library composition's companions
+    (:data:`~sparsedff.sim.objects.COMPOSITIONS`), then the random clutter, drawn from the
+    generator of the scene's seed, which is returned for the clutter's placement."""
+    composition = Composition() if request.is_mesh else COMPOSITIONS.get(request.object, Composition())
+    n_clutter = DEFAULT_CLUTTER.get(request.object, 0) if request.clutter is None else request.clutter
+    rng = np.random.default_rng(request.seed)
+    items = [make_object(c.object) for c in composition.companions] + [make_clutter(rng) for _ in range(n_clutter)]
+    return composition, items, rng
 
 
 def rebuild(gt: dict[str, Any]) -> Tabletop:

@@ -15,6 +15,7 @@ from __future__ import annotations
 
 import dataclasses
 from collections.abc import Callable
+from dataclasses import dataclass
 
 from sparsedff.sim.assets import ObjectAsset
 from sparsedff.sim.objects.boxes import make_box1, make_box2
@@ -35,6 +36,10 @@ def _monkey_scene() -> ObjectAsset:
     return dataclasses.replace(make_monkey(), name="monkey_scene")
 
 
+def _monkey_hug() -> ObjectAsset:
+    return dataclasses.replace(make_monkey(), name="monkey_hug")
+
+
 _BUILDERS: dict[str, Callable[[], ObjectAsset]] = {
     "box1": make_box1,
     "box2": make_box2,
@@ -49,6 +54,7 @@ _BUILDERS: dict[str, Callable[[], ObjectAsset]] = {
     "small_bear": make_small_bear,
     "big_bear": make_big_bear,
     "monkey_scene": _monkey_scene,
+    "monkey_hug": _monkey_hug,
 }
 
 #: Library object names (part of the CLI contract, DESIGN §5).
@@ -59,11 +65,48 @@ LIBRARY_NAMES: tuple[str, ...] = tuple(_BUILDERS)
 DEFAULT_CLUTTER: dict[str, int] = {"monkey_scene": 4}
 
 
+@dataclass(frozen=True)
+class Companion:
+    """Another library object that a scene places with its object (not the target: a prop).
+
+    Attributes:
+        object: its library name.
+        offset: (x, y) of its origin in the object's frame (turned with the object's yaw), metres.
+        yaw_deg: its yaw relative to the object's.
+    """
+
+    object: str
+    offset: tuple[float, float]
+    yaw_deg: float = 0.0
+
+
+@dataclass(frozen=True)
+class Composition:
+    """A scene of several objects built around one library object.
+
+    Attributes:
+        companions: the other objects, placed first (``clutter0``, ``clutter1``, ...).
+        lift_m: how far above its resting height the object starts, metres, so that it
+            settles onto the companions rather than into them.
+    """
+
+    companions: tuple[Companion, ...] = ()
+    lift_m: float = 0.0
+
+
+#: Multi-object scenes: ``monkey_hug`` is the paper's "Monkey hugging the BigBear" (§4.2): the
+#: big bear sits facing the lying monkey, whose head and arms are dropped onto its stretched legs.
+COMPOSITIONS: dict[str, Composition] = {
+    "monkey_hug": Composition((Companion("big_bear", (0.16, 0.0), 180.0),), lift_m=0.085),
+}
+
+
 def make_object(name: str) -> ObjectAsset:
     """Build the library object ``name`` (see :data:`LIBRARY_NAMES`).
 
     ``monkey_scene`` is the monkey (renamed); the scene builder adds
     ``DEFAULT_CLUTTER["monkey_scene"]`` distractors from :func:`make_clutter` around it.
+    ``monkey_hug`` is the monkey too; the builder adds its :data:`COMPOSITIONS` companion.
 
     Raises:
         ValueError: for an unknown name; the message lists the valid ones.
@@ -76,4 +119,4 @@ def make_object(name: str) -> ObjectAsset:
     return builder()
 
 
-__all__ = ["DEFAULT_CLUTTER", "LIBRARY_NAMES", "make_clutter", "make_object"]
+__all__ = ["COMPOSITIONS", "DEFAULT_CLUTTER", "LIBRARY_NAMES", "Companion", "Composition", "make_clutter", "make_object"]

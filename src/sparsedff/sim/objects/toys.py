@@ -17,7 +17,7 @@ from dataclasses import dataclass
 import numpy as np
 
 from sparsedff.sim import textures as tx
-from sparsedff.sim.assets import BodySpec, CollisionShape, JointSpec, ObjectAsset, VisualPart
+from sparsedff.sim.assets import BodyRegion, BodySpec, CollisionShape, JointSpec, ObjectAsset, VisualPart
 from sparsedff.sim.objects.geometry import (
     Lathe,
     Mesh,
@@ -206,9 +206,10 @@ def joint_stiffness(bodies: Sequence[ToyBody], firmness: float) -> dict[str, flo
 
 
 def build_toy(name: str, bodies: Sequence[ToyBody], seed: int,
-              firmness: float = _FIRMNESS) -> ObjectAsset:
+              firmness: float = _FIRMNESS, regions: Sequence[BodyRegion] = ()) -> ObjectAsset:
     """Assemble an articulated toy; each non-root body hinges on two axes across its limb,
-    with :func:`joint_stiffness` springs and damping ``_DAMPING_S`` × stiffness."""
+    with :func:`joint_stiffness` springs and damping ``_DAMPING_S`` × stiffness. ``regions``
+    are its named body parts for touch tasks (centres in the root body's frame)."""
     origins = {b.name: np.asarray(b.origin, dtype=np.float64) for b in bodies}
     stiffness = joint_stiffness(bodies, firmness)
     specs = []
@@ -224,7 +225,7 @@ def build_toy(name: str, bodies: Sequence[ToyBody], seed: int,
         joint = JointSpec(hinge_axes(body.direction), _RANGE, k, _DAMPING_S * k)
         specs.append(BodySpec(body.name, body.parent, body.mass, visuals, shapes, pos=pos,
                               joint=joint))
-    return ObjectAsset(name, "toy", tuple(specs))
+    return ObjectAsset(name, "toy", tuple(specs), regions=tuple(regions))
 
 
 # ----------------------------------------------------------------------------------------------
@@ -358,8 +359,12 @@ def make_monkey() -> ObjectAsset:
     torso = ToyBody("torso", None, (0.0, 0.0, 0.0), (1.0, 0.0, 0.0), 0.085,
                     (ellipsoid_blob("body", centre, (0.055, 0.042, 0.035), _BROWN, belly,
                                     rows=16, segments=32),))
+    # the rear: a palm-sized ball around the back end of the torso, where the tail and the
+    # legs start
+    regions = (BodyRegion("head", bodies=("head",)),
+               BodyRegion("rear", centre=(-0.06, 0.0, 0.02), radius=0.05))
     return build_toy("monkey", [torso, _monkey_head(), *_monkey_limbs(), *_monkey_tail()],
-                     seed=700)
+                     seed=700, regions=regions)
 
 
 # ----------------------------------------------------------------------------------------------
@@ -469,7 +474,10 @@ def make_bear(name: str, d: BearDesign, seed: int) -> ObjectAsset:
                     (ellipsoid_blob("body", centre, semi, d.fur, belly, pole="z", rows=16,
                                     segments=32),))
     head = _bear_head(d, at((0.0, 0.0, 0.082)))
-    return build_toy(name, [torso, head, *_bear_limbs(d, at)], seed=seed)
+    # the rear: a palm-sized ball around the back of the seated torso, just above the table
+    regions = (BodyRegion("head", bodies=("head",)),
+               BodyRegion("rear", centre=tuple(float(v) for v in at((-0.035, 0.0, 0.03))), radius=0.045 * s))
+    return build_toy(name, [torso, head, *_bear_limbs(d, at)], seed=seed, regions=regions)
 
 
 def make_small_bear() -> ObjectAsset:

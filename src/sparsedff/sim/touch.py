@@ -1,0 +1,294 @@
+"""Touch execution: a hand pose that does not grasp, judged by what it touches (paper §4.2).
+
+The paper's "beyond grasping" poses (head caressing, butt patting) are contact poses: success
+is not a lift but a touch of the right body part. The same mounted hand and physics as the lift
+test (:mod:`sparsedff.sim.grasp`) run this protocol:
+
+1. settle ``settle_s`` at the pre-touch: the palm backed off ``backoff_m`` along its +y axis,
+   the fingers already at the pose's joints (a touch is a hand shape, not a closing);
+2. approach the pose with a minimum-jerk profile over ``approach_s``;
+3. hold ``dwell_s`` there and judge.
+
+Success (``TouchConfig``): at the end, the palm (if ``require_palm``) and at least
+``min_fingers`` fingers (a link below the finger's base, :func:`finger_bases`) touch the named
+body part (:class:`~sparsedff.sim.assets.BodyRegion`,
+known from the scene's ``gt.json`` and the object library), the hand touches nothing else (no
+other part of the toy, the table, a companion or clutter), and no hand contact is deeper than
+``max_penetration_m``. As in the lift test, a pose whose hand starts more than
+``max_penetration_m`` inside the object fails without being run.
+
+Frames as in :mod:`sparsedff.sim.grasp`: the pose is ``T_world_palm``; contact points are
+world positions; a region's ball is in the frame of its ``frame`` body (the root's by default).
+"""
+
+from __future__ import annotations
+
+import json
+import time
+from collections.abc import Callable, Sequence
+from pathlib import Path
+from typing import Any, Literal
+
+import mujoco
+import numpy as np
+import numpy.typing as npt
+from pydantic import BaseModel, ConfigDict, Field
+
+from sparsedff import __version__
+from sparsedff.atomic import atomic_file
+from sparsedff.errors import InputError
+from sparsedff.hand.model import HandModel, shadow_hand
+from sparsedff.hand.pose import HandPose
+from sparsedff.sim import builder
+from sparsedff.sim.assets import BodyRegion
+from sparsedff.sim.grasp import HAND_PREFIX, GraspConfig, GraspSim, build_grasp_sim, load_gt, min_jerk, render_phases
+
+FloatArray = npt.NDArray[np.float64]
+
+TOUCH_FORMAT = "sparsedff-touch-outcome/1"
+
+
+class TouchConfig(BaseModel):
+    """The touch protocol and its success criterion: one setting for every toy and method."""
+
+    model_config = ConfigDict(extra="forbid", frozen=True)
+
+    settle_s: float = Field(0.3, ge=0.0)
+    """Time at the pre-touch before the approach, seconds."""
+    approach_s: float = Field(0.7, gt=0.0)
+    """Minimum-jerk move from the pre-touch to the pose, seconds."""
+    dwell_s: float = Field(0.3, ge=0.0)
+    """Hold at the pose before judging, seconds."""
+    backoff_m: float = Field(0.10, ge=0.0)
+    """Pre-touch distance along the palm's +y axis (away from the palm face), metres."""
+    max_penetration_m: float = Field(0.01, ge=0.0)
+    """Deepest allowed hand contact, at the pose before the run and at the end, metres."""
+    require_palm: bool = True
+    """Whether the palm (the hand's root link) must touch the part."""
+    min_fingers: int = Field(1, ge=0)
+    """Fingers (thumb included) that must touch the part."""
+
+    @property
+    def duration_s(self) -> float:
+        """Simulated length of a whole trial, seconds."""
+        return self.settle_s + self.approach_s + self.dwell_s
+
+
+class TouchContact(BaseModel):
+    """The hand's contacts of one hand link with one thing, summed (``on_part``: on the named
+    body part). ``other`` is ``"object"``, ``"table"`` or ``"clutter<i>"``; ``body`` the body
+    of the object or clutter item it touches."""
+
+    model_config = ConfigDict(frozen=True)
+
+    hand_link: str
+    other: str
+    body: str | None = None
+    on_part: bool
+    count: int
+    max_depth_m: float
+
+
+class TouchOutcome(BaseModel):
+    """What happened to one executed touch (the touch ``OUTCOME.json``)."""
+
+    model_config = ConfigDict(frozen=True)
+
+    format: Literal["sparsedff-touch-outcome/1"] = TOUCH_FORMAT
+    success: bool
+    reason: str
+    """``touched`` on success; else ``penetration`` (at the start), ``missed`` (the part is not
+    touched, or not by the palm and enough fingers), ``touched elsewhere`` or ``too deep``."""
+    part: str
+    """The named body part (:class:`~sparsedff.sim.assets.BodyRegion` name)."""
+    initial_penetration_m: float
+    """Deepest penetration of the hand into the object at the pose, before the run."""
+    max_depth_m: float | None
+    """Deepest hand contact at the end (``None`` when the trial did not run)."""
+    palm_on_part: bool
+    fingers_on_part: list[str]
+    """The fingers (their base links) touching the part at the end."""
+    elsewhere: list[str]
+    """What else the hand touches at the end (``object/<body>``, ``table``, ``clutter<i>``)."""
+    contacts: list[TouchContact]
+    object: str
+    timing_s: dict[str, float]
+    config: dict[str, Any]
+    software: dict[str, str]
+    warnings: list[str] = Field(default_factory=list)
+    inputs: dict[str, str] = Field(default_factory=dict)
+
+    def write(self, path: str | Path) -> None:
+        """Write the outcome atomically (a temporary sibling, then a rename)."""
+        text = json.dumps(self.model_dump(mode="json"), indent=1, allow_nan=False)
+        with atomic_file(Path(path)) as tmp:
+            tmp.write_text(text + "\n", encoding="utf-8")
+
+
+def finger_bases(hand: HandModel) -> dict[str, str]:
+    """Each non-root link's finger, named by the finger's base link (a child of the root).
+
+    A finger touches when a link below its base does: the bases (the Shadow Hand's knuckles,
+    ``lfmetacarpal`` and ``thbase``) sit in the palm."""
+    parents = hand.link_parents
+    out = {}
+    for link in range(1, hand.num_links):
+        a = link
+        while parents[a] != 0:
+            a = int(parents[a])
+        out[hand.link_names[link]] = hand.link_names[a]
+    return out
+
+
+def region_of(sim: GraspSim, part: str) -> BodyRegion:
+    """The object's body part ``part`` (an :class:`InputError` naming the known ones if absent)."""
+    try:
+        return sim.asset.region(part)
+    except KeyError as exc:
+        raise InputError(sim.asset.name, str(exc.args[0])) from None
+
+
+def on_region(sim: GraspSim, region: BodyRegion, body: str | None, point: FloatArray) -> bool:
+    """Whether a world point on object body ``body`` belongs to ``region`` (current state)."""
+    if body is None or (region.bodies is not None and body not in region.bodies):
+        return False
+    if region.radius is None:
+        return True
+    frame = region.frame or sim.asset.bodies[0].name
+    b = mujoco.mj_name2id(sim.model, mujoco.mjtObj.mjOBJ_BODY, f"object/{frame}")
+    local = sim.data.xmat[b].reshape(3, 3).T @ (np.asarray(point) - sim.data.xpos[b])
+    return bool(np.linalg.norm(local - np.asarray(region.centre)) <= region.radius)
+
+
+def touch_contacts(sim: GraspSim, region: BodyRegion) -> list[TouchContact]:
+    """The hand's current contacts, grouped by hand link and what they touch, each marked on
+    or off the region."""
+    groups: dict[tuple[str, str, str | None, bool], list[float]] = {}
+    hand = set(sim.hand_geoms.tolist())
+    for i in range(sim.data.ncon):
+        c = sim.data.contact[i]
+        g1, g2 = int(c.geom1), int(c.geom2)
+        if (g1 in hand) == (g2 in hand):
+            continue
+        hg, og = (g1, g2) if g1 in hand else (g2, g1)
+        other, body = sim._geom_kind_of(og)
+        on = other == "object" and on_region(sim, region, body, np.asarray(c.pos))
+        link = sim.model.body(sim.model.geom_bodyid[hg]).name.removeprefix(HAND_PREFIX)
+        entry = groups.setdefault((link, other, body, on), [0, 0.0])
+        entry[0] += 1
+        entry[1] = max(entry[1], max(0.0, -float(c.dist)))
+    return [
+        TouchContact(hand_link=k[0], other=k[1], body=k[2], on_part=k[3], count=int(v[0]), max_depth_m=v[1])
+        for k, v in sorted(groups.items(), key=lambda kv: tuple(str(x) for x in kv[0]))
+    ]
+
+
+def judge(hand: HandModel, contacts: list[TouchContact], config: TouchConfig) -> tuple[bool, str, bool, list[str], list[str], float]:
+    """(success, reason, palm on part, fingers on part, elsewhere, deepest contact) of a touch."""
+    bases = finger_bases(hand)
+    palm = any(c.on_part and c.hand_link == hand.root_body for c in contacts)
+    fingers = sorted({bases[c.hand_link] for c in contacts
+                      if c.on_part and c.hand_link in bases and bases[c.hand_link] != c.hand_link})
+    elsewhere = sorted({c.other if c.other != "object" else f"object/{c.body}" for c in contacts if not c.on_part})
+    depth = max((c.max_depth_m for c in contacts), default=0.0)
+    if elsewhere:
+        return False, "touched elsewhere", palm, fingers, elsewhere, depth
+    if (config.require_palm and not palm) or len(fingers) < config.min_fingers:
+        return False, "missed", palm, fingers, elsewhere, depth
+    if depth > config.max_penetration_m:
+        return False, "too deep", palm, fingers, elsewhere, depth
+    return True, "touched", palm, fingers, elsewhere, depth
+
+
+#: The touch protocol's phases, in order; :func:`run_touch` reports the end of each to ``on_phase``.
+TOUCH_PHASES = ("settle", "approach", "dwell")
+
+
+def run_touch(sim: GraspSim, pose: HandPose, part: str, config: TouchConfig | None = None,
+              notes: list[str] | None = None, on_phase: Callable[[str], None] | None = None) -> TouchOutcome:
+    """Execute one validated pose as a touch of body part ``part`` (the state is reset first).
+
+    Like :func:`~sparsedff.sim.grasp.run_trial`, each trial starts from the settled scene;
+    ``on_phase(name)`` is called at the end of each of :data:`TOUCH_PHASES` (after
+    ``mj_forward``, so ``sim.data`` can be rendered).
+    """
+    config = config or TouchConfig()
+    t0 = time.perf_counter()
+    region = region_of(sim, part)
+    m, d, hand = sim.model, sim.data, sim.hand
+    R = pose.rotation
+    q = np.asarray([pose.joints[n] for n in hand.joint_names], dtype=np.float64)
+    sim.reset()
+    sim.place_hand(pose.position, R, q)
+    penetration, _ = sim.penetration()
+    common = dict(
+        part=part, initial_penetration_m=penetration, object=sim.asset.name,
+        config={"touch": config.model_dump(mode="json")},
+        software={"sparsedff": __version__, "mujoco": mujoco.__version__}, warnings=list(notes or []),
+    )
+    if penetration > config.max_penetration_m:
+        return TouchOutcome(success=False, reason="penetration", max_depth_m=None, palm_on_part=False,
+                            fingers_on_part=[], elsewhere=[], contacts=[],
+                            timing_s={"build": sim.build_s, "simulate": time.perf_counter() - t0}, **common)
+    sim.reset()
+    p_pose = pose.position.copy()
+    p_pre = p_pose + config.backoff_m * R[:, 1]
+    sim.place_hand(p_pre, R, q)
+    dt = m.opt.timestep
+    steps = [(config.settle_s, lambda tau: None),
+             (config.approach_s, lambda tau: sim.set_palm_target(p_pre + (p_pose - p_pre) * min_jerk(tau))),
+             (config.dwell_s, lambda tau: None)]
+    for phase, (seconds, update) in zip(TOUCH_PHASES, steps, strict=True):
+        n = int(round(seconds / dt))
+        for k in range(n):
+            update((k + 1) / n)
+            mujoco.mj_step(m, d)
+        mujoco.mj_forward(m, d)
+        if on_phase is not None:
+            on_phase(phase)
+    contacts = touch_contacts(sim, region)
+    success, reason, palm, fingers, elsewhere, depth = judge(hand, contacts, config)
+    return TouchOutcome(success=success, reason=reason, max_depth_m=depth, palm_on_part=palm,
+                        fingers_on_part=fingers, elsewhere=elsewhere, contacts=contacts,
+                        timing_s={"build": sim.build_s, "simulate": time.perf_counter() - t0}, **common)
+
+
+def render_touch(sim: GraspSim, pose: HandPose, part: str, phases: Sequence[str] = ("approach", "dwell"),
+                 size: tuple[int, int] = (320, 240), config: TouchConfig | None = None,
+                 ) -> tuple[TouchOutcome, npt.NDArray[np.uint8]]:
+    """Run a touch trial and picture it (:func:`~sparsedff.sim.grasp.render_phases`)."""
+    return render_phases(sim, lambda snap: run_touch(sim, pose, part, config, on_phase=snap), phases, size=size)
+
+
+def execute_touch(
+    scene: str | Path | dict[str, Any],
+    pose: HandPose,
+    part: str,
+    config: TouchConfig | None = None,
+    hand: HandModel | None = None,
+    out: str | Path | None = None,
+    source: str | Path | None = None,
+) -> TouchOutcome:
+    """Execute a hand pose as a touch of body part ``part`` in a simulated scene and judge it.
+
+    Args:
+        scene: the scene directory (or its ``gt.json``, or the parsed content).
+        pose: the hand pose (DESIGN §3.3); joints outside their limits are clamped.
+        part: the body part (``head``, ``rear``: :attr:`~sparsedff.sim.assets.ObjectAsset.regions`).
+        config: the protocol (default: the benchmark's).
+        hand: the hand model (default: the Shadow Hand).
+        out: where to write the outcome JSON (atomically), if given.
+        source: the pose's file, named in errors and recorded in ``inputs``.
+    """
+    config = config or TouchConfig()
+    hand = hand or shadow_hand()
+    pose, notes = pose.validate(hand, source or "pose", clamp=True)
+    sim = build_grasp_sim(load_gt(scene), GraspConfig(), hand, builder.PhysicsConfig())
+    outcome = run_touch(sim, pose, part, config, notes)
+    inputs = {} if isinstance(scene, dict) else {"scene": str(scene)}
+    if source is not None:
+        inputs["pose"] = str(source)
+    outcome = outcome.model_copy(update={"inputs": inputs})
+    if out is not None:
+        outcome.write(out)
+    return outcome
