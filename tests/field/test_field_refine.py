@@ -253,7 +253,7 @@ def test_training_is_deterministic(rng):
 
 def test_scene_centring_uses_each_scenes_own_mean(rng):
     points, view_id, f, _ = two_view_problem(rng, side=10)
-    cfg = RefineConfig(iterations=20, positive_radius=0.005, batch_pairs=32, hidden=(32,), seed=2)
+    cfg = RefineConfig(iterations=20, positive_radius=0.005, batch_pairs=32, hidden=(32,), seed=2, input_norm="center")
     centred = train_refiner(f, points, view_id, cfg)
     scene = train_refiner(f, points, view_id, cfg.model_copy(update={"input_norm": "scene-center"}))
     # trained on the same normalised input, so identical on the source scene itself

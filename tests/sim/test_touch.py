@@ -167,3 +167,23 @@ def test_render_touch_pictures_the_phases(monkey):
     _, sim = monkey
     outcome, image = render_touch(sim, stored_demo("monkey", part="head"), "head", size=(64, 48))
     assert outcome.success and image.shape == (2 * 48, 2 * 64, 3) and image.std() > 0
+
+
+def test_a_touch_demo_that_cannot_be_found_is_a_clear_error(monkey):
+    from sparsedff.sim.demo import TouchDemoConfig, synthesize_touch_demo
+
+    gt, _ = monkey
+    with pytest.raises(InputError, match="no robust touch of its rear found after 2 candidates"):
+        synthesize_touch_demo(gt, "rear", config=TouchDemoConfig(max_candidates=2))
+    with pytest.raises(InputError, match="no body part 'nose'"):
+        synthesize_touch_demo(gt, "nose")
+
+
+def test_the_guarded_press_lays_a_hovering_palm_on_the_part(monkey):
+    _, sim = monkey
+    demo = stored_demo("monkey", part="head")
+    hovering = HandPose(position=demo.position + 0.008 * demo.rotation[:, 1], quaternion_wxyz=demo.quaternion_wxyz,
+                        joints=demo.joints)
+    assert run_touch(sim, hovering, "head").success
+    assert run_touch(sim, hovering, "head", TouchConfig(press_m=0.0)).reason == "missed"
+    assert TouchConfig().duration_s == pytest.approx(0.3 + 0.7 + 0.01 / 0.03 + 0.3)

@@ -14,7 +14,8 @@ starts as the identity (up to normalisation)::
     φ(f) = normalize(ẑ Pᵀ + α · MLP(ẑ))              ``residual=True`` (default)
     φ(f) = normalize(MLP(ẑ))                         ``residual=False`` (the paper's shape)
 
-with ``μ, s`` fixed statistics of the training features, ``P`` (D × C) the identity when the
+with ``μ, s`` fixed statistics of the training features (by default none: μ = 0, s = 1, see
+:attr:`RefineConfig.input_norm`), ``P`` (D × C) the identity when the
 output dimension D equals C, otherwise the top-D principal directions of the normalised training
 features (so the skip path keeps as much of the input as D dimensions can), ``α`` =
 ``residual_scale`` and the MLP's last layer initialised to zero, so that at initialisation
@@ -107,13 +108,17 @@ class RefineConfig(BaseModel):
     residual_scale: PositiveFloat = 1.0
     """α, the weight of the MLP branch of the residual φ."""
 
-    input_norm: Literal["none", "center", "scene-center", "standardize"] = "center"
+    input_norm: Literal["none", "center", "scene-center", "standardize"] = "none"
     """Normalisation ẑ = (f − μ)/s of the input, with statistics of the training features:
     ``"none"`` (μ = 0, s = 1), ``"center"`` (μ = mean feature, s = one global RMS of the centred
     entries, which keeps the relative weight of the channels) or ``"standardize"`` (per-channel
     mean and standard deviation). ``"scene-center"`` is ``"center"`` with μ taken from each scene
     that :meth:`TrainedRefiner.apply` refines (its mean feature) instead of the source's; s stays
-    the training one."""
+    the training one. ``"none"`` by measurement on the validation split (docs/correspondence.md):
+    centring by the *source's* mean made φ lose 10–17 points of part accuracy against the naive
+    field on cross-instance bowls (a target of another instance has another mean, which the
+    centred, normalised features exaggerate); ``"none"`` loses at most 5 and keeps most of φ's
+    re-posing gain; per-scene centring lost 21 on bowl1 → mug."""
 
     temperature: PositiveFloat = 0.02
     """τ of the contrastive loss (SimCLR: 0.07; the paper's released code: 0.007). 0.02 by

@@ -7,7 +7,10 @@ test (:mod:`sparsedff.sim.grasp`) run this protocol:
 1. settle ``settle_s`` at the pre-touch: the palm backed off ``backoff_m`` along its +y axis,
    the fingers already at the pose's joints (a touch is a hand shape, not a closing);
 2. approach the pose with a minimum-jerk profile over ``approach_s``;
-3. hold ``dwell_s`` there and judge.
+3. press: a guarded move on along the palm normal (−y) at ``press_speed_mps``, stopped as soon
+   as the palm touches anything, at most ``press_m`` (the touch's counterpart of the grasp's
+   squeeze: a pose whose palm ends a few millimetres above the surface still lays it on);
+4. hold ``dwell_s`` there and judge.
 
 Success (``TouchConfig``): at the end, the palm (if ``require_palm``) and at least
 ``min_fingers`` fingers (a link below the finger's base, :func:`finger_bases`) touch the named
@@ -57,8 +60,12 @@ class TouchConfig(BaseModel):
     """Time at the pre-touch before the approach, seconds."""
     approach_s: float = Field(0.7, gt=0.0)
     """Minimum-jerk move from the pre-touch to the pose, seconds."""
+    press_m: float = Field(0.01, ge=0.0)
+    """Farthest the guarded press goes on beyond the pose along the palm normal, metres."""
+    press_speed_mps: float = Field(0.03, gt=0.0)
+    """Speed of the guarded press, m/s."""
     dwell_s: float = Field(0.3, ge=0.0)
-    """Hold at the pose before judging, seconds."""
+    """Hold at the end of the press before judging, seconds."""
     backoff_m: float = Field(0.10, ge=0.0)
     """Pre-touch distance along the palm's +y axis (away from the palm face), metres."""
     max_penetration_m: float = Field(0.01, ge=0.0)
@@ -70,8 +77,8 @@ class TouchConfig(BaseModel):
 
     @property
     def duration_s(self) -> float:
-        """Simulated length of a whole trial, seconds."""
-        return self.settle_s + self.approach_s + self.dwell_s
+        """Longest simulated length of a trial (a full press), seconds."""
+        return self.settle_s + self.approach_s + self.press_m / self.press_speed_mps + self.dwell_s
 
 
 class TouchContact(BaseModel):
@@ -201,7 +208,7 @@ def judge(hand: HandModel, contacts: list[TouchContact], config: TouchConfig) ->
 
 
 #: The touch protocol's phases, in order; :func:`run_touch` reports the end of each to ``on_phase``.
-TOUCH_PHASES = ("settle", "approach", "dwell")
+TOUCH_PHASES = ("settle", "approach", "press", "dwell")
 
 
 def run_touch(sim: GraspSim, pose: HandPose, part: str, config: TouchConfig | None = None,
@@ -235,8 +242,23 @@ def run_touch(sim: GraspSim, pose: HandPose, part: str, config: TouchConfig | No
     p_pre = p_pose + config.backoff_m * R[:, 1]
     sim.place_hand(p_pre, R, q)
     dt = m.opt.timestep
+    hand_geoms = {int(g) for g in sim.hand_geoms}
+    palm_geoms = {g for g in hand_geoms if int(m.geom_bodyid[g]) == sim.hand_root}
+    palm_touches = False
+
+    def press(tau: float) -> None:
+        nonlocal palm_touches
+        palm_touches = palm_touches or any(
+            (int(c.geom1) in palm_geoms and int(c.geom2) not in hand_geoms)
+            or (int(c.geom2) in palm_geoms and int(c.geom1) not in hand_geoms)
+            for c in d.contact[: d.ncon]
+        )
+        if not palm_touches:  # once the palm touches, the mocap body stays where it is
+            sim.set_palm_target(p_pose - tau * config.press_m * R[:, 1])
+
     steps = [(config.settle_s, lambda tau: None),
              (config.approach_s, lambda tau: sim.set_palm_target(p_pre + (p_pose - p_pre) * min_jerk(tau))),
+             (config.press_m / config.press_speed_mps, press),
              (config.dwell_s, lambda tau: None)]
     for phase, (seconds, update) in zip(TOUCH_PHASES, steps, strict=True):
         n = int(round(seconds / dt))
