@@ -450,12 +450,15 @@ def bench_run(
     missing_depth_fraction: Annotated[
         float, typer.Option(help="Fraction of every target view's depth pixels lost, in blobs (sensor fault).", min=0.0)
     ] = 0.0,
+    refine: Annotated[list[str] | None, typer.Option(help="Override a RefineConfig field of the methods with φ: KEY=VALUE (repeatable).")] = None,
+    seed_offset: Annotated[int, typer.Option(help="Added to every task's seed: other placements (validation).", min=0)] = 0,
     html: Annotated[bool, typer.Option("--html", help="Also write report.html (table, chart, trial gallery).")] = False,
     quiet: Annotated[bool, typer.Option("--quiet", help="Print nothing.")] = False,
 ) -> None:
     """Run a grasp-transfer suite in simulation: fit, transfer and execute every trial and method."""
     from pydantic import ValidationError
 
+    from sparsedff.bench.corr import parse_overrides
     from sparsedff.bench.grasp import RunSettings, main_run
 
     if missing_depth_fraction >= 1:
@@ -465,7 +468,8 @@ def bench_run(
                                restarts=restarts, iterations=iterations, surface_distance=surface_distance_weight,
                                sensor={"drop_views": drop_views, "extrinsic_m": extrinsic_noise_m,
                                        "extrinsic_deg": extrinsic_noise_deg, "missing_depth": missing_depth_fraction},
-                               feature_init=not no_feature_init, halving=not no_halving, align_views=align_views)
+                               feature_init=not no_feature_init, halving=not no_halving, align_views=align_views,
+                               refine=parse_overrides(refine or [], "--refine"), seed_offset=seed_offset)
     except ValidationError as exc:
         raise _option_error(exc) from None
     command = "sparsedff " + " ".join(sys.argv[1:]) if sys.argv[1:3] == ["bench", "run"] else None

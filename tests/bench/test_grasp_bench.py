@@ -17,6 +17,19 @@ from sparsedff.sim.tabletop import SceneRequest
 TINY = G.RunSettings(width=160, height=120, fit_iterations=20, restarts=2, iterations=4)
 
 
+def test_refine_overrides_and_seed_offset_reach_the_methods_with_phi(tmp_path):
+    settings = G.RunSettings(refine={"input_norm": "center", "iterations": 7})
+    assert settings.fit_config("sparsedff").refine.input_norm == "center"
+    assert settings.fit_config("no-prune").refine.iterations == 7
+    assert settings.fit_config("dff").refine is None and settings.fit_config("no-refine").refine is None
+    assert G.RunSettings(fit_iterations=5, refine={"iterations": 7}).fit_config("sparsedff").refine.iterations == 5
+    path = tmp_path / "suite.yaml"
+    path.write_text(SUITE)
+    out = tmp_path / "run"
+    results = G.main_run(out, path, ["dff"], trials=1, settings=TINY.model_copy(update={"seed_offset": 100}), quiet=True)
+    assert results["rows"][0]["seeds"] == [[103, 0]]
+
+
 def test_methods_are_the_full_method_the_naive_baseline_and_the_ablations():
     full, dff = G.method_config("sparsedff"), G.method_config("dff")
     assert full.refine is not None and full.prune.enabled
@@ -110,6 +123,8 @@ def test_a_touch_task_runs_end_to_end_and_is_judged_by_the_part_it_touches(tmp_p
     ("kwargs", "message"),
     [
         ({"methods": ["sparsedff", "magic"]}, "magic"),
+        ({"settings": G.RunSettings(refine={"temperature": -1})}, "temperature"),
+        ({"settings": G.RunSettings(refine={"colour": "red"})}, "colour"),
         ({"trials": 0}, "--trials"),
         ({"workers": 0}, "--workers"),
         ({"tasks": ["box1_to_teapot"]}, "box1_to_teapot"),
@@ -117,9 +132,9 @@ def test_a_touch_task_runs_end_to_end_and_is_judged_by_the_part_it_touches(tmp_p
     ],
 )
 def test_bad_arguments_are_input_errors_and_write_nothing(tmp_path, kwargs, message):
-    args = {"suite": "paper-rigid", **kwargs}
+    args = {"suite": "paper-rigid", "settings": TINY, **kwargs}
     with pytest.raises(InputError) as info:
-        G.main_run(tmp_path / "run", settings=TINY, quiet=True, **args)
+        G.main_run(tmp_path / "run", quiet=True, **args)
     assert message in str(info.value)
     assert not (tmp_path / "run").exists()
 

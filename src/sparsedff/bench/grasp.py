@@ -45,7 +45,7 @@ from pathlib import Path
 from typing import Any
 
 import numpy as np
-from pydantic import BaseModel, ConfigDict, Field
+from pydantic import BaseModel, ConfigDict, Field, ValidationError
 
 from sparsedff.bench.perturb import SensorPerturbation
 from sparsedff.bench.suite import Suite, TaskSpec, has_clutter, load_suite, source_request, target_request
@@ -109,6 +109,12 @@ class RunSettings(BaseModel):
     halving: bool = True
     """Successive halving of the restarts (``transfer``'s default; ``False``: every restart to
     the end, ``--no-halving``)."""
+    refine: dict[str, Any] = Field(default_factory=dict)
+    """Overrides of :class:`~sparsedff.field.refine.RefineConfig` fields for the methods with φ
+    (``--refine KEY=VALUE``)."""
+    seed_offset: int = Field(0, ge=0)
+    """Added to every task's seed (``--seed-offset``): other placements of the same tasks, for
+    choosing settings on placements the benchmark's own seeds never see (validation)."""
 
     def init_config(self) -> Any:
         from sparsedff.hand.init import InitConfig
@@ -119,8 +125,19 @@ class RunSettings(BaseModel):
         base = FitConfig()
         if self.align_views:
             base = base.model_copy(update={"cloud": base.cloud.model_copy(update={"align_views": True})})
-        if self.fit_iterations is not None and base.refine is not None:
-            base = base.model_copy(update={"refine": base.refine.model_copy(update={"iterations": self.fit_iterations})})
+        if base.refine is not None and (self.refine or self.fit_iterations is not None):
+            from sparsedff.field.refine import RefineConfig
+
+            fields = {**base.refine.model_dump(), **self.refine}
+            if self.fit_iterations is not None:
+                fields["iterations"] = self.fit_iterations
+            try:
+                refined = RefineConfig.model_validate(fields)
+            except ValidationError as exc:
+                first = exc.errors()[0]
+                where = ".".join(str(p) for p in first["loc"])
+                raise InputError("--refine", f"invalid override {where}: {first['msg']}") from None
+            base = base.model_copy(update={"refine": refined})
         return method_config(method, base)
 
     def optimize_config(self) -> Any:
@@ -627,7 +644,7 @@ def main_run(
     loaded = load_suite(suite)
     methods = list(methods) if methods else list(METHODS)
     for m in methods:
-        method_config(m)
+        settings.fit_config(m)  # an unknown method or a bad --refine fails before anything is written
     if trials is not None and trials < 1:
         raise InputError("--trials", f"must be positive, got {trials}")
     if workers < 1:
@@ -640,6 +657,8 @@ def main_run(
         chosen = [t for t in loaded.tasks if t.name in set(tasks)]
     if trials is not None:
         chosen = [t.model_copy(update={"trials": trials}) for t in chosen]
+    if settings.seed_offset:
+        chosen = [t.model_copy(update={"seed": t.seed + settings.seed_offset}) for t in chosen]
     loaded = loaded.model_copy(update={"tasks": chosen})
     out = Path(out)
     layout = Layout(out / "work")
