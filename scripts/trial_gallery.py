@@ -1,5 +1,6 @@
 """Picture benchmark trials for the docs: one row per trial (the end of the squeeze and the end
-of the hold, from two sides), captioned with task, method and outcome.
+of the hold, or for a touch the end of the approach and of the dwell, from two sides),
+captioned with task, method and outcome.
 
 Usage: .venv/bin/python scripts/trial_gallery.py RUN_DIR OUT.png [--method sparsedff] [--failed] [--tasks a,b] [--per-task 1]
 
@@ -18,6 +19,7 @@ from PIL import Image, ImageDraw
 from sparsedff.bench.grasp import Layout
 from sparsedff.hand.pose import read_pose
 from sparsedff.sim.grasp import build_grasp_sim, render_trial
+from sparsedff.sim.touch import render_touch
 
 
 def trials(run: Path, method: str, failed: bool, tasks: set[str] | None, per_task: int) -> list[dict]:
@@ -42,9 +44,14 @@ def picture(record: dict, run: Path) -> np.ndarray:
     gt = next(json.loads(p.read_text()) for p in scenes.glob("*/eval/gt.json")
               if json.loads((p.parent.parent / "request.json").read_text()) == record["target"])
     pose, _ = read_pose(folder / f"{record['method']}.pose.json")
-    outcome, image = render_trial(build_grasp_sim(gt), pose, size=(240, 180))
-    caption = (f"{record['task']} #{record['trial']} · {record['method']}: "
-               f"{'success' if outcome.success else outcome.reason}, lift {100 * outcome.lift_m:.1f} cm")
+    part = (record.get("touch") or {}).get("part")
+    if part is None:
+        outcome, image = render_trial(build_grasp_sim(gt), pose, size=(240, 180))
+        verdict = f"{'success' if outcome.success else outcome.reason}, lift {100 * outcome.lift_m:.1f} cm"
+    else:
+        touch, image = render_touch(build_grasp_sim(gt), pose, part, size=(240, 180))
+        verdict = "success" if touch.success else f"{touch.reason} {', '.join(touch.elsewhere)}".rstrip()
+    caption = f"{record['task']} #{record['trial']} · {record['method']}: {verdict}"
     canvas = Image.new("RGB", (image.shape[1], image.shape[0] + 18), "white")
     canvas.paste(Image.fromarray(image), (0, 18))
     ImageDraw.Draw(canvas).text((4, 3), caption, fill="black")
