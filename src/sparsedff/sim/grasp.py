@@ -349,7 +349,7 @@ class GraspSim:
             if (g1 in hand) == (g2 in hand):
                 continue
             hg, og = (g1, g2) if g1 in hand else (g2, g1)
-            other, body = self._geom_kind_of(og)
+            other, body = self.geom_kind(og)
             part = self._part_at(og, np.asarray(c.pos)) if other == "object" else None
             mujoco.mj_contactForce(self.model, self.data, i, force)
             hname = self.model.geom(hg).name.removeprefix(HAND_PREFIX)
@@ -364,7 +364,7 @@ class GraspSim:
             for k, v in sorted(groups.items(), key=lambda kv: tuple(str(x) for x in kv[0]))
         ]
 
-    def _geom_kind_of(self, g: int) -> tuple[str, str | None]:
+    def geom_kind(self, g: int) -> tuple[str, str | None]:
         """(``"object"``, body) / (``"table"``, None) / (``"clutter<i>"``, body) of a geom."""
         found = self._geom_kind.get(g)
         if found is None:

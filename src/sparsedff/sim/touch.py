@@ -178,7 +178,7 @@ def touch_contacts(sim: GraspSim, region: BodyRegion) -> list[TouchContact]:
         if (g1 in hand) == (g2 in hand):
             continue
         hg, og = (g1, g2) if g1 in hand else (g2, g1)
-        other, body = sim._geom_kind_of(og)
+        other, body = sim.geom_kind(og)
         on = other == "object" and on_region(sim, region, body, np.asarray(c.pos))
         link = sim.model.body(sim.model.geom_bodyid[hg]).name.removeprefix(HAND_PREFIX)
         entry = groups.setdefault((link, other, body, on), [0, 0.0])
