@@ -52,6 +52,7 @@ from sparsedff.errors import InputError
 from sparsedff.hand.model import HandModel, shadow_hand
 from sparsedff.hand.pose import HandPose, read_pose
 from sparsedff.hand.transforms import matrix_to_quat_np
+from sparsedff.sim.assets import VisualPart
 from sparsedff.sim.grasp import (
     HAND_PREFIX,
     Contact,
@@ -299,26 +300,39 @@ def region_prior(name: str, category: str) -> RegionPrior:
 # ---------------------------------------------------------------------- search pieces
 
 
+def _world_triangles(sim: GraspSim, keep: Callable[[str, VisualPart], bool]) -> list[tuple[str, FloatArray]]:
+    """(body name, (F, 3, 3) world-frame triangles) of every object visual ``keep(body, visual)``
+    accepts, in the current state, bodies in asset order."""
+    out = []
+    for body in sim.asset.bodies:
+        bid = mujoco.mj_name2id(sim.model, mujoco.mjtObj.mjOBJ_BODY, f"object/{body.name}")
+        R, p = sim.data.xmat[bid].reshape(3, 3), sim.data.xpos[bid]
+        out += [(body.name, part.vertices[part.faces] @ R.T + p) for part in body.visuals if keep(body.name, part)]
+    return out
+
+
+def _oriented(tri: FloatArray) -> tuple[FloatArray, FloatArray, FloatArray]:
+    """(F, 3, 3) triangles → the non-degenerate ones (F', 3, 3), their outward unit normals
+    (F', 3) and areas (F',)."""
+    cross = np.cross(tri[:, 1] - tri[:, 0], tri[:, 2] - tri[:, 0])
+    area = 0.5 * np.linalg.norm(cross, axis=1)
+    keep = area > 1e-12
+    return tri[keep], cross[keep] / (2 * area[keep, None]), area[keep]
+
+
 def _aim_points(sim: GraspSim, parts: Sequence[str], rng: np.random.Generator, n: int = 4000) -> tuple[FloatArray, FloatArray]:
     """Samples (N, 3) on the object's visual parts ``parts`` with outward normals (N, 3), world
     frame, in the current (settled) state: each part label equally likely, area-uniform within
     it (so a small nose is aimed at as often as a large head)."""
     tris, nrms, weights = [], [], []
     for label in parts:
-        found = []
-        for body in sim.asset.bodies:
-            bid = mujoco.mj_name2id(sim.model, mujoco.mjtObj.mjOBJ_BODY, f"object/{body.name}")
-            R, p = sim.data.xmat[bid].reshape(3, 3), sim.data.xpos[bid]
-            found += [part.vertices[part.faces] @ R.T + p for part in body.visuals if part.label == label]
+        found = [t for _, t in _world_triangles(sim, lambda body, part: part.label == label)]
         if not found:
             continue
-        tri = np.concatenate(found)
-        cross = np.cross(tri[:, 1] - tri[:, 0], tri[:, 2] - tri[:, 0])
-        area = 0.5 * np.linalg.norm(cross, axis=1)
-        keep = area > 1e-12
-        tris.append(tri[keep])
-        nrms.append(cross[keep] / (2 * area[keep, None]))
-        weights.append(area[keep] / area[keep].sum())
+        tri, nrm, area = _oriented(np.concatenate(found))
+        tris.append(tri)
+        nrms.append(nrm)
+        weights.append(area / area.sum())
     if not tris:
         raise InputError(sim.asset.name, f"the object has no part labelled {', '.join(parts)}")
     tri, nrm = np.concatenate(tris), np.concatenate(nrms)
@@ -602,19 +616,11 @@ def _region_aim_points(sim: GraspSim, part: str, rng: np.random.Generator, n: in
     frame, current state, area-uniform."""
     region = region_of(sim, part)
     tris, nrms, owner = [], [], []
-    for body in sim.asset.bodies:
-        if region.bodies is not None and body.name not in region.bodies:
-            continue
-        bid = mujoco.mj_name2id(sim.model, mujoco.mjtObj.mjOBJ_BODY, f"object/{body.name}")
-        R, pos = sim.data.xmat[bid].reshape(3, 3), sim.data.xpos[bid]
-        for visual in body.visuals:
-            tri = visual.vertices[visual.faces] @ R.T + pos
-            cross = np.cross(tri[:, 1] - tri[:, 0], tri[:, 2] - tri[:, 0])
-            area = 0.5 * np.linalg.norm(cross, axis=1)
-            keep = area > 1e-12
-            tris.append(tri[keep])
-            nrms.append(cross[keep] / (2 * area[keep, None]))
-            owner += [body.name] * int(keep.sum())
+    for body, found in _world_triangles(sim, lambda body, visual: region.bodies is None or body in region.bodies):
+        tri, nrm, _ = _oriented(found)
+        tris.append(tri)
+        nrms.append(nrm)
+        owner += [body] * len(tri)
     if not tris:
         raise InputError(sim.asset.name, f"body part {part!r} has no surface")
     tri, nrm = np.concatenate(tris), np.concatenate(nrms)
