@@ -253,7 +253,7 @@ def target_request(
 def has_clutter(request: SceneRequest) -> bool:
     """Whether the scene holds distractors or companions (then the method gets no object mask,
     as in the paper's multi-object scenes, and removes the table by RANSAC instead)."""
-    from sparsedff.sim.tabletop import scene_extras
+    from sparsedff.sim.tabletop import extra_count
 
-    return len(scene_extras(request)[1]) > 0
+    return extra_count(request) > 0
 

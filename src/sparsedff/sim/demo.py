@@ -63,6 +63,7 @@ from sparsedff.sim.grasp import (
     couple_joints,
     load_gt,
     open_joints,
+    pregrasp_position,
     run_trial,
     sample_triangles,
     settled_gt,
@@ -371,17 +372,21 @@ def _palm_face_y(hand: HandModel) -> float:
     return float(min(lows)) if lows else 0.0
 
 
-def _open_hand_clear(sim: GraspSim, position: FloatArray, R: FloatArray, config: DemoConfig) -> bool:
-    """Whether the open hand fits at the grasp pose and at its pre-grasp."""
-    q_open = open_joints(sim.hand)
-    pre = position + config.grasp.backoff_m * R[:, 1]
-    for p in (position, 0.5 * (position + pre), pre):
+def _hand_fits(sim: GraspSim, positions: Iterable[FloatArray], R: FloatArray, q: FloatArray, clearance_m: float) -> bool:
+    """Whether the hand (joints ``q``, rotation ``R``) penetrates neither the object nor the
+    table by more than ``clearance_m`` at any of the palm ``positions``, checked in order."""
+    for p in positions:
         sim.reset()
-        sim.place_hand(p, R, q_open)
-        obj, table = sim.penetration()
-        if max(obj, table) > config.clearance_m:
+        sim.place_hand(p, R, q)
+        if max(sim.penetration()) > clearance_m:
             return False
     return True
+
+
+def _open_hand_clear(sim: GraspSim, position: FloatArray, R: FloatArray, config: DemoConfig) -> bool:
+    """Whether the open hand fits at the grasp pose and at its pre-grasp."""
+    pre = position + config.grasp.backoff_m * R[:, 1]
+    return _hand_fits(sim, (position, 0.5 * (position + pre), pre), R, open_joints(sim.hand), config.clearance_m)
 
 
 def close_until_contact(
@@ -634,12 +639,8 @@ def _region_aim_points(sim: GraspSim, part: str, rng: np.random.Generator, n: in
 def _pretouch_clear(sim: GraspSim, pose: HandPose, config: TouchDemoConfig) -> bool:
     """Whether the hand, shaped as the pose, fits at the pre-touch and half-way in."""
     q = np.asarray([pose.joints[n] for n in sim.hand.joint_names])
-    for back in (config.touch.backoff_m, 0.5 * config.touch.backoff_m):
-        sim.reset()
-        sim.place_hand(pose.position + back * pose.rotation[:, 1], pose.rotation, q)
-        if max(sim.penetration()) > config.clearance_m:
-            return False
-    return True
+    backs = (config.touch.backoff_m, 0.5 * config.touch.backoff_m)
+    return _hand_fits(sim, (pregrasp_position(pose, b) for b in backs), pose.rotation, q, config.clearance_m)
 
 
 def _land_palm(sim: GraspSim, position: FloatArray, R: FloatArray, config: TouchDemoConfig) -> FloatArray | None:

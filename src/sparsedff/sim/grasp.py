@@ -38,7 +38,7 @@ from __future__ import annotations
 import functools
 import json
 import time
-from collections.abc import Callable, Sequence
+from collections.abc import Callable, Iterator, Sequence
 from dataclasses import dataclass, field
 from pathlib import Path
 from typing import Any, Literal, TypeVar
@@ -337,18 +337,22 @@ class GraspSim:
             best = min(best, mujoco.mj_geomDistance(self.model, self.data, int(g), self.table_geom, distmax, None))
         return float(best)
 
+    def hand_contacts(self) -> Iterator[tuple[int, Any, int, int]]:
+        """The current contacts between a hand geom and anything but the hand, as
+        ``(index into data.contact, the contact, hand geom, other geom)``."""
+        hand = set(self.hand_geoms.tolist())
+        for i in range(self.data.ncon):
+            c = self.data.contact[i]
+            g1, g2 = int(c.geom1), int(c.geom2)
+            if (g1 in hand) != (g2 in hand):
+                yield (i, c, g1, g2) if g1 in hand else (i, c, g2, g1)
+
     def contacts(self) -> list[Contact]:
         """The hand's current contacts with everything but itself, grouped by hand geom and
         what it touches."""
         groups: dict[tuple[str, str, str, str | None, str | None], list[float]] = {}
-        hand = set(self.hand_geoms.tolist())
         force = np.zeros(6)
-        for i in range(self.data.ncon):
-            c = self.data.contact[i]
-            g1, g2 = int(c.geom1), int(c.geom2)
-            if (g1 in hand) == (g2 in hand):
-                continue
-            hg, og = (g1, g2) if g1 in hand else (g2, g1)
+        for i, c, hg, og in self.hand_contacts():
             other, body = self.geom_kind(og)
             part = self._part_at(og, np.asarray(c.pos)) if other == "object" else None
             mujoco.mj_contactForce(self.model, self.data, i, force)
@@ -540,7 +544,7 @@ def _scene_spec(request: SceneRequest, physics: builder.PhysicsConfig) -> tuple[
         articulation = builder.draw_articulation(asset, OBJECT_PREFIX, request.articulation)
     spec = builder.new_spec(physics, builder.TableConfig(), (request.width, request.height))
     builder.add_object(spec, asset, OBJECT_PREFIX, builder.Placement(scale=scale, articulation=articulation), physics)
-    for i, item in enumerate(scene_extras(request)[1]):
+    for i, item in enumerate(scene_extras(request, _library_asset)[1]):
         builder.add_object(spec, item, f"clutter{i}", builder.Placement(), physics)
     return spec, builder.scale_asset(asset, scale)
 
@@ -647,9 +651,24 @@ def couple_joints(hand: HandModel, q: FloatArray) -> FloatArray:
     return np.clip(q, hand.joint_limits[:, 0], hand.joint_limits[:, 1])
 
 
-def pregrasp_position(pose: HandPose, config: GraspConfig) -> FloatArray:
-    """World position of the palm at the pre-grasp: backed off along the palm's +y axis."""
-    return pose.position + config.backoff_m * pose.rotation[:, 1]
+def pregrasp_position(pose: HandPose, backoff_m: float) -> FloatArray:
+    """World position of the palm at the pre-grasp (or pre-touch): backed off ``backoff_m``
+    along the palm's +y axis."""
+    return pose.position + backoff_m * pose.rotation[:, 1]
+
+
+def run_phase(sim: GraspSim, phase: str, seconds: float, update: Callable[[float], None],
+              on_phase: Callable[[str], None] | None = None) -> None:
+    """Step ``sim`` for ``seconds``, calling ``update(tau)`` with τ ∈ (0, 1] before each step;
+    then ``mj_forward`` and ``on_phase(phase)``."""
+    m, d = sim.model, sim.data
+    n = int(round(seconds / m.opt.timestep))
+    for k in range(n):
+        update((k + 1) / n)
+        mujoco.mj_step(m, d)
+    mujoco.mj_forward(m, d)
+    if on_phase is not None:
+        on_phase(phase)
 
 
 #: The protocol's phases, in order; :func:`run_trial` reports the end of each to ``on_phase``.
@@ -676,7 +695,7 @@ def run_trial(
         if getattr(config, key) != getattr(sim.config, key):
             raise ValueError(f"{key} is compiled into the model: build a GraspSim with this config")
     t0 = time.perf_counter()
-    m, d, hand = sim.model, sim.data, sim.hand
+    hand = sim.hand
     R = pose.rotation
     q_pose = np.asarray([pose.joints[n] for n in hand.joint_names], dtype=np.float64)
     q_open = open_joints(hand)
@@ -701,22 +720,15 @@ def run_trial(
 
     sim.reset()
     p_grasp = pose.position.copy()
-    p_pre = pregrasp_position(pose, config)
+    p_pre = pregrasp_position(pose, config.backoff_m)
     sim.place_hand(p_pre, R, q_open)
     rest = sim.object_centre()
     q_squeeze = squeezed_joints(hand, q_pose, config)
     q_target_pose = couple_joints(hand, q_pose)
-    dt = m.opt.timestep
     lift = np.array([0.0, 0.0, config.lift_height_m])
 
     def run(phase: str, seconds: float, update: Callable[[float], None]) -> None:
-        n = int(round(seconds / dt))
-        for k in range(n):
-            update((k + 1) / n)
-            mujoco.mj_step(m, d)
-        mujoco.mj_forward(m, d)
-        if on_phase is not None:
-            on_phase(phase)
+        run_phase(sim, phase, seconds, update, on_phase)
 
     run("settle", config.settle_s, lambda tau: None)
     run("approach", config.approach_s, lambda tau: sim.set_palm_target(p_pre + (p_grasp - p_pre) * min_jerk(tau)))

@@ -11,6 +11,7 @@ from __future__ import annotations
 import io
 import json
 import time
+from collections.abc import Callable
 from dataclasses import dataclass
 from pathlib import Path
 from typing import Any
@@ -157,14 +158,30 @@ def simulate(request: SceneRequest, rig: CameraRig | None = None) -> Tabletop:
     return table
 
 
-def scene_extras(request: SceneRequest) -> tuple[Composition, list[ObjectAsset], np.random.Generator]:
-    """The objects a scene holds besides its object: the library composition's companions
-    (:data:`~sparsedff.sim.objects.COMPOSITIONS`), then the random clutter, drawn from the
-    generator of the scene's seed, which is returned for the clutter's placement."""
-    composition = Composition() if request.is_mesh else COMPOSITIONS.get(request.object, Composition())
+def composition_of(request: SceneRequest) -> Composition:
+    """The library composition of the request's object (:data:`~sparsedff.sim.objects.COMPOSITIONS`;
+    none for other objects and mesh files)."""
+    return Composition() if request.is_mesh else COMPOSITIONS.get(request.object, Composition())
+
+
+def extra_count(request: SceneRequest) -> int:
+    """How many objects the scene holds besides its object (companions and clutter), without
+    building them."""
     n_clutter = DEFAULT_CLUTTER.get(request.object, 0) if request.clutter is None else request.clutter
+    return len(composition_of(request).companions) + n_clutter
+
+
+def scene_extras(
+    request: SceneRequest, make: Callable[[str], ObjectAsset] = make_object
+) -> tuple[Composition, list[ObjectAsset], np.random.Generator]:
+    """The objects a scene holds besides its object: the library composition's companions
+    (built by ``make``, e.g. a cached :func:`~sparsedff.sim.objects.make_object`), then the
+    random clutter, drawn from the generator of the scene's seed, which is returned for the
+    clutter's placement."""
+    composition = composition_of(request)
     rng = np.random.default_rng(request.seed)
-    items = [make_object(c.object) for c in composition.companions] + [make_clutter(rng) for _ in range(n_clutter)]
+    n_clutter = extra_count(request) - len(composition.companions)
+    items = [make(c.object) for c in composition.companions] + [make_clutter(rng) for _ in range(n_clutter)]
     return composition, items, rng
 
 

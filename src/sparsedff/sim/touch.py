@@ -44,7 +44,17 @@ from sparsedff.hand.model import HandModel, shadow_hand
 from sparsedff.hand.pose import HandPose
 from sparsedff.sim import builder
 from sparsedff.sim.assets import BodyRegion
-from sparsedff.sim.grasp import HAND_PREFIX, GraspConfig, GraspSim, build_grasp_sim, load_gt, min_jerk, render_phases
+from sparsedff.sim.grasp import (
+    HAND_PREFIX,
+    GraspConfig,
+    GraspSim,
+    build_grasp_sim,
+    load_gt,
+    min_jerk,
+    pregrasp_position,
+    render_phases,
+    run_phase,
+)
 
 FloatArray = npt.NDArray[np.float64]
 
@@ -171,13 +181,7 @@ def touch_contacts(sim: GraspSim, region: BodyRegion) -> list[TouchContact]:
     """The hand's current contacts, grouped by hand link and what they touch, each marked on
     or off the region."""
     groups: dict[tuple[str, str, str | None, bool], list[float]] = {}
-    hand = set(sim.hand_geoms.tolist())
-    for i in range(sim.data.ncon):
-        c = sim.data.contact[i]
-        g1, g2 = int(c.geom1), int(c.geom2)
-        if (g1 in hand) == (g2 in hand):
-            continue
-        hg, og = (g1, g2) if g1 in hand else (g2, g1)
+    for _, c, hg, og in sim.hand_contacts():
         other, body = sim.geom_kind(og)
         on = other == "object" and on_region(sim, region, body, np.asarray(c.pos))
         link = sim.model.body(sim.model.geom_bodyid[hg]).name.removeprefix(HAND_PREFIX)
@@ -222,7 +226,7 @@ def run_touch(sim: GraspSim, pose: HandPose, part: str, config: TouchConfig | No
     config = config or TouchConfig()
     t0 = time.perf_counter()
     region = region_of(sim, part)
-    m, d, hand = sim.model, sim.data, sim.hand
+    hand = sim.hand
     R = pose.rotation
     q = np.asarray([pose.joints[n] for n in hand.joint_names], dtype=np.float64)
     sim.reset()
@@ -239,20 +243,14 @@ def run_touch(sim: GraspSim, pose: HandPose, part: str, config: TouchConfig | No
                             timing_s={"build": sim.build_s, "simulate": time.perf_counter() - t0}, **common)
     sim.reset()
     p_pose = pose.position.copy()
-    p_pre = p_pose + config.backoff_m * R[:, 1]
+    p_pre = pregrasp_position(pose, config.backoff_m)
     sim.place_hand(p_pre, R, q)
-    dt = m.opt.timestep
-    hand_geoms = {int(g) for g in sim.hand_geoms}
-    palm_geoms = {g for g in hand_geoms if int(m.geom_bodyid[g]) == sim.hand_root}
     palm_touches = False
 
     def press(tau: float) -> None:
         nonlocal palm_touches
-        palm_touches = palm_touches or any(
-            (int(c.geom1) in palm_geoms and int(c.geom2) not in hand_geoms)
-            or (int(c.geom2) in palm_geoms and int(c.geom1) not in hand_geoms)
-            for c in d.contact[: d.ncon]
-        )
+        palm_touches = palm_touches or any(int(sim.model.geom_bodyid[hg]) == sim.hand_root
+                                           for _, _, hg, _ in sim.hand_contacts())
         if not palm_touches:  # once the palm touches, the mocap body stays where it is
             sim.set_palm_target(p_pose - tau * config.press_m * R[:, 1])
 
@@ -261,13 +259,7 @@ def run_touch(sim: GraspSim, pose: HandPose, part: str, config: TouchConfig | No
              (config.press_m / config.press_speed_mps, press),
              (config.dwell_s, lambda tau: None)]
     for phase, (seconds, update) in zip(TOUCH_PHASES, steps, strict=True):
-        n = int(round(seconds / dt))
-        for k in range(n):
-            update((k + 1) / n)
-            mujoco.mj_step(m, d)
-        mujoco.mj_forward(m, d)
-        if on_phase is not None:
-            on_phase(phase)
+        run_phase(sim, phase, seconds, update, on_phase)
     contacts = touch_contacts(sim, region)
     success, reason, palm, fingers, elsewhere, depth = judge(hand, contacts, config)
     return TouchOutcome(success=success, reason=reason, max_depth_m=depth, palm_on_part=palm,
