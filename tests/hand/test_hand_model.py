@@ -100,6 +100,26 @@ def test_expand_respects_couplings(shadow: HandModel, rng: np.random.Generator) 
     assert q_free.grad is not None and torch.isfinite(q_free.grad).all()
 
 
+@pytest.mark.parametrize("dtype", [torch.float32, torch.float64])
+def test_expand_equals_the_matrix_product_and_its_gradient_ignores_the_batch(shadow: HandModel, rng: np.random.Generator,
+                                                                            dtype: torch.dtype) -> None:
+    """The gather equals ``q_free @ E.T + offset`` bit for bit, and each row's gradient is the
+    same whatever the batch around it (what lets halved restarts keep their trajectories)."""
+    F = len(shadow.free_joint_names)
+    q_free = torch.tensor(rng.uniform(-1.5, 1.5, (7, F)), dtype=dtype)
+    assert torch.equal(shadow.expand(q_free), shadow._expand_naive(q_free))
+    upstream = torch.tensor(rng.normal(size=(7, 22)), dtype=dtype)
+
+    def grad(rows: list[int]) -> torch.Tensor:
+        x = q_free[rows].clone().requires_grad_(True)
+        (shadow.expand(x) * upstream[rows]).sum().backward()
+        return x.grad
+
+    full = grad(list(range(7)))
+    for rows in ([3], [6, 0], [1, 2, 5], [4, 4, 4, 4, 4]):
+        assert torch.equal(grad(rows), full[rows])
+
+
 def test_coupling_matches_the_tendon_in_simulation(shadow: HandModel) -> None:
     """A pose built with ``expand`` keeps every coupling tendon inside its range in MuJoCo."""
     m = shadow.mj_model

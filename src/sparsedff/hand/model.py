@@ -232,8 +232,9 @@ class _Constants:
     T_parent_link: torch.Tensor  # (L, 4, 4) fixed part of each link's pose in its parent
     joint_slots: torch.Tensor  # (L, S) long, joint index per slot, J = identity
     levels: tuple[tuple[int, int, torch.Tensor], ...]  # (start, stop, parent index)
-    expand: torch.Tensor  # (J, F)
     expand_offset: torch.Tensor  # (J,)
+    expand_source: torch.Tensor  # (J,) long: the free joint each joint follows
+    expand_coef: torch.Tensor  # (J,): its coefficient (1 for a free joint)
     free_index: torch.Tensor  # (F,) long
 
 
@@ -541,6 +542,10 @@ class HandModel:
                 pending.remove(c)
         self._expand = expand
         self._expand_offset = offset
+        # every row of ``expand`` has one non-zero (a chain of couplings starts at one free joint)
+        self._expand_source = np.argmax(expand != 0, axis=1).astype(np.int64)
+        self._expand_coef = expand[np.arange(J), self._expand_source]
+        assert (np.count_nonzero(expand, axis=1) <= 1).all(), "a joint follows several"
         self._free_index = np.asarray(
             [self._joint_index[n] for n in self.free_joint_names], dtype=np.int64
         )
@@ -631,9 +636,19 @@ class HandModel:
         Coupled joints are computed from the joints they follow (``coef·q_source + offset``);
         the result is not clipped to the limits, so the joint-limit energy still sees a
         dependent joint that its source drives past its range. Differentiable.
+
+        Computed as a gather and element-wise ops, not as ``q_free @ expand.T``: equal to the
+        matrix product bit for bit, and its gradient does not depend on the batch size (a
+        small matrix product's kernel, hence its rounding, does), so every restart of a
+        batched optimisation follows the same trajectory alone or with others.
         """
         c = self._tensors(q_free.dtype, q_free.device)
-        return q_free @ c.expand.T + c.expand_offset
+        return q_free.index_select(-1, c.expand_source) * c.expand_coef + c.expand_offset
+
+    def _expand_naive(self, q_free: torch.Tensor) -> torch.Tensor:
+        """:meth:`expand` as the matrix product ``q_free @ E.T + offset`` (the reference)."""
+        E = torch.as_tensor(self._expand, dtype=q_free.dtype, device=q_free.device)
+        return q_free @ E.T + torch.as_tensor(self._expand_offset, dtype=q_free.dtype, device=q_free.device)
 
     def reduce(self, q: torch.Tensor) -> torch.Tensor:
         """Joint vector ``(..., J)`` → free joints ``(..., F)`` (a column selection)."""
@@ -682,8 +697,9 @@ class HandModel:
             T_parent_link=t(self._T_parent_link),
             joint_slots=torch.as_tensor(self._joint_slots.T.copy(), device=device).T,
             levels=levels,
-            expand=t(self._expand),
             expand_offset=t(self._expand_offset),
+            expand_source=torch.as_tensor(self._expand_source, device=device),
+            expand_coef=t(self._expand_coef),
             free_index=torch.as_tensor(self._free_index, device=device),
         )
         self._cache[key] = consts
