@@ -81,8 +81,7 @@ def test_gt_json_is_not_part_of_the_scene(tmp_path, capsys):
 
 def test_import_reference_round_trip_from_a_rendered_scene(tmp_path, capsys):
     """Write a rendered scene in the paper's capture layout and import it back through the CLI."""
-    import yaml
-    from scipy.spatial.transform import Rotation
+    from capture_synth import write_capture
 
     from sparsedff.scene.io import read_scene
 
@@ -91,23 +90,7 @@ def test_import_reference_round_trip_from_a_rendered_scene(tmp_path, capsys):
     )
     assert code == 0, err
     scene = read_scene(tmp_path / "s")
-    world_to = [np.linalg.inv(v.cam_to_world) for v in scene.views]
-    poses = {"cam0": {"R": np.eye(3).tolist(), "T": [0.0, 0.0, 0.0]}}
-    for i, view in enumerate(scene.views):
-        folder = tmp_path / "capture" / f"00059{i}412"
-        folder.mkdir(parents=True)
-        np.save(folder / "colors.npy", np.ascontiguousarray(view.color[:, :, ::-1]))
-        np.save(folder / "depth.npy", np.rint(view.depth_m * 1000).astype(np.uint16))
-        np.save(folder / "intrinsic.npy", view.K)
-        np.save(folder / "distortion.npy", np.zeros(8))
-        if i:
-            rel = world_to[i] @ np.linalg.inv(world_to[0])
-            poses[f"cam{i}_to_cam0"] = {"R": rel[:3, :3].tolist(), "T": rel[:3, 3].tolist()}
-    (tmp_path / "calib.json").write_text(json.dumps({"camera_poses": poses}))
-    x, y, z, w = Rotation.from_matrix(world_to[0][:3, :3]).as_quat()
-    t = world_to[0][:3, 3]
-    table = {"pose": {"position": dict(zip("xyz", map(float, t))), "orientation": {"x": float(x), "y": float(y), "z": float(z), "w": float(w)}}}
-    (tmp_path / "table.yaml").write_text(yaml.safe_dump(table))
+    write_capture(scene, tmp_path)
 
     code, out, err = run_cli(
         ["scene", "import-reference", str(tmp_path / "capture"), "--calibration", str(tmp_path / "calib.json"),

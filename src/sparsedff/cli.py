@@ -1,8 +1,9 @@
 """The ``sparsedff`` command line (DESIGN §3.1).
 
-Exit codes: 0 done; 2 bad input or usage, with one line ``sparsedff: error: <what>`` on stderr;
-1 an internal error (set ``SPARSEDFF_DEBUG=1`` for the traceback); 130 / 143 interrupted by
-SIGINT / SIGTERM, with one line ``sparsedff: error: interrupted`` / ``terminated``. Commands
+Exit codes: 0 done; 2 bad input or usage, or a fault of the machine (a full disk, a read-only
+file system, a permission: :data:`sparsedff.errors.ENVIRONMENT_ERRNOS`), with one line
+``sparsedff: error: <what>`` on stderr; 1 an internal error (set ``SPARSEDFF_DEBUG=1`` for the
+traceback); 130 / 143 interrupted by SIGINT / SIGTERM, with one line ``sparsedff: error: interrupted`` / ``terminated``. Commands
 that fail or are interrupted leave no partial output behind: both signals unwind the command
 (:mod:`sparsedff.interrupt`), so the temporary outputs are removed and the previous ones stay.
 """
@@ -21,7 +22,7 @@ import typer
 from rich.console import Console
 from typer.exceptions import TyperException
 
-from sparsedff.errors import InputError
+from sparsedff.errors import InputError, environment_fault
 from sparsedff.interrupt import Interrupted, raise_interrupted, signal_actions
 
 app = typer.Typer(
@@ -46,6 +47,15 @@ def _option_error(exc) -> InputError:
     """A pydantic ``ValidationError`` of command options → the first problem, naming its option."""
     first = exc.errors()[0]
     return InputError("--" + str(first["loc"][0]).replace("_", "-"), first["msg"].lower())
+
+
+def _file_out(*paths: Path | None) -> None:
+    """Refuse file outputs that cannot be written before any work is done."""
+    from sparsedff.outputs import claim_file
+
+    for path in paths:
+        if path is not None:
+            claim_file(path)
 
 
 def _say(quiet: bool, message: str) -> None:
@@ -130,6 +140,7 @@ def sim_grasp(
     from sparsedff.hand.pose import read_pose
     from sparsedff.sim.grasp import execute_grasp
 
+    _file_out(out)
     hand = shadow_hand()
     grasp_pose, warnings = read_pose(pose, hand, clamp=True)
     for w in warnings:
@@ -152,6 +163,7 @@ def sim_touch(
     from sparsedff.hand.pose import read_pose
     from sparsedff.sim.touch import execute_touch
 
+    _file_out(out)
     hand = shadow_hand()
     touch_pose, warnings = read_pose(pose, hand, clamp=True)
     for w in warnings:
@@ -175,6 +187,7 @@ def sim_demo(
     """Search a demonstration grasp (or, with --touch, a touch of a body part) that passes its test robustly."""
     from sparsedff.sim.demo import synthesize_demo, synthesize_touch_demo
 
+    _file_out(out)
     demo = synthesize_demo(scene, seed=seed) if touch is None else synthesize_touch_demo(scene, touch, seed=seed)
     demo.write(out)
     _say(quiet, f"wrote {out}")
@@ -194,6 +207,7 @@ def scene_fuse(
     from sparsedff.scene.export import write_cloud_ply
     from sparsedff.scene.io import read_scene
 
+    _file_out(out)
     data = read_scene(scene)
     cloud = prepare_cloud(data, CloudConfig(use_mask=mask, remove_table=remove_table, voxel_m=voxel_m))
     write_cloud_ply(cloud, out)
@@ -254,7 +268,8 @@ def fit_command(
 ) -> None:
     """Build the source feature field and train the refinement network; write the model directory."""
     from sparsedff.hand.pose import read_pose
-    from sparsedff.model import FitConfig, save_model
+    from sparsedff.model import MODEL_OUTPUT, FitConfig, save_model
+    from sparsedff.outputs import claim_directory
     from sparsedff.pipeline import fit
     from sparsedff.scene.io import read_scene
 
@@ -277,6 +292,7 @@ def fit_command(
     for w in warnings:
         print(f"sparsedff: warning: {demo}: {w}", file=sys.stderr)
     source = read_scene(scene)
+    claim_directory(out, MODEL_OUTPUT)  # a foreign --out is refused before the fit, not after it
     with _progress(quiet, "training φ", config.refine.iterations if config.refine else 0) as advance:
         model = fit(source, pose, config, progress=advance)
     save_model(model, out)
@@ -304,6 +320,7 @@ def corr_command(
     from sparsedff.pipeline import correspond, scene_features
     from sparsedff.scene.io import read_scene
 
+    _file_out(out)
     queries = _read_points(points)
     fitted = load_model(model)
     target = scene_features(fitted, read_scene(scene))
@@ -346,6 +363,7 @@ def transfer_command(
     from sparsedff.scene.io import read_scene
     from sparsedff.transfer import transfer
 
+    _file_out(out)
     fitted = load_model(model)
     hand_model = _hand(hand, hand_root)
     fitted_demo, _ = fitted.demo.validate(hand_model, model / "demo.json")
@@ -498,6 +516,7 @@ def bench_perf(
 
     if plot is not None and not scaling:
         raise InputError("--plot", "needs --scaling")
+    _file_out(out, plot)
     if scaling:
         from sparsedff.bench.scaling import format_scaling, main_scaling, plot_scaling, write_scaling
 
@@ -616,6 +635,9 @@ def main(argv: list[str] | None = None) -> int:
         print(f"sparsedff: error: {exc}", file=sys.stderr)
         return 2
     except Exception as exc:  # an internal error: one line, traceback only on request
+        if (fault := environment_fault(exc)) is not None:  # a full disk, a permission: not our bug
+            print(f"sparsedff: error: {fault}", file=sys.stderr)
+            return 2
         if os.environ.get("SPARSEDFF_DEBUG"):
             traceback.print_exc()
         print(f"sparsedff: internal error: {type(exc).__name__}: {exc}", file=sys.stderr)

@@ -12,6 +12,8 @@ Every stage is the same code as its command; the method reads the scene director
 execution reads the target's ``gt.json``. Outputs (under ``out``): ``source/`` and ``target/``
 (scene directories with ``gt.json``), ``demo.json``, ``model/``, ``result.json`` (the transferred
 pose), ``outcome.json`` (the grasp's outcome) and ``summary.json`` (paths, success, timings).
+``out`` is one atomic directory output (:data:`DEMO_OUTPUT`): everything is written into a
+temporary sibling and renamed when complete, replacing only an earlier demo's outputs.
 """
 
 from __future__ import annotations
@@ -24,8 +26,14 @@ from typing import Any
 
 from pydantic import BaseModel, ConfigDict, Field
 
+from sparsedff.outputs import OutputKind, claim_directory, format_is
+
 #: The demo's task: a row of the built-in ``paper-rigid`` suite.
 DEMO_SUITE, DEMO_TASK = "paper-rigid", "bowl1_to_mug"
+DEMO_FORMAT = "sparsedff-demo/1"
+"""The ``format`` of the demo's ``summary.json``."""
+DEMO_OUTPUT = OutputKind("demo", "demo directory", "summary.json", format_is(DEMO_FORMAT))
+"""``demo --out``: replaced only when it holds an earlier demo's outputs and nothing else."""
 
 
 class DemoSettings(BaseModel):
@@ -50,11 +58,18 @@ class DemoSettings(BaseModel):
 
 
 def run_demo(out: Path, settings: DemoSettings | None = None, log: Callable[[str], None] | None = None) -> dict[str, Any]:
-    """Run the demo into ``out`` (created; existing outputs are replaced) and return the summary.
+    """Run the demo into ``out`` and return the summary.
 
-    ``log`` gets one line per finished stage.
+    ``out`` is written atomically: it may be missing, empty or an earlier demo's outputs
+    (replaced when the new ones are complete); anything else is refused before the demo runs.
+    The files record the final paths under ``out``. ``log`` gets one line per finished stage.
+
+    Raises:
+        InputError: ``out`` holds something else, or cannot be written.
     """
-    from sparsedff.atomic import atomic_file
+    from dataclasses import replace
+
+    from sparsedff.atomic import atomic_directory
     from sparsedff.bench.suite import load_suite, source_request, target_request
     from sparsedff.hand import shadow_hand
     from sparsedff.hand.optimize import OptimizeConfig
@@ -69,12 +84,13 @@ def run_demo(out: Path, settings: DemoSettings | None = None, log: Callable[[str
     settings = settings or DemoSettings()
     log = log or (lambda _m: None)
     out = Path(out)
-    out.mkdir(parents=True, exist_ok=True)
+    claim_directory(out, DEMO_OUTPUT)
     suite = load_suite(DEMO_SUITE)
     task = next(t for t in suite.tasks if t.name == DEMO_TASK)
     hand = shadow_hand()
-    paths = {k: out / v for k, v in (("source", "source"), ("target", "target"), ("demo", "demo.json"), ("model", "model"),
-                                      ("result", "result.json"), ("outcome", "outcome.json"), ("summary", "summary.json"))}
+    names = {"source": "source", "target": "target", "demo": "demo.json", "model": "model", "result": "result.json",
+             "outcome": "outcome.json", "summary": "summary.json"}
+    paths = {k: out / v for k, v in names.items()}
     timing: dict[str, float] = {}
 
     def stage(name: str, fn: Callable[[], Any]) -> Any:
@@ -84,32 +100,37 @@ def run_demo(out: Path, settings: DemoSettings | None = None, log: Callable[[str
         log(f"{name}: {timing[name]:.1f} s")
         return value
 
-    stage("render source", lambda: render_scene(source_request(suite, task, settings.width, settings.height), paths["source"]))
-    demo = stored_demo(task.demo.object, hand)
-    demo.write(paths["demo"])
-    config = FitConfig()
-    if settings.fit_iterations is not None and config.refine is not None:
-        config = config.model_copy(update={"refine": config.refine.model_copy(update={"iterations": settings.fit_iterations})})
-    model = stage("fit", lambda: fit(read_scene(paths["source"]), demo, config))
-    save_model(model, paths["model"])
-    target_req = target_request(suite, task, settings.trial, settings.width, settings.height)
-    stage("render target", lambda: render_scene(target_req, paths["target"]))
-    opt = OptimizeConfig().model_copy(update={k: v for k, v in (("restarts", settings.restarts), ("iterations", settings.iterations)) if v is not None})
-    result = stage("transfer", lambda: transfer(model, read_scene(paths["target"]), hand, opt,
-                                                inputs={"model": str(paths["model"]), "scene": str(paths["target"])}))
-    result.pose.write(paths["result"])
-    outcome = stage("execute", lambda: execute_grasp(paths["target"], result.pose, hand=hand, out=paths["outcome"], source=paths["result"]))
-    summary = {
-        "task": f"{task.demo.object} → {task.target.object}",
-        "success": outcome.success,
-        "reason": outcome.reason,
-        "lift_m": outcome.lift_m,
-        "target": target_req.model_dump(mode="json"),
-        "energy": result.pose.energy,
-        "timing_s": timing,
-        "settings": settings.model_dump(mode="json"),
-        "paths": {k: str(v) for k, v in paths.items()},
-    }
-    with atomic_file(paths["summary"]) as tmp:
-        tmp.write_text(json.dumps(summary, indent=1, allow_nan=False) + "\n")
+    with atomic_directory(out, DEMO_OUTPUT) as tmp:
+        work = {k: tmp / v for k, v in names.items()}  # where the files are written now
+        stage("render source", lambda: render_scene(source_request(suite, task, settings.width, settings.height), work["source"]))
+        demo = stored_demo(task.demo.object, hand)
+        demo.write(work["demo"])
+        config = FitConfig()
+        if settings.fit_iterations is not None and config.refine is not None:
+            config = config.model_copy(update={"refine": config.refine.model_copy(update={"iterations": settings.fit_iterations})})
+        model = stage("fit", lambda: fit(read_scene(work["source"]), demo, config))
+        model = replace(model, info={**model.info, "scene": str(paths["source"])})
+        save_model(model, work["model"])
+        target_req = target_request(suite, task, settings.trial, settings.width, settings.height)
+        stage("render target", lambda: render_scene(target_req, work["target"]))
+        opt = OptimizeConfig().model_copy(update={k: v for k, v in (("restarts", settings.restarts), ("iterations", settings.iterations)) if v is not None})
+        result = stage("transfer", lambda: transfer(model, read_scene(work["target"]), hand, opt,
+                                                    inputs={"model": str(paths["model"]), "scene": str(paths["target"])}))
+        result.pose.write(work["result"])
+        outcome = stage("execute", lambda: execute_grasp(work["target"], result.pose, hand=hand))
+        outcome = outcome.model_copy(update={"inputs": {"scene": str(paths["target"]), "pose": str(paths["result"])}})
+        outcome.write(work["outcome"])
+        summary = {
+            "format": DEMO_FORMAT,
+            "task": f"{task.demo.object} → {task.target.object}",
+            "success": outcome.success,
+            "reason": outcome.reason,
+            "lift_m": outcome.lift_m,
+            "target": target_req.model_dump(mode="json"),
+            "energy": result.pose.energy,
+            "timing_s": timing,
+            "settings": settings.model_dump(mode="json"),
+            "paths": {k: str(v) for k, v in paths.items()},
+        }
+        work["summary"].write_text(json.dumps(summary, indent=1, allow_nan=False) + "\n")
     return summary

@@ -23,11 +23,12 @@ import numpy as np
 import numpy.typing as npt
 from pydantic import BaseModel, ConfigDict, Field, ValidationError
 from safetensors import SafetensorError, safe_open
-from safetensors.numpy import save_file
+from safetensors.numpy import save as safetensors_bytes
 
 from sparsedff import __version__
 from sparsedff.atomic import atomic_directory
 from sparsedff.errors import InputError
+from sparsedff.outputs import OutputKind, format_is
 from sparsedff.field.refine import RefineConfig, TrainedRefiner, load_refiner, save_refiner
 from sparsedff.hand.pose import HandPose, read_pose
 from sparsedff.scene.clean import CloudConfig
@@ -37,6 +38,13 @@ CONFIG_FILE = "config.json"
 REFINE_FILE = "refine.safetensors"
 CLOUD_FILE = "source/cloud.safetensors"
 DEMO_FILE = "demo.json"
+
+MODEL_OUTPUT = OutputKind(
+    "model", "model directory", CONFIG_FILE, format_is(MODEL_FORMAT),
+    files=frozenset({CONFIG_FILE, REFINE_FILE, CLOUD_FILE, DEMO_FILE}),
+)
+"""A model directory as an output (``fit --out``): its fixed files, so that models written
+before the manifest existed are recognised too."""
 
 
 class PruneConfig(BaseModel):
@@ -131,7 +139,11 @@ class FieldModel:
 
 
 def save_model(model: FieldModel, path: Path) -> None:
-    """Write the model directory atomically (the previous one survives any failure)."""
+    """Write the model directory atomically (the previous one survives any failure).
+
+    An existing ``path`` is replaced only if it is empty or a model directory and nothing
+    else (:data:`MODEL_OUTPUT`); otherwise :class:`InputError` and nothing is touched.
+    """
     meta = {
         "format": MODEL_FORMAT,
         "config": model.config.model_dump(mode="json"),
@@ -140,19 +152,17 @@ def save_model(model: FieldModel, path: Path) -> None:
         "refined_dim": int(model.source.features.shape[1]),
         "info": {**model.info, "sparsedff": __version__},
     }
-    with atomic_directory(Path(path)) as tmp:
+    with atomic_directory(Path(path), MODEL_OUTPUT) as tmp:
         (tmp / "source").mkdir()
         (tmp / CONFIG_FILE).write_text(json.dumps(meta, indent=2))
         if model.refiner is not None:
             save_refiner(model.refiner, tmp / REFINE_FILE)
-        save_file(
-            {
-                "points": np.ascontiguousarray(model.source.points, dtype=np.float64),
-                "features": np.ascontiguousarray(model.source.features, dtype=np.float32),
-                "view_id": np.ascontiguousarray(model.source.view_id, dtype=np.int64),
-            },
-            str(tmp / CLOUD_FILE),
-        )
+        # serialised in memory, written by Python: a full disk is an OSError naming the output
+        (tmp / CLOUD_FILE).write_bytes(safetensors_bytes({
+            "points": np.ascontiguousarray(model.source.points, dtype=np.float64),
+            "features": np.ascontiguousarray(model.source.features, dtype=np.float32),
+            "view_id": np.ascontiguousarray(model.source.view_id, dtype=np.int64),
+        }))
         model.demo.write(tmp / DEMO_FILE)
 
 

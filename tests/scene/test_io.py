@@ -153,11 +153,36 @@ def test_write_replaces_an_existing_scene_atomically(tmp_path, rng):
     out = tmp_path / "s"
     first, second = small_scene(rng), small_scene(rng)
     write_scene(first, out)
-    (out / "stale.txt").write_text("old")
     write_scene(second, out)
     assert_same_scene(read_scene(out), read_scene_after_write(second, tmp_path / "ref"))
-    assert not (out / "stale.txt").exists()
     assert sorted(p.name for p in tmp_path.iterdir()) == ["ref", "s"]
+
+
+def test_write_never_replaces_a_scene_holding_a_users_file(tmp_path, rng):
+    """A file sparsedff did not write, inside an earlier scene, makes the write refuse."""
+    out = tmp_path / "s"
+    write_scene(small_scene(rng), out)
+    before = read_scene(out)
+    (out / "cam0" / "notes.txt").write_text("mine")
+    with pytest.raises(InputError) as info:
+        write_scene(small_scene(rng), out)
+    assert info.value.source == str(out)
+    assert "is not a scene directory written by sparsedff" in info.value.problem
+    assert (out / "cam0" / "notes.txt").read_text() == "mine"
+    assert_same_scene(read_scene(out), before)
+    assert sorted(p.name for p in tmp_path.iterdir()) == ["s"]
+
+
+def test_write_never_replaces_a_hand_made_scene(tmp_path, rng):
+    """A scene directory in the documented layout that sparsedff did not write (no manifest,
+    a user's own capture) is theirs: refused, untouched."""
+    out = tmp_path / "s"
+    write_scene(small_scene(rng), out)
+    (out / ".sparsedff-output.json").unlink()
+    files = {p: p.read_bytes() for p in out.rglob("*") if p.is_file()}
+    with pytest.raises(InputError, match="not a scene directory written by sparsedff"):
+        write_scene(small_scene(rng), out)
+    assert {p: p.read_bytes() for p in out.rglob("*") if p.is_file()} == files
 
 
 def read_scene_after_write(scene: Scene, path: Path) -> Scene:
@@ -179,7 +204,7 @@ def test_failed_write_keeps_the_old_scene_and_leaves_no_temporaries(tmp_path, rn
     with pytest.raises(InputError) as info:
         write_scene(small_scene(rng), out)
     assert info.value.source == str(out)
-    assert "No space left on device" in info.value.problem
+    assert "no space left on device" in info.value.problem
     assert sorted(p.name for p in tmp_path.iterdir()) == ["s"]
     assert_same_scene(read_scene(out), before)
     with pytest.raises(InputError):
@@ -612,7 +637,7 @@ def test_write_refuses_to_replace_a_file(tmp_path: Path, rng: np.random.Generato
     with pytest.raises(InputError) as info:
         write_scene(small_scene(rng), tmp_path / "s")
     assert info.value.source == str(tmp_path / "s")
-    assert "not a directory" in info.value.problem
+    assert "is not a scene directory written by sparsedff" in info.value.problem
     assert (tmp_path / "s").read_text() == "keep me"
     assert [p.name for p in tmp_path.iterdir()] == ["s"]
 
@@ -625,7 +650,7 @@ def test_write_refuses_to_replace_a_non_scene_directory(
     with pytest.raises(InputError) as info:
         write_scene(small_scene(rng), tmp_path / "home")
     assert info.value.source == str(tmp_path / "home")
-    assert "refusing to replace it" in info.value.problem
+    assert "is not a scene directory written by sparsedff" in info.value.problem
     assert (tmp_path / "home" / "precious.txt").read_text() == "keep me"
     assert [p.name for p in tmp_path.iterdir()] == ["home"]
 

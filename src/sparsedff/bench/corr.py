@@ -64,6 +64,7 @@ import numpy as np
 import numpy.typing as npt
 
 from sparsedff.model import FieldModel, FitConfig
+from sparsedff.outputs import OutputKind, claim_directory
 from sparsedff.pipeline import apply_features, fit_features
 from sparsedff.scene.geometry import PointCloud
 from sparsedff.sim.render import DepthNoise
@@ -81,6 +82,16 @@ DEFAULT_NOISE = DepthNoise().sigma_at_1m
 #: First pose/scene seed of each split. Validation (seeds 100…) chooses defaults; the test split
 #: (seeds 0…) is only reported. Training seeds are ``SPLIT_SEEDS[split] + i`` as well.
 SPLIT_SEEDS = {"val": 100, "test": 0}
+
+CORR_FORMAT = "sparsedff-bench-corr/1"
+"""The ``format`` of ``bench corr``'s ``results.json``."""
+CORR_OUTPUT = OutputKind(
+    "bench-corr", "bench corr directory", "results.json",
+    lambda doc: doc.get("format") == CORR_FORMAT or ("format" not in doc and doc.get("bench") == "corr"),
+    files=frozenset({"results.json", "report.md"}),
+)
+"""``bench corr --out``: replaced only when it holds an earlier ``bench corr`` result (also one
+written before ``results.json`` had a ``format``) and nothing else."""
 #: Target placement range of the re-posing tasks (issue 3): yaw anywhere, x/y ± 8 cm.
 YAW_RANGE_DEG = (0.0, 360.0)
 XY_RANGE_M = 0.08
@@ -449,10 +460,10 @@ def _perturb(scene_dir: Path, perturbation: Any, seed: int) -> None:
 
 
 def _save_npz(path: Path, arrays: dict[str, Any]) -> None:
-    path.parent.mkdir(parents=True, exist_ok=True)
-    tmp = path.with_name(f"{path.stem}.tmp-{os.getpid()}.npz")  # per process: workers may share a cache
-    np.savez(tmp, **arrays)
-    tmp.replace(path)
+    from sparsedff.atomic import atomic_file
+
+    with atomic_file(path) as tmp:  # a unique temporary name per call: workers may share a cache
+        np.savez(tmp, **arrays)
 
 
 # --------------------------------------------------------------------------------------------
@@ -994,6 +1005,7 @@ def main_corr(
         raise InputError("--variants", f"unknown variant(s) {', '.join(bad)}; valid: {', '.join(VARIANTS)}")
     methods = method_configs(list(backbones) if backbones else [base.backbone], list(variants) if variants else VARIANTS, base)
     task_list = default_tasks(split, poses, task_names)
+    claim_directory(out, CORR_OUTPUT)  # refuse a foreign --out before the benchmark runs, not after
     cache_dir = Path(cache) if cache else out.parent / ".sparsedff-corr-cache"
 
     show = not quiet and sys.stderr.isatty()
@@ -1012,11 +1024,11 @@ def main_corr(
         "noise_m": noise, "seeds": seeds, "split": split, "width": width, "height": height,
         "queries": asdict(QuerySpec()), "wall_s": time.perf_counter() - t0,
     }
-    results = {"bench": "corr", "rows": rows, "aggregate": aggregate(rows), "config": config, "versions": software_versions()}
+    results = {"format": CORR_FORMAT, "bench": "corr", "rows": rows, "aggregate": aggregate(rows), "config": config, "versions": software_versions()}
     command = "sparsedff bench corr " + " ".join(sys.argv[3:]) if sys.argv[1:3] == ["bench", "corr"] else None
     report = format_markdown(rows, "Correspondence benchmark")
     if command:
         report = report.replace("\n", f"\n\nReproduce: `{command}`\n", 1)
-    with atomic_directory(out) as tmp:
+    with atomic_directory(out, CORR_OUTPUT) as tmp:
         (tmp / "results.json").write_text(json.dumps(results, indent=1))
         (tmp / "report.md").write_text(report + "\n")

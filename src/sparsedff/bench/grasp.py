@@ -28,7 +28,8 @@ atomically, last; a rerun with the same ``--out`` skips finished ones and recomp
 refuses to mix them.
 
 Output: ``OUT/results.json`` and ``OUT/report.md`` (DESIGN §3.6), both atomic; the work lives
-in ``OUT/work/``.
+in ``OUT/work/``. ``OUT`` must be new, empty or an earlier run holding nothing else
+(:data:`RUN_OUTPUT`); anything else is refused before the run starts.
 """
 
 from __future__ import annotations
@@ -52,6 +53,7 @@ from sparsedff.bench.suite import Suite, TaskSpec, has_clutter, load_suite, sour
 from sparsedff.errors import InputError
 from sparsedff.interrupt import signal_actions
 from sparsedff.model import FitConfig
+from sparsedff.outputs import OutputKind, claim_directory, format_is
 from sparsedff.versions import software_versions
 
 #: The benchmark's methods: the full method, the paper's naive DFF, and the two ablations.
@@ -62,6 +64,12 @@ METHODS: dict[str, dict[str, bool]] = {
     "no-prune": {"refine": True, "prune": False},
 }
 RUN_FORMAT = "sparsedff-bench-run/1"
+RUN_OUTPUT = OutputKind(
+    "bench-run", "bench run directory", "work/run.json", format_is(RUN_FORMAT),
+    files=frozenset({"results.json", "report.md", "report.html"}), trees=frozenset({"work"}),
+)
+"""``bench run --out``: resumed only when it holds an earlier run (its ``work/run.json``) and
+nothing but the run's own files; the run never removes anything in it."""
 
 
 def method_config(method: str, base: FitConfig | None = None) -> FitConfig:
@@ -499,8 +507,9 @@ def _check_settings(layout: Layout, suite: Suite, settings: RunSettings) -> None
         if theirs != mine:
             raise InputError(path, "this output directory holds a run with other settings; use another --out")
         return
-    layout.root.mkdir(parents=True, exist_ok=True)
-    path.write_text(json.dumps(mine, indent=1) + "\n")
+    from sparsedff.atomic import write_bytes
+
+    write_bytes(path, (json.dumps(mine, indent=1) + "\n").encode())
 
 
 def collect(suite: Suite, methods: Sequence[str], layout: Layout) -> list[dict[str, Any]]:
@@ -661,6 +670,7 @@ def main_run(
         chosen = [t.model_copy(update={"seed": t.seed + settings.seed_offset}) for t in chosen]
     loaded = loaded.model_copy(update={"tasks": chosen})
     out = Path(out)
+    claim_directory(out, RUN_OUTPUT)
     layout = Layout(out / "work")
     _check_settings(layout, loaded, settings)
 

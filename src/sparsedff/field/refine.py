@@ -63,11 +63,11 @@ import torch.nn.functional as F
 from pydantic import BaseModel, ConfigDict, Field, PositiveInt
 from pykdtree.kdtree import KDTree
 from safetensors import SafetensorError, safe_open
-from safetensors.torch import save_file
+from safetensors.torch import save as safetensors_bytes
 from scipy.spatial import cKDTree
 from torch import nn
 
-from sparsedff.atomic import atomic_file
+from sparsedff.atomic import write_bytes
 from sparsedff.errors import InputError
 from sparsedff.field.prune import mean_neighbors
 from sparsedff.field.threads import torch_threads
@@ -724,8 +724,7 @@ def save_refiner(refiner: TrainedRefiner, path: str | os.PathLike[str]) -> None:
         "positive_radius": repr(float(refiner.positive_radius)),
         "n_pairs": str(int(refiner.n_pairs)),
     }
-    with atomic_file(target) as tmp:
-        save_file(tensors, str(tmp), metadata=metadata)
+    write_bytes(target, safetensors_bytes(tensors, metadata=metadata))
 
 
 def load_refiner(path: str | os.PathLike[str], config: RefineConfig) -> TrainedRefiner:

@@ -16,7 +16,8 @@ every check and its message.
 
 Writing is atomic: the whole scene is encoded in memory and validated with the same checks as
 reading, written into a temporary sibling directory, and renamed into place; an existing scene
-directory is replaced only once the new one is complete.
+directory is replaced only once the new one is complete, and only if sparsedff wrote it and
+nothing else is in it (:mod:`sparsedff.outputs`).
 """
 
 from __future__ import annotations
@@ -36,12 +37,17 @@ from pydantic import BaseModel, ConfigDict, ValidationError
 
 from sparsedff.atomic import atomic_directory
 from sparsedff.errors import InputError
+from sparsedff.outputs import OutputKind, format_is
 from sparsedff.scene.types import FloatArray, RGBDView, Scene, Workspace
 
 SCENE_FORMAT = "sparsedff-scene/1"
 """The value of ``format`` in scene.json that this module reads and writes."""
 
 SCENE_FILE = "scene.json"
+
+SCENE_OUTPUT = OutputKind("scene", "scene directory", SCENE_FILE, format_is(SCENE_FORMAT))
+"""A scene directory as an output (``sim scene``, ``scene import-reference``): replaced only when
+it was written by sparsedff (its manifest lists every file in it), never a user's own capture."""
 
 ROTATION_TOLERANCE = 1e-4
 """Largest allowed ``max |RᵀR − I|`` and ``|det R − 1|`` of a camera pose."""
@@ -601,15 +607,6 @@ def _check_extra_files(
     return out
 
 
-def _check_target(path: Path) -> None:
-    if path.is_symlink() or (path.exists() and not path.is_dir()):
-        raise InputError(path, "exists and is not a directory; refusing to replace it")
-    if path.is_dir() and any(path.iterdir()) and not (path / SCENE_FILE).is_file():
-        raise InputError(
-            path, f"exists, is not empty and has no {SCENE_FILE}; refusing to replace it"
-        )
-
-
 def _write_files(root: Path, files: Mapping[str, bytes]) -> None:
     for rel, data in files.items():
         target = root / rel
@@ -633,7 +630,8 @@ def write_scene(
     The scene is validated with the same checks as :func:`read_scene` and fully encoded in
     memory before anything is written; then the files go into a temporary sibling directory,
     which is renamed to ``path``. An existing ``path`` is replaced only if it is an empty
-    directory or a scene directory (has ``scene.json``), and only after the new one is complete.
+    directory or a scene directory written by sparsedff and nothing else
+    (:data:`SCENE_OUTPUT`), and only after the new one is complete.
 
     Args:
         scene: the scene; view names must be usable as directory names.
@@ -650,6 +648,5 @@ def write_scene(
     files = _encode_scene(scene, path)
     if extra_files:
         files.update(_check_extra_files(extra_files, files, path))
-    _check_target(path)
-    with atomic_directory(path) as tmp:
+    with atomic_directory(path, SCENE_OUTPUT) as tmp:
         _write_files(tmp, files)

@@ -54,7 +54,8 @@ import yaml
 from pydantic import BaseModel, ConfigDict, ValidationError
 
 from sparsedff.errors import InputError
-from sparsedff.scene.io import check_intrinsics, check_rotation, validation_problem, write_scene
+from sparsedff.outputs import claim_directory
+from sparsedff.scene.io import SCENE_OUTPUT, check_intrinsics, check_rotation, validation_problem, write_scene
 from sparsedff.scene.types import FloatArray, RGBDView, Scene, Workspace
 
 DEPTH_UNIT_M = 0.001
@@ -384,6 +385,7 @@ def import_reference(
     src_dir, calibration, table_pose, out = (
         Path(src_dir), Path(calibration), Path(table_pose), Path(out)
     )
+    claim_directory(out, SCENE_OUTPUT)  # a foreign --out is refused before anything is read
     if not src_dir.is_dir():
         raise InputError(src_dir, "capture directory does not exist")
     folders = sorted(

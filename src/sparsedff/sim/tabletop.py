@@ -23,7 +23,8 @@ from pydantic import BaseModel, ConfigDict, Field, field_validator
 
 from sparsedff import __version__
 from sparsedff.errors import InputError
-from sparsedff.scene.io import write_scene
+from sparsedff.outputs import claim_directory
+from sparsedff.scene.io import SCENE_OUTPUT, write_scene
 from sparsedff.scene.types import RGBDView, Scene, Workspace
 from sparsedff.sim import builder
 from sparsedff.sim.assets import PART_VOCABULARY, ObjectAsset
@@ -199,7 +200,13 @@ def rebuild(gt: dict[str, Any]) -> Tabletop:
 
 
 def render_scene(request: SceneRequest, out: Path, rig: CameraRig | None = None, shadows: bool = True) -> dict[str, Any]:
-    """Simulate, render and write a scene directory with its ground truth; returns gt.json's content."""
+    """Simulate, render and write a scene directory with its ground truth; returns gt.json's content.
+
+    Raises:
+        InputError: before any work, when ``out`` holds something else than an earlier scene
+            (:data:`sparsedff.scene.io.SCENE_OUTPUT`) or cannot be written.
+    """
+    claim_directory(out, SCENE_OUTPUT)
     rig = rig or CameraRig(width=request.width, height=request.height)
     t0 = time.perf_counter()
     table = simulate(request, rig)

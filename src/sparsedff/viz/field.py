@@ -31,7 +31,7 @@ from sparsedff.model import FieldModel
 from sparsedff.scene.geometry import PointCloud
 from sparsedff.scene.types import Scene
 from sparsedff.viz.colors import pca_colors, similarity_colors
-from sparsedff.viz.render import cloud_image, grid
+from sparsedff.viz.render import cloud_image, grid, save_png
 
 PRUNED_RGB = (0.85, 0.1, 0.1)
 
@@ -108,14 +108,13 @@ def field_pictures(
     size: tuple[int, int] = (480, 400),
     html: bool = False,
 ) -> list[Path]:
-    """Write the pictures of the module docstring into ``out`` (created); returns their paths.
-    ``html`` adds ``field.html``, the interactive report (:func:`sparsedff.viz.html.field_html`)."""
-    from PIL import Image
-
+    """Write the pictures of the module docstring into ``out`` (created; other files in it are
+    left alone); returns their paths. ``html`` adds ``field.html``, the interactive report
+    (:func:`sparsedff.viz.html.field_html`)."""
+    from sparsedff.outputs import output_folder
     from sparsedff.scene.export import write_cloud_ply
 
-    out = Path(out)
-    out.mkdir(parents=True, exist_ok=True)
+    out = output_folder(Path(out))
     views = field_views(model, source, target)
     sides, raw_colors, refined_colors, reference = views.sides, views.raw_colors, views.refined_colors, views.reference
 
@@ -123,9 +122,7 @@ def field_pictures(
     panels = []
 
     def save(name: str, image: np.ndarray) -> None:
-        path = out / f"{name}.png"
-        Image.fromarray(image).save(path, optimize=True)
-        written.append(path)
+        written.append(save_png(image, out / f"{name}.png"))
         panels.append(image)
 
     for name, side in sides.items():
@@ -149,11 +146,9 @@ def field_pictures(
         sim_images.append(cloud_image(side.cloud.points[side.kept], colours,
                                       f"{name}: similarity to the demo region (yellow = close)", size))
     similarity = np.concatenate(sim_images, axis=1)
-    Image.fromarray(similarity).save(out / "similarity.png", optimize=True)
-    written.append(out / "similarity.png")
+    written.append(save_png(similarity, out / "similarity.png"))
     panels.extend(sim_images)
-    Image.fromarray(grid(panels, 3)).save(out / "field.png", optimize=True)
-    written.append(out / "field.png")
+    written.append(save_png(grid(panels, 3), out / "field.png"))
     if html:
         from sparsedff.viz.html import field_html
 

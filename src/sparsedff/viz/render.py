@@ -3,6 +3,7 @@
 from __future__ import annotations
 
 from collections.abc import Sequence
+from pathlib import Path
 
 import numpy as np
 import numpy.typing as npt
@@ -72,3 +73,17 @@ def grid(images: Sequence[npt.NDArray[np.uint8]], columns: int) -> npt.NDArray[n
         r, c = divmod(i, columns)
         out[r * h:(r + 1) * h, c * w:(c + 1) * w] = image[:h, :w]
     return out
+
+
+def save_png(image: npt.NDArray[np.uint8], path: Path) -> Path:
+    """Write an (H, W, 3) uint8 picture as a PNG, atomically (never a half-written file)."""
+    import io
+
+    from PIL import Image
+
+    from sparsedff.atomic import write_bytes
+
+    buffer = io.BytesIO()
+    Image.fromarray(image).save(buffer, format="PNG", optimize=True)
+    write_bytes(Path(path), buffer.getvalue())
+    return Path(path)

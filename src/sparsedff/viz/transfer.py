@@ -19,7 +19,7 @@ import numpy as np
 import numpy.typing as npt
 
 from sparsedff.errors import InputError
-from sparsedff.viz.render import cloud_image, grid
+from sparsedff.viz.render import cloud_image, grid, save_png
 
 DEMO_RGB, RESULT_RGB, RESTART_RGB, PATH_RGB = (1.0, 0.55, 0.1), (0.15, 0.35, 0.95), (0.0, 0.0, 0.0), (0.5, 0.5, 0.5)
 
@@ -68,11 +68,10 @@ def transfer_pictures(result_path: Path, out: Path, size: tuple[int, int] = (480
     Raises:
         InputError: when the result does not name a readable model and scene (``inputs``).
     """
-    from PIL import Image
-
     from sparsedff.hand import shadow_hand
     from sparsedff.hand.pose import read_pose
     from sparsedff.model import load_model
+    from sparsedff.outputs import output_folder
     from sparsedff.pipeline import cleaned_cloud
     from sparsedff.scene.io import read_scene
 
@@ -85,13 +84,11 @@ def transfer_pictures(result_path: Path, out: Path, size: tuple[int, int] = (480
         raise InputError(result_path, "no inputs.model / inputs.scene: not a transfer result")
     model = load_model(Path(inputs["model"]))
     target = read_scene(Path(inputs["scene"]))
-    out = Path(out)
-    out.mkdir(parents=True, exist_ok=True)
+    out = output_folder(Path(out))
     written, panels = [], []
 
     def save(name: str, image: npt.NDArray[np.uint8]) -> None:
-        Image.fromarray(image).save(out / f"{name}.png", optimize=True)
-        written.append(out / f"{name}.png")
+        written.append(save_png(image, out / f"{name}.png"))
         panels.append(image)
 
     src_points = model.source.points
@@ -121,8 +118,7 @@ def transfer_pictures(result_path: Path, out: Path, size: tuple[int, int] = (480
                                       overlay=(np.concatenate(extra), np.concatenate(colours))))
     if record.get("history"):
         save("energy", energy_plot(record["history"], size))
-    Image.fromarray(grid(panels, len(panels))).save(out / "transfer.png", optimize=True)
-    written.append(out / "transfer.png")
+    written.append(save_png(grid(panels, len(panels)), out / "transfer.png"))
     if html:
         from sparsedff.viz.html import transfer_html
 
