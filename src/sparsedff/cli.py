@@ -446,7 +446,7 @@ def bench_corr(
 def bench_run(
     out: Annotated[Path, typer.Option("--out", help="Output directory (results.json, report.md, work/).")],
     suite: Annotated[str, typer.Option(help="paper, paper-rigid, paper-deformable, paper-beyond, rigid-reposing, or a suite YAML file.")] = "paper",
-    methods: Annotated[str | None, typer.Option(help="Comma-separated of sparsedff,dff,no-refine,no-prune (default all).")] = None,
+    methods: Annotated[str | None, typer.Option(help="Comma-separated of sparsedff,dff,no-refine,no-prune (default all) and the diagnostic oracles oracle-pose,oracle-features.")] = None,
     trials: Annotated[int | None, typer.Option(help="Trials per task instead of the suite's.")] = None,
     tasks: Annotated[str | None, typer.Option(help="Comma-separated task names of the suite (default all).")] = None,
     workers: Annotated[int, typer.Option(help="Parallel worker processes.")] = 1,

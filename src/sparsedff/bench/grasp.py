@@ -48,6 +48,7 @@ from typing import Any
 import numpy as np
 from pydantic import BaseModel, ConfigDict, Field, ValidationError
 
+from sparsedff.bench.oracles import applies, oracle_field, oracle_pose
 from sparsedff.bench.perturb import SensorPerturbation
 from sparsedff.bench.suite import Suite, TaskSpec, has_clutter, load_suite, source_request, target_request
 from sparsedff.errors import InputError
@@ -78,8 +79,12 @@ def method_config(method: str, base: FitConfig | None = None) -> FitConfig:
     Raises:
         InputError: for an unknown method name.
     """
+    from sparsedff.bench.oracles import ORACLES
+
+    if method in ORACLES:
+        return method_config(ORACLES[method] or "sparsedff", base)
     if method not in METHODS:
-        raise InputError("--methods", f"unknown method {method!r}; valid: {', '.join(METHODS)}")
+        raise InputError("--methods", f"unknown method {method!r}; valid: {', '.join([*METHODS, *ORACLES])}")
     base = base or FitConfig()
     flags = METHODS[method]
     update: dict[str, Any] = {}
@@ -236,6 +241,8 @@ def prepare_task(suite: Suite, task: TaskSpec, methods: Sequence[str], settings:
     fit_s: dict[str, float | None] = {}
     refiners: dict[str, Any] = {}
     for method in methods:
+        if method == "oracle-pose":  # executes the moved demo: nothing to fit
+            continue
         out = layout.model_dir(task.name, method)
         if (out / "config.json").is_file():
             fit_s[method] = None
@@ -373,7 +380,7 @@ def run_trial(
     from sparsedff.sim.touch import execute_touch
     from sparsedff.transfer import transfer_features
 
-    todo = [m for m in methods if not layout.record(task.name, trial, m).is_file()]
+    todo = [m for m in methods if applies(m, task) and not layout.record(task.name, trial, m).is_file()]
     if not todo:
         return []
     cache = SceneCache(layout.cache)
@@ -389,35 +396,42 @@ def run_trial(
     records = []
     extraction_s: dict[str, float] = {}
     for method in todo:
-        model = _model(layout.model_dir(task.name, method))
-        t = time.perf_counter()
-        cloud, raw, _ = cache.features(entry, model.config)
-        # methods with the same backbone and cloud share one extraction; each is charged its cost
-        key = json.dumps([model.config.backbone, model.config.backbone_options, model.config.cloud.model_dump(mode="json")],
-                         sort_keys=True, default=str)
-        features_s = extraction_s.setdefault(key, time.perf_counter() - t)
-        target = apply_features(model, cloud, raw, label=str(entry.scene_dir))
-        target = type(target)(target.cloud, target.features, {"features": features_s, **target.timing_s})
-        result = transfer_features(model, target, hand, settings.optimize_config(), settings.init_config(),
-                                   inputs={"model": str(layout.model_dir(task.name, method)), "scene": str(entry.scene_dir)})
         folder = layout.trial_dir(task.name, trial)
-        result.pose.write(folder / f"{method}.pose.json")
+        if method == "oracle-pose":
+            demo, _ = _demo_pose(suite, task, source_gt, src_request, layout)
+            pose = oracle_pose(demo, source_gt, gt)
+        else:
+            model = _model(layout.model_dir(task.name, method))
+            demo = model.demo
+            t = time.perf_counter()
+            cloud, raw, _ = cache.features(entry, model.config)
+            # methods with the same backbone and cloud share one extraction; each is charged its cost
+            key = json.dumps([model.config.backbone, model.config.backbone_options, model.config.cloud.model_dump(mode="json")],
+                             sort_keys=True, default=str)
+            features_s = extraction_s.setdefault(key, time.perf_counter() - t)
+            target = apply_features(model, cloud, raw, label=str(entry.scene_dir))
+            target = type(target)(target.cloud, target.features, {"features": features_s, **target.timing_s})
+            if method == "oracle-features":
+                model, target = _oracle_inputs(task, model, target, cache, source, entry)
+            pose = transfer_features(model, target, hand, settings.optimize_config(), settings.init_config(),
+                                     inputs={"model": str(layout.model_dir(task.name, method)), "scene": str(entry.scene_dir)}).pose
+        pose.write(folder / f"{method}.pose.json")
         out = folder / f"{method}.outcome.json"
-        energy = result.pose.energy or {}
-        truth = _truth_pose(task, model.demo, source_gt, gt)
-        accuracy = None if truth is None else pose_error(hand, result.pose, truth[0], truth[1])
+        energy = pose.energy or {}
+        truth = _truth_pose(task, demo, source_gt, gt)
+        accuracy = None if truth is None else pose_error(hand, pose, truth[0], truth[1])
         if task.part is None:
-            outcome = execute_grasp(gt, result.pose, hand=hand, out=out)
+            outcome = execute_grasp(gt, pose, hand=hand, out=out)
             executed = {"lift_m": outcome.lift_m, "slip_m": outcome.slip_m}
         else:
-            touch = execute_touch(gt, result.pose, task.part, hand=hand, out=out)
+            touch = execute_touch(gt, pose, task.part, hand=hand, out=out)
             outcome, executed = touch, {"lift_m": None, "slip_m": None, "touch": {
                 "part": touch.part, "palm_on_part": touch.palm_on_part, "fingers_on_part": touch.fingers_on_part,
                 "elsewhere": touch.elsewhere, "max_depth_m": touch.max_depth_m}}
         record = {
             "task": task.name, "trial": trial, "method": method, "success": outcome.success, "reason": outcome.reason,
             **executed, "initial_penetration_m": outcome.initial_penetration_m,
-            "transfer_s": (result.pose.timing_s or {}).get("total"), "timing_s": result.pose.timing_s,
+            "transfer_s": (pose.timing_s or {}).get("total"), "timing_s": pose.timing_s,
             "grasp_s": sum(outcome.timing_s.values()), "energy": energy, "target": request.model_dump(mode="json"),
             "render_s": render_s, "seed": [task.seed, trial], "pose_error": accuracy,
         }
@@ -425,6 +439,17 @@ def run_trial(
             tmp.write_text(json.dumps(record, indent=1, allow_nan=False) + "\n", encoding="utf-8")
         records.append(record)
     return records
+
+
+def _oracle_inputs(task: TaskSpec, model: Any, target: Any, cache: Any, source: Any, entry: Any) -> tuple[Any, Any]:
+    """``oracle-features``: the model and target features replaced by ground-truth ones
+    (:func:`sparsedff.bench.oracles.oracle_field`)."""
+    from sparsedff.sim.groundtruth import load_ground_truth
+
+    source_cloud, source_names = cache.cloud(source, model.config)
+    _, target_names = cache.cloud(entry, model.config)
+    return oracle_field(task, model, target, source_cloud, source_names, target_names,
+                        load_ground_truth(source.eval_dir), load_ground_truth(entry.eval_dir))
 
 
 # ------------------------------------------------------------------------------ the run
@@ -542,7 +567,7 @@ def summarise(suite: Suite, methods: Sequence[str], records: Sequence[Mapping[st
                 "success_rate": wins / len(rs) if rs else None,
                 "median_transfer_s": float(np.median(times)) if times else None,
                 "median_lift_m": float(np.median(lifts)) if (lifts := [r["lift_m"] for r in rs if r["lift_m"] is not None]) else None,
-                "failures": reasons, "seeds": [r["seed"] for r in rs], "planned_trials": task.trials,
+                "failures": reasons, "seeds": [r["seed"] for r in rs], "planned_trials": task.trials if applies(method, task) else 0,
                 "paper_success_rate": task.paper.get(method),
                 **_accuracy([r.get("pose_error") for r in rs]),
             })
@@ -698,7 +723,7 @@ def main_run(
         groups.setdefault(key, []).append(t)
     _map(_prepare_job, [(loaded, g, methods, settings, layout) for g in groups.values()], workers, prepared_group)
     jobs = [(loaded, t, i, methods, settings, layout) for t in chosen for i in range(t.trials)
-            if not all(layout.record(t.name, i, m).is_file() for m in methods)]
+            if not all(layout.record(t.name, i, m).is_file() for m in methods if applies(m, t))]
     _map(_trial_job, jobs, workers, trial_done)
     if show:
         print(file=sys.stderr)
