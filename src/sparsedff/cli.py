@@ -352,6 +352,9 @@ def transfer_command(
     no_halving: Annotated[
         bool, typer.Option("--no-halving", help="Run every restart to the end (no successive halving; 3-4× slower).")
     ] = False,
+    no_closing: Annotated[
+        bool, typer.Option("--no-closing", help="Return the optimum as it is (no palm advance and finger closing onto the target).")
+    ] = False,
     hand: HandOption = None,
     hand_root: HandRootOption = None,
     quiet: Annotated[bool, typer.Option("--quiet", help="Print nothing.")] = False,
@@ -389,6 +392,7 @@ def transfer_command(
         OptimizeConfig().model_copy(update=opt_updates),
         InitConfig().model_copy(update=init_updates),
         inputs={"model": str(model), "scene": str(scene)},
+        closing=_closing_config(no_closing, None),
     )
     result.pose.write(out)
     e = result.pose.energy or {}
@@ -398,6 +402,23 @@ def transfer_command(
         f"wrote {out}: energy {e.get('total', float('nan')):.4f} (feature {e.get('feature', float('nan')):.4f}), "
         f"optimise {t.get('optimize', float('nan')):.1f} s, total {t.get('total', float('nan')):.1f} s",
     )
+
+
+def _closing_config(off: bool, overrides: list[str] | None):
+    """The :class:`~sparsedff.hand.closing.ClosingConfig` of ``--no-closing`` and ``--closing KEY=VALUE``."""
+    from pydantic import ValidationError
+
+    from sparsedff.bench.corr import parse_overrides
+    from sparsedff.hand.closing import ClosingConfig
+
+    fields = parse_overrides(overrides or [], "--closing")
+    if off:
+        fields["enabled"] = False
+    try:
+        return ClosingConfig(**fields)
+    except ValidationError as exc:
+        first = exc.errors()[0]
+        raise InputError("--closing", f"invalid override {'.'.join(str(p) for p in first['loc'])}: {first['msg'].lower()}") from None
 
 
 def _csv(value: str | None, option: str, kind: type = str) -> list | None:
@@ -470,6 +491,8 @@ def bench_run(
     ] = 0.0,
     refine: Annotated[list[str] | None, typer.Option(help="Override a RefineConfig field of the methods with φ: KEY=VALUE (repeatable).")] = None,
     seed_offset: Annotated[int, typer.Option(help="Added to every task's seed: other placements (validation).", min=0)] = 0,
+    no_closing: Annotated[bool, typer.Option("--no-closing", help="Transfer without closing onto the target after the optimisation.")] = False,
+    closing: Annotated[list[str] | None, typer.Option(help="Override a ClosingConfig field: KEY=VALUE (repeatable).")] = None,
     html: Annotated[bool, typer.Option("--html", help="Also write report.html (table, chart, trial gallery).")] = False,
     quiet: Annotated[bool, typer.Option("--quiet", help="Print nothing.")] = False,
 ) -> None:
@@ -487,7 +510,8 @@ def bench_run(
                                sensor={"drop_views": drop_views, "extrinsic_m": extrinsic_noise_m,
                                        "extrinsic_deg": extrinsic_noise_deg, "missing_depth": missing_depth_fraction},
                                feature_init=not no_feature_init, halving=not no_halving, align_views=align_views,
-                               refine=parse_overrides(refine or [], "--refine"), seed_offset=seed_offset)
+                               refine=parse_overrides(refine or [], "--refine"), seed_offset=seed_offset,
+                               closing=_closing_config(no_closing, closing))
     except ValidationError as exc:
         raise _option_error(exc) from None
     command = "sparsedff " + " ".join(sys.argv[1:]) if sys.argv[1:3] == ["bench", "run"] else None

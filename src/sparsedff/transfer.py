@@ -4,7 +4,9 @@ Stages: target features (the model's cloud pipeline, backbone, φ and pruning, u
 target field → demo features ``f(Q|β̂, X̂)`` on the source field → initial poses (feature-guided
 rigid guess + restarts around the target cloud) → batched optimisation of the energy
 ``E_feat + λpen·E_pen + λspen·E_spen + λpose·E_pose + λdist·E_dist`` (the last beyond the
-paper, :func:`sparsedff.hand.energy.e_surface_distance`; ``λdist = 0`` is the paper's energy).
+paper, :func:`sparsedff.hand.energy.e_surface_distance`; ``λdist = 0`` is the paper's energy)
+→ closing onto the target where the demo touched the source (beyond the paper,
+:mod:`sparsedff.hand.closing`; ``ClosingConfig(enabled=False)`` returns the optimum as it is).
 Nothing here reads ground truth.
 """
 
@@ -15,6 +17,7 @@ import time
 from dataclasses import dataclass, replace
 from pathlib import Path
 
+from sparsedff.hand.closing import ClosingConfig, close_onto, demo_contacts
 from sparsedff.hand.init import InitConfig, initial_poses
 from sparsedff.hand.model import HandModel
 from sparsedff.hand.optimize import (
@@ -68,6 +71,8 @@ def transfer(
     optimize: OptimizeConfig | None = None,
     init: InitConfig | None = None,
     inputs: dict[str, str] | None = None,
+    *,
+    closing: ClosingConfig | None = None,
 ) -> TransferResult:
     """Optimise the demo's grasp on ``scene`` with the model's fields.
 
@@ -78,8 +83,9 @@ def transfer(
         optimize: optimiser settings (restarts, iterations, weights, seed).
         init: initialisation settings (``feature_guided=False`` for the ablation).
         inputs: paths to record in the result (``model``, ``scene``).
+        closing: closing onto the target after the optimisation (default on).
     """
-    return transfer_features(model, scene_features(model, scene), hand, optimize, init, inputs)
+    return transfer_features(model, scene_features(model, scene), hand, optimize, init, inputs, closing=closing)
 
 
 def transfer_features(
@@ -89,6 +95,8 @@ def transfer_features(
     optimize: OptimizeConfig | None = None,
     init: InitConfig | None = None,
     inputs: dict[str, str] | None = None,
+    *,
+    closing: ClosingConfig | None = None,
 ) -> TransferResult:
     """:func:`transfer` on a target whose features are already computed
     (:func:`sparsedff.pipeline.scene_features`, or :func:`~sparsedff.pipeline.apply_features`
@@ -120,15 +128,23 @@ def transfer_features(
 
     result = optimize_grasp(hand, tgt, f_src, query, target.cloud.points, starts.poses, optimize, d_src=d_src)
     timing["optimize"] = result.timing_s["total"]
-    timing["total"] = sum(timing[k] for k in ("features", "refine", "prune", "field", "init", "optimize"))
+
+    t = time.perf_counter()
+    closing = closing or ClosingConfig()
+    closed = close_onto(hand, result.pose, target.cloud.points, demo_contacts(hand, model.demo, model.source.points, closing),
+                        closing)
+    timing["closing"] = time.perf_counter() - t
+    timing["total"] = sum(timing[k] for k in ("features", "refine", "prune", "field", "init", "optimize", "closing"))
     record = {
         "software": software_versions(),
         "config": {"optimize": {**optimize.model_dump(mode="json"), "threads": result.threads},
                    "init": (init or InitConfig()).model_dump(mode="json"),
+                   "closing": closing.model_dump(mode="json"),
                    "fit": model.config.model_dump(mode="json")},
+        "closing": closed.record(),
     }
     if result.term_history is not None:
         record["optimization"] = optimization_record(result)
-    pose = replace(result.pose, timing_s=timing, inputs={k: str(Path(v)) for k, v in (inputs or {}).items()},
+    pose = replace(closed.pose, timing_s=timing, inputs={k: str(Path(v)) for k, v in (inputs or {}).items()},
                    extra={**result.pose.extra, **record})
     return TransferResult(pose, result, target, starts.used_guess)

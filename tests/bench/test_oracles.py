@@ -92,7 +92,9 @@ def test_oracles_are_benchmark_methods_only():
     assert G.method_config("oracle-features") == G.method_config("sparsedff")
     cross = TaskSpec.model_validate({"name": "x", "demo": {"object": "box1"}, "target": {"object": "box2"}})
     same = TaskSpec.model_validate({"name": "y", "demo": {"object": "box1"}, "target": {"object": "box1"}})
+    hug = TaskSpec.model_validate({"name": "z", "demo": {"object": "monkey"}, "target": {"object": "monkey_hug"}})
     assert not applies("oracle-pose", cross) and applies("oracle-pose", same) and applies("oracle-features", cross)
+    assert applies("oracle-pose", hug), "the monkey hugging the bear is the monkey"
     for path in ROOT.rglob("*.py"):
         rel = path.relative_to(ROOT).as_posix()
         if rel.startswith(("bench/", "sim/")):

@@ -52,6 +52,7 @@ from sparsedff.bench.oracles import applies, oracle_field, oracle_pose
 from sparsedff.bench.perturb import SensorPerturbation
 from sparsedff.bench.suite import Suite, TaskSpec, has_clutter, load_suite, source_request, target_request
 from sparsedff.errors import InputError
+from sparsedff.hand.closing import ClosingConfig
 from sparsedff.interrupt import signal_actions
 from sparsedff.model import FitConfig
 from sparsedff.outputs import OutputKind, claim_directory, format_is
@@ -128,6 +129,9 @@ class RunSettings(BaseModel):
     seed_offset: int = Field(0, ge=0)
     """Added to every task's seed (``--seed-offset``): other placements of the same tasks, for
     choosing settings on placements the benchmark's own seeds never see (validation)."""
+    closing: ClosingConfig = ClosingConfig()
+    """Closing onto the target after the optimisation (:mod:`sparsedff.hand.closing`;
+    ``--no-closing``, ``--closing KEY=VALUE``)."""
 
     def init_config(self) -> Any:
         from sparsedff.hand.init import InitConfig
@@ -414,7 +418,8 @@ def run_trial(
             if method == "oracle-features":
                 model, target = _oracle_inputs(task, model, target, cache, source, entry)
             pose = transfer_features(model, target, hand, settings.optimize_config(), settings.init_config(),
-                                     inputs={"model": str(layout.model_dir(task.name, method)), "scene": str(entry.scene_dir)}).pose
+                                     inputs={"model": str(layout.model_dir(task.name, method)), "scene": str(entry.scene_dir)},
+                                     closing=settings.closing).pose
         pose.write(folder / f"{method}.pose.json")
         out = folder / f"{method}.outcome.json"
         energy = pose.energy or {}

@@ -37,8 +37,11 @@ POSITION_WEIGHT = 0.5
 
 def same_object(task: Any) -> bool:
     """Whether a task's demo and target are the same object at the same scale (the oracle pose
-    and the counterpart features exist)."""
-    return task.demo.object == task.target.object and task.demo.scale == task.target.scale
+    and the counterpart features exist): the monkey among clutter or hugging the big bear is
+    the monkey (:data:`sparsedff.sim.objects.ALIASES`)."""
+    from sparsedff.sim.objects import base_object
+
+    return base_object(task.demo.object) == base_object(task.target.object) and task.demo.scale == task.target.scale
 
 
 def applies(method: str, task: Any) -> bool:

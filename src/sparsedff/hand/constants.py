@@ -18,6 +18,9 @@ SHADOW_MJCF = ("envs", "assets", "adroit_hand", "adroit_relocate.xml")
 #: (+z along the fingers, -y palm normal, +x thumb side).
 SHADOW_ROOT_BODY = "palm"
 
+#: The palm normal in the root frame: the direction the palm faces and the fingers flex to.
+SHADOW_PALM_NORMAL = (0.0, -1.0, 0.0)
+
 #: Hand joints that are not optimised. WRJ1 (in ``wrist``) and WRJ0 (in ``palm``) sit above the
 #: root frame, so the palm pose already contains them: they are locked, as in the paper.
 SHADOW_LOCKED_JOINTS = ("WRJ1", "WRJ0")

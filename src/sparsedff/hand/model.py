@@ -44,6 +44,7 @@ from sparsedff.hand.constants import (
     SHADOW_LOCKED_JOINTS,
     SHADOW_MJCF,
     SHADOW_PACKAGE,
+    SHADOW_PALM_NORMAL,
     SHADOW_ROOT_BODY,
 )
 from sparsedff.hand.transforms import (
@@ -270,6 +271,7 @@ def shadow_hand() -> HandModel:
         name=SHADOW_HAND_NAME,
         locked_joints=SHADOW_LOCKED_JOINTS,
         exclude_geoms=SHADOW_EXCLUDED_COLLISION_GEOMS,
+        palm_normal=SHADOW_PALM_NORMAL,
     )
 
 
@@ -296,6 +298,7 @@ class HandModel:
         primitives: collision primitives (:class:`CollisionPrimitives`).
         visual_meshes: visual geometry as link-frame triangle meshes.
         keypoints: self-penetration keypoints (:class:`LinkPoints`).
+        palm_normal: (3,) unit direction the palm faces in the root frame, or ``None``.
         mj_model: the compiled MuJoCo model (the whole file, not only the hand).
     """
 
@@ -310,6 +313,7 @@ class HandModel:
         exclude_geoms: Sequence[str] = (),
         coupling_tolerance: float = 0.25,
         keypoint_spacing: float = 0.015,
+        palm_normal: Sequence[float] | None = None,
     ) -> None:
         """Read a compiled model.
 
@@ -325,8 +329,12 @@ class HandModel:
                 dependent joint stray at most this far (joint units) from the coupled value.
             keypoint_spacing: spacing of the self-penetration keypoints along primitive cores,
                 metres.
+            palm_normal: (3,) the direction the palm faces, in the root frame (``None``:
+                unknown; the palm advance of :mod:`sparsedff.hand.closing` is then skipped).
         """
         self.name = name
+        self.palm_normal = None if palm_normal is None else tuple(float(v) for v in np.asarray(palm_normal, dtype=np.float64)
+                                                                  / np.linalg.norm(palm_normal))
         self.source = source
         self.root_body = root_body
         self.mj_model = model
@@ -352,6 +360,7 @@ class HandModel:
         exclude_geoms: Sequence[str] = (),
         coupling_tolerance: float = 0.25,
         keypoint_spacing: float = 0.015,
+        palm_normal: Sequence[float] | None = None,
     ) -> HandModel:
         """Compile an MJCF (or URDF) file with MuJoCo and read the hand below ``root_body``.
 
@@ -376,6 +385,7 @@ class HandModel:
             exclude_geoms=exclude_geoms,
             coupling_tolerance=coupling_tolerance,
             keypoint_spacing=keypoint_spacing,
+            palm_normal=palm_normal,
         )
 
     # ------------------------------------------------------------------ reading the model

@@ -32,6 +32,16 @@ from sparsedff.sim.objects.vessels import (
 )
 
 
+#: Library names that are another library object, renamed, in a scene of their own (with
+#: clutter or a companion): the name → the object it is.
+ALIASES: dict[str, str] = {"monkey_scene": "monkey", "monkey_hug": "monkey"}
+
+
+def base_object(name: str) -> str:
+    """The object a library name (or a mesh path) is: itself, or what an alias renames."""
+    return ALIASES.get(name, name)
+
+
 def _monkey_scene() -> ObjectAsset:
     return dataclasses.replace(make_monkey(), name="monkey_scene")
 
@@ -119,4 +129,4 @@ def make_object(name: str) -> ObjectAsset:
     return builder()
 
 
-__all__ = ["COMPOSITIONS", "DEFAULT_CLUTTER", "LIBRARY_NAMES", "Companion", "Composition", "make_clutter", "make_object"]
+__all__ = ["ALIASES", "COMPOSITIONS", "DEFAULT_CLUTTER", "LIBRARY_NAMES", "Companion", "Composition", "base_object", "make_clutter", "make_object"]
