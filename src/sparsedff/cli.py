@@ -345,6 +345,9 @@ def transfer_command(
         float | None,
         typer.Option(help="λdist of the surface-distance term, per metre (0 = the paper's energy).", min=0.0),
     ] = None,
+    joint_prior_weight: Annotated[
+        float | None, typer.Option(help="λprior of the joint-prior term, per radian (0 = off).", min=0.0)
+    ] = None,
     record: Annotated[bool, typer.Option("--record", help="Keep the optimisation's history in the result (for viz).")] = False,
     threads: Annotated[
         int | None, typer.Option(help="Threads of the optimiser (default: torch's, one per core).", min=1)
@@ -376,8 +379,10 @@ def transfer_command(
         k: v for k, v in (("restarts", restarts), ("iterations", iterations), ("seed", seed), ("threads", threads))
         if v is not None
     }
-    if surface_distance_weight is not None:
-        opt_updates["weights"] = OptimizeConfig().weights.model_copy(update={"surface_distance": surface_distance_weight})
+    weights = {k: v for k, v in (("surface_distance", surface_distance_weight), ("joint_prior", joint_prior_weight))
+               if v is not None}
+    if weights:
+        opt_updates["weights"] = OptimizeConfig().weights.model_copy(update=weights)
     if record:
         opt_updates["record_terms"] = True
     if no_halving:
@@ -480,6 +485,9 @@ def bench_run(
     surface_distance_weight: Annotated[
         float | None, typer.Option(help="λdist of the surface-distance term (0 = the paper's energy).", min=0.0)
     ] = None,
+    joint_prior_weight: Annotated[
+        float | None, typer.Option(help="λprior of the joint-prior term, per radian (0 = off).", min=0.0)
+    ] = None,
     no_feature_init: Annotated[bool, typer.Option("--no-feature-init", help="Transfer without the feature-guided initial guess.")] = False,
     no_halving: Annotated[bool, typer.Option("--no-halving", help="Transfer without successive halving of the restarts.")] = False,
     align_views: Annotated[bool, typer.Option("--align-views", help="Refine the views' calibration by multi-view ICP.")] = False,
@@ -507,6 +515,7 @@ def bench_run(
     try:
         settings = RunSettings(width=width, height=height, depth_noise_m=depth_noise_m, fit_iterations=fit_iterations,
                                restarts=restarts, iterations=iterations, surface_distance=surface_distance_weight,
+                               joint_prior=joint_prior_weight,
                                sensor={"drop_views": drop_views, "extrinsic_m": extrinsic_noise_m,
                                        "extrinsic_deg": extrinsic_noise_deg, "missing_depth": missing_depth_fraction},
                                feature_init=not no_feature_init, halving=not no_halving, align_views=align_views,

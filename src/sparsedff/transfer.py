@@ -126,7 +126,8 @@ def transfer_features(
     )
     timing["init"] = time.perf_counter() - t
 
-    result = optimize_grasp(hand, tgt, f_src, query, target.cloud.points, starts.poses, optimize, d_src=d_src)
+    result = optimize_grasp(hand, tgt, f_src, query, target.cloud.points, starts.poses, optimize, d_src=d_src,
+                            q_prior=model.demo.to_arrays(hand)[2])
     timing["optimize"] = result.timing_s["total"]
 
     t = time.perf_counter()

@@ -351,3 +351,14 @@ def test_surface_distance_is_zero_at_the_demo_capped_and_differentiable(rng) -> 
     assert e_surface_distance(d_src, shifted, cap_m=1.0).item() == pytest.approx(0.01)
     d_tgt = torch.tensor(rng.uniform(0.0, 0.04, size=(2, 20)), requires_grad=True)
     assert torch.autograd.gradcheck(lambda d: e_surface_distance(d_src, d, 0.05), (d_tgt,))
+
+
+def test_joint_prior_is_the_mean_joint_distance_and_differentiable(rng) -> None:
+    from sparsedff.hand.energy import e_joint_prior
+
+    prior = torch.tensor(rng.uniform(-1, 1, 18))
+    q = torch.tensor(rng.uniform(-1, 1, (4, 18)), requires_grad=True)
+    assert torch.allclose(e_joint_prior(prior[None].repeat(2, 1), prior), torch.zeros(2, dtype=torch.float64))
+    assert torch.allclose(e_joint_prior(q, prior), (q - prior).abs().mean(-1))
+    assert e_joint_prior((prior + 0.05)[None], prior).item() == pytest.approx(0.05)
+    assert torch.autograd.gradcheck(lambda x: e_joint_prior(x, prior), (q,))

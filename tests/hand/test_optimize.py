@@ -429,3 +429,25 @@ def test_surface_distance_term_is_reported_and_pulls_a_hovering_hand_back(shadow
     assert "surface_distance" not in zero.energy and zero.energy == off.energy
     with pytest.raises(ValueError, match="d_src"):
         optimize_grasp(shadow, target, f_src, query, task.tgt, init, cfg, d_src=d_src[:-1])
+
+
+def test_joint_prior_keeps_the_demo_hand_shape_and_is_reported(shadow: HandModel, small_problem) -> None:
+    """With the prior on (the demo's joints), the optimised joints stay nearer the demo's than
+    without it; the term is reported and adds to the total; weight 0 is the energy without it."""
+    from sparsedff.hand.energy import EnergyWeights
+
+    task, cfg, query, f_src, target, init = small_problem
+    prior = task.demo.to_arrays(shadow)[2]
+    off = optimize_grasp(shadow, target, f_src, query, task.tgt, init, cfg, q_prior=prior)
+    assert "joint_prior" not in off.energy, "the default weight leaves the term off"
+    strong = cfg.model_copy(update={"weights": EnergyWeights(joint_prior=1.0), "lr_joints": 3e-2})
+    on = optimize_grasp(shadow, target, f_src, query, task.tgt, init, strong, q_prior=prior)
+    loose = optimize_grasp(shadow, target, f_src, query, task.tgt, init, strong.model_copy(update={"weights": EnergyWeights()}))
+    e, w = on.energy, strong.weights
+    assert e["total"] == pytest.approx(e["feature"] + w.penetration * e["penetration"] + w.self_penetration
+                                       * e["self_penetration"] + w.joint_limits * e["joint_limits"]
+                                       + w.joint_prior * e["joint_prior"], rel=1e-9)
+    free = lambda q: shadow.reduce(torch.as_tensor(q)).numpy()  # noqa: E731
+    near = np.abs(free(on.final.q) - free(prior[None])).mean()
+    far = np.abs(free(loose.final.q) - free(prior[None])).mean()
+    assert near < 0.5 * far, (near, far)

@@ -24,7 +24,7 @@ from sparsedff.sim.grasp import build_grasp_sim, run_trial, settled_gt
 from sparsedff.sim.objects import make_object
 
 #: A small search that finds a box grasp quickly (seeded, so the test is stable).
-QUICK = DemoConfig(max_candidates=1500, keep=1, perturbations=2, allowed_failures=0)
+QUICK = DemoConfig(max_candidates=1500, keep=1, perturbations=2, allowed_failures=0, refine_min_passes=1)
 
 
 @pytest.fixture(scope="module")
@@ -120,3 +120,23 @@ def test_replace_and_perturb_are_rigid(rng):
     angle = np.degrees(np.arccos((np.trace(demo.rotation.T @ p.rotation) - 1) / 2))
     assert angle == pytest.approx(5.0, abs=1e-6)
     assert isinstance(p, HandPose)
+
+
+def test_perturb_adds_joint_noise_to_the_free_joints_only_and_recentre_averages_it(rng):
+    """The demo search's joint errors (issue 14): Gaussian of σ ``joint_rad`` on every free
+    joint, none on the coupled J0s (the execution drives them from J1); re-centring takes the
+    mean pose and joints of the passing perturbations."""
+    from sparsedff.sim.demo import recentre
+
+    hand = shadow_hand()
+    demo = stored_demo("drill")
+    moved = [perturb(demo, rng, 0.0, 0.0, 0.05, hand) for _ in range(400)]
+    free = np.array([[m.joints[n] - demo.joints[n] for n in hand.free_joint_names] for m in moved])
+    assert free.std() == pytest.approx(0.05, rel=0.05) and abs(free.mean()) < 0.005
+    coupled = {c.joint for c in hand.couplings}
+    assert all(m.joints[j] == demo.joints[j] for m in moved for j in coupled)
+    assert all(np.allclose(m.position, demo.position) for m in moved)
+    assert perturb(demo, rng, 0.005, 5.0).joints == demo.joints, "no joint noise unless asked"
+    centre = recentre(demo, moved[:50])
+    expected = np.mean([[p.joints[n] for n in hand.free_joint_names] for p in [demo, *moved[:50]]], axis=0)
+    np.testing.assert_allclose([centre.joints[n] for n in hand.free_joint_names], expected, atol=1e-12)

@@ -113,6 +113,8 @@ class RunSettings(BaseModel):
     """Optimiser restarts and iterations (``None``: the defaults of ``transfer``)."""
     surface_distance: float | None = Field(None, ge=0)
     """λdist of the surface-distance term (``None``: the default; 0: the paper's energy)."""
+    joint_prior: float | None = Field(None, ge=0)
+    """λprior of the joint-prior term (``None``: the default; 0: off)."""
     sensor: SensorPerturbation = SensorPerturbation()
     """Faults of the target scenes the method sees (dropped views, calibration error)."""
     feature_init: bool = True
@@ -163,8 +165,9 @@ class RunSettings(BaseModel):
         update: dict[str, Any] = {k: v for k, v in (("restarts", self.restarts), ("iterations", self.iterations)) if v is not None}
         if not self.halving:
             update["prune_at"] = ()
-        if self.surface_distance is not None:
-            update["weights"] = OptimizeConfig().weights.model_copy(update={"surface_distance": self.surface_distance})
+        weights = {k: v for k, v in (("surface_distance", self.surface_distance), ("joint_prior", self.joint_prior)) if v is not None}
+        if weights:
+            update["weights"] = OptimizeConfig().weights.model_copy(update=weights)
         return OptimizeConfig().model_copy(update=update)
 
 

@@ -21,6 +21,8 @@ differentiable with respect to its tensor inputs.
 * :func:`e_surface_distance` — beyond the paper, ``λdist · E_dist``: the mean change of each
   query point's distance to the object surface against the demonstration (off with
   ``surface_distance=0``; see the function).
+* :func:`e_joint_prior` — beyond the paper, ``λprior · E_prior``: the free joints' mean
+  distance to the demonstration's (off with ``joint_prior=0``).
 
 Signed distances of the primitives (metres, negative inside), in the primitive's frame:
 sphere, capsule (axis z), cylinder (axis z) and box are exact. The ellipsoid uses the
@@ -48,6 +50,8 @@ _EPS2 = 1e-24
 
 #: Default λdist of the surface-distance term (per metre), chosen on validation placements.
 SURFACE_DISTANCE_WEIGHT = 0.5
+#: Default λprior of the joint-prior term (per radian), chosen on validation placements.
+JOINT_PRIOR_WEIGHT = 0.0
 
 
 class EnergyWeights(BaseModel):
@@ -70,18 +74,24 @@ class EnergyWeights(BaseModel):
     surface_distance_cap_m: float = Field(
         0.05, gt=0, description="Distances beyond this count as this in E_dist (the field's cutoff)."
     )
+    joint_prior: float = Field(
+        JOINT_PRIOR_WEIGHT, ge=0,
+        description="λprior, weight of E_prior per radian: the free joints' mean distance to the demo's "
+        "(not in the paper; 0 turns it off; chosen on validation placements, docs/hand.md).",
+    )
 
 
 @dataclass(frozen=True)
 class EnergyTerms:
-    """The energy terms of a batch, each ``(B,)``; ``surface_distance`` is ``None`` when the
-    term is off (no source distances given)."""
+    """The energy terms of a batch, each ``(B,)``; ``surface_distance`` and ``joint_prior`` are
+    ``None`` when their term is off."""
 
     feature: torch.Tensor
     penetration: torch.Tensor
     self_penetration: torch.Tensor
     joint_limits: torch.Tensor
     surface_distance: torch.Tensor | None = None
+    joint_prior: torch.Tensor | None = None
 
     def total(self, weights: EnergyWeights | None = None) -> torch.Tensor:
         """(B,) weighted sum."""
@@ -94,11 +104,13 @@ class EnergyTerms:
         )
         if self.surface_distance is not None:
             total = total + w.surface_distance * self.surface_distance
+        if self.joint_prior is not None:
+            total = total + w.joint_prior * self.joint_prior
         return total
 
     def as_dict(self, index: int, weights: EnergyWeights | None = None) -> dict[str, float]:
         """One batch element as the ``energy`` object of a result file (DESIGN §3.3);
-        ``surface_distance`` only when the term is on."""
+        ``surface_distance`` and ``joint_prior`` only when their term is on."""
         out = {
             "total": float(self.total(weights)[index]),
             "feature": float(self.feature[index]),
@@ -108,6 +120,8 @@ class EnergyTerms:
         }
         if self.surface_distance is not None:
             out["surface_distance"] = float(self.surface_distance[index])
+        if self.joint_prior is not None:
+            out["joint_prior"] = float(self.joint_prior[index])
         return out
 
 
@@ -233,6 +247,24 @@ def e_surface_distance(d_src: torch.Tensor, d_tgt: torch.Tensor, cap_m: float = 
         (B,) metres.
     """
     return (d_tgt.clamp(max=cap_m) - d_src.clamp(max=cap_m)).abs().mean(dim=-1)
+
+
+def e_joint_prior(q_free: torch.Tensor, q_prior: torch.Tensor) -> torch.Tensor:
+    """Joint-prior term: mean over the free joints of ``|q − q_prior|``.
+
+    The feature term hardly constrains the joints: starting at the true pose with perfect
+    features, it alone moves the drill demo's joints by 0.06–0.12 rad rms (docs/benchmark.md,
+    the diagnosis), and a grasp like the drill's fails under joint errors of that size. This
+    keeps the demo's hand shape where nothing in the target asks for another. Not in the paper.
+
+    Args:
+        q_free: (B, F) free joints of the candidates.
+        q_prior: (F,) free joints of the demonstration.
+
+    Returns:
+        (B,) radians.
+    """
+    return (q_free - q_prior).abs().mean(dim=-1)
 
 
 @torch.no_grad()

@@ -70,6 +70,7 @@ from sparsedff.hand.energy import (
     EnergyWeights,
     e_feature,
     e_joint_limits,
+    e_joint_prior,
     e_penetration,
     e_self_penetration,
     e_surface_distance,
@@ -584,8 +585,10 @@ class _Energy:
         weights: EnergyWeights,
         candidates: int | None,
         d_src: torch.Tensor | None = None,
+        q_prior: torch.Tensor | None = None,
     ) -> None:
         self.hand = hand
+        self.q_prior = q_prior if weights.joint_prior > 0 else None
         self.field = _field_function(target_field, candidates)
         self.f_src = f_src
         self.query = query
@@ -621,6 +624,7 @@ class _Energy:
             self_penetration=spen,
             joint_limits=e_joint_limits(q, *hand.limits(q.dtype, q.device)),
             surface_distance=distance,
+            joint_prior=None if self.q_prior is None else e_joint_prior(hand.reduce(q), self.q_prior.to(q.dtype)),
         )
 
 
@@ -692,6 +696,7 @@ def optimize_grasp(
     config: OptimizeConfig | None = None,
     progress: Progress | None = None,
     d_src: torch.Tensor | npt.ArrayLike | None = None,
+    q_prior: npt.ArrayLike | None = None,
 ) -> OptimizeResult:
     """Optimise B restarts of the hand on the target field in one batch and keep the best.
 
@@ -709,6 +714,8 @@ def optimize_grasp(
         d_src: (Q,) distances of the demo's query points to the source cloud
             (:func:`source_distances`): turns on the surface-distance term (weight
             ``config.weights.surface_distance``); ``None`` leaves it off.
+        q_prior: (J,) the demonstration's joints: turns on the joint-prior term (weight
+            ``config.weights.joint_prior``); ``None`` leaves it off.
 
     Returns:
         :class:`OptimizeResult`.
@@ -731,7 +738,8 @@ def optimize_grasp(
         ds = torch.as_tensor(np.asarray(d_src) if not isinstance(d_src, torch.Tensor) else d_src).detach().to(torch.float32)
         if ds.shape != (len(query),):
             raise ValueError(f"d_src must be (Q={len(query)},), got {tuple(ds.shape)}")
-    energy = _Energy(hand, target_field, fs, query, cfg.weights, cfg.knn_candidates, ds)
+    qp = None if q_prior is None else hand.reduce(torch.as_tensor(np.asarray(q_prior, dtype=np.float64))[None])[0].to(torch.float32)
+    energy = _Energy(hand, target_field, fs, query, cfg.weights, cfg.knn_candidates, ds, qp)
     t_all = torch.as_tensor(init.positions, dtype=torch.float32).clone()
     r6_all = matrix_to_rotation_6d(torch.as_tensor(init.rotations, dtype=torch.float32)).clone()
     qf_all = hand.reduce(torch.as_tensor(init.q, dtype=torch.float32)).clone()
@@ -744,6 +752,8 @@ def optimize_grasp(
         names = ["feature", "penetration", "self_penetration", "joint_limits"]
         if ds is not None and cfg.weights.surface_distance > 0:
             names.append("surface_distance")
+        if qp is not None and cfg.weights.joint_prior > 0:
+            names.append("joint_prior")
         term_history = {n: np.full((cfg.iterations, B), np.nan) for n in names}
     snaps: list[_Snapshot] = []
     adam = _Adam(
@@ -804,7 +814,8 @@ def optimize_grasp(
             if cfg.clamp:
                 lower, upper = hand.limits(torch.float64)
                 q_final = torch.minimum(torch.maximum(q_final, lower), upper)
-            terms = _Energy(hand, target_field, fs.double(), query, cfg.weights, None, None if ds is None else ds.double())(
+            terms = _Energy(hand, target_field, fs.double(), query, cfg.weights, None, None if ds is None else ds.double(),
+                            None if qp is None else qp.double())(
                 t_final, R_final, q_final, torch.as_tensor(x_all), 1.0
             )
     totals = terms.total(cfg.weights).numpy()
@@ -819,6 +830,8 @@ def optimize_grasp(
     }
     if terms.surface_distance is not None:
         restart_energies["surface_distance"] = terms.surface_distance.numpy()
+    if terms.joint_prior is not None:
+        restart_energies["joint_prior"] = terms.joint_prior.numpy()
     best_energy = {k: float(v[best]) for k, v in restart_energies.items()}
     delta = (q_final - q_raw).numpy()
     clamped = {

@@ -18,7 +18,8 @@ simulator side (it reads ``gt.json``; the method never does):
    judged by, whose squeeze adds the grip force) and check that the fingers touch the
    preferred region;
 5. re-run it under ``perturbations`` random pose errors of ``perturb_translation_m`` and
-   ``perturb_rotation_deg``; a candidate that fails at most ``allowed_failures`` of them is
+   ``perturb_rotation_deg`` of the palm and ``perturb_joint_rad`` of every free joint (the
+   errors a transfer makes); a candidate that fails at most ``allowed_failures`` of them is
    robust. One that passes at least ``refine_min_passes`` is re-centred on the perturbed
    poses it passed (their mean palm pose) and tested again with fresh perturbations, up to
    ``refine_steps`` times.
@@ -157,6 +158,10 @@ class DemoConfig(BaseModel):
     """Size of each perturbation's translation (random direction), metres."""
     perturb_rotation_deg: float = Field(5.0, ge=0.0)
     """Size of each perturbation's rotation (random axis through the palm origin), degrees."""
+    perturb_joint_rad: float = Field(0.05, ge=0.0)
+    """σ of the Gaussian error added to each free joint in every perturbation, radians: the
+    size of the joint errors transfers make (0.03–0.07 rad rms on the drill, docs/benchmark.md).
+    A demo that holds only at its own joints fails transfers that land within millimetres."""
     refine_steps: int = Field(2, ge=0)
     """Times a candidate that fails some perturbations is re-centred on the ones it passed
     (the mean palm pose) and re-tested with fresh perturbations."""
@@ -447,16 +452,24 @@ def _finger_fraction(contacts: Iterable[Contact], prior: RegionPrior, root: str)
     return (good / total if total > 0 else 0.0), total
 
 
-def perturb(pose: HandPose, rng: np.random.Generator, translation_m: float, rotation_deg: float) -> HandPose:
+def perturb(pose: HandPose, rng: np.random.Generator, translation_m: float, rotation_deg: float,
+            joint_rad: float = 0.0, hand: HandModel | None = None) -> HandPose:
     """The pose with its palm moved by ``translation_m`` in a random direction and turned by
-    ``rotation_deg`` about a random axis through the palm origin (joints unchanged)."""
+    ``rotation_deg`` about a random axis through the palm origin; with ``joint_rad``, each of
+    ``hand``'s free joints moved by a Gaussian error of that σ (the coupled joints follow in
+    the execution, which drives them from the joints they follow)."""
     d = rng.normal(size=3)
     w = rng.normal(size=3)
     dR = Rotation.from_rotvec(np.deg2rad(rotation_deg) * w / np.linalg.norm(w)).as_matrix()
+    joints = dict(pose.joints)
+    if joint_rad > 0:
+        hand = hand or shadow_hand()
+        for name in hand.free_joint_names:
+            joints[name] = joints[name] + float(rng.normal(0.0, joint_rad))
     return HandPose(
         position=pose.position + translation_m * d / np.linalg.norm(d),
         quaternion_wxyz=matrix_to_quat_np(pose.rotation @ dR),
-        joints=dict(pose.joints),
+        joints=joints,
         hand=pose.hand,
     )
 
@@ -476,13 +489,14 @@ class _Candidate:
 
 
 def recentre(pose: HandPose, passing: Sequence[HandPose]) -> HandPose:
-    """The mean palm pose of ``pose`` and the perturbed poses that passed (joints of ``pose``)."""
+    """The mean palm pose and mean joints of ``pose`` and the perturbed poses that passed."""
     group = [pose, *passing]
     rotation = Rotation.from_matrix(np.stack([p.rotation for p in group])).mean().as_matrix()
     return HandPose(
         position=np.mean([p.position for p in group], axis=0),
         quaternion_wxyz=matrix_to_quat_np(rotation),
-        joints=dict(pose.joints),
+        joints={name: pose.joints[name] if all(p.joints[name] == pose.joints[name] for p in group)
+                else float(np.mean([p.joints[name] for p in group])) for name in pose.joints},
         hand=pose.hand,
     )
 
@@ -495,7 +509,8 @@ def _robustness(
     robust, else ``None``."""
     for step in range(config.refine_steps + 1):
         perturbed = [
-            perturb(pose, rng, config.perturb_translation_m, config.perturb_rotation_deg)
+            perturb(pose, rng, config.perturb_translation_m, config.perturb_rotation_deg, config.perturb_joint_rad,
+                    sim.hand)
             for _ in range(config.perturbations)
         ]
         trials = [run_trial(sim, p, config.grasp) for p in perturbed]
@@ -606,6 +621,8 @@ def synthesize_demo(
         "request": sim.request.model_dump(mode="json"),
         "counts": counts,
         "perturbation_passes": f"{best.passes}/{config.perturbations}",
+        "perturbation": {"translation_m": config.perturb_translation_m, "rotation_deg": config.perturb_rotation_deg,
+                         "joint_rad": config.perturb_joint_rad},
         "lift_m": best.outcome.lift_m,
         "slip_m": best.outcome.slip_m,
         "region_fraction": best.region_fraction,
@@ -898,22 +915,50 @@ def _regenerate_one(
         **({"lift_m": [round(o.lift_m, 4) for o in outcomes]} if not part else
            {"reasons": [o.reason for o in outcomes]}),
     }
-    record["regenerate"] = REGENERATE_COMMAND if not part else REGENERATE_TOUCH_COMMAND
+    if part:
+        record["regenerate"] = REGENERATE_TOUCH_COMMAND
+    else:
+        joint = (config or DemoConfig()).perturb_joint_rad
+        record["regenerate"] = f"{REGENERATE_COMMAND} {name}" + (
+            f" --perturb-joint-rad {joint:g}" if joint != DemoConfig().perturb_joint_rad else "")
     final = HandPose(position=demo.position, quaternion_wxyz=demo.quaternion_wxyz, joints=demo.joints,
                      hand=demo.hand, extra={"demo": record})
     final.write(out / demo_path(obj, part or None).name)
     return name, record, None
 
 
+def perturbation_check(name: str, trials: int = 16, seed: int = 123, config: DemoConfig | None = None,
+                       demo: HandPose | None = None) -> int:
+    """How many of ``trials`` perturbed copies of a demo (the stored one of ``name``, or
+    ``demo``) still lift the object on its canonical scene: the search's robustness check
+    (:func:`perturb` with ``config``'s palm and joint errors) on a larger, fixed sample."""
+    config = config or DemoConfig()
+    hand = shadow_hand()
+    sim = build_grasp_sim(settled_gt(canonical_source_request(name)), config.grasp, hand)
+    demo = demo or stored_demo(name, hand)
+    rng = np.random.default_rng(seed)
+    return sum(run_trial(sim, perturb(demo, rng, config.perturb_translation_m, config.perturb_rotation_deg,
+                                      config.perturb_joint_rad, hand), config.grasp).success for _ in range(trials))
+
+
 def main(argv: Sequence[str] | None = None) -> None:
-    """``python -m sparsedff.sim.demo [NAME ...] [--workers N] [--out DIR]``: regenerate demos."""
+    """``python -m sparsedff.sim.demo [NAME ...] [--workers N] [--out DIR] [--perturb-joint-rad R]``: regenerate demos."""
     parser = argparse.ArgumentParser(prog="python -m sparsedff.sim.demo", description=main.__doc__)
     parser.add_argument("names", nargs="*", default=list(DEMO_OBJECTS),
                         help="library objects, or object:part for a touch demo (default: the benchmark's grasp sources)")
     parser.add_argument("--workers", type=int, default=1, help="objects searched in parallel processes")
     parser.add_argument("--out", type=Path, default=None, help="directory to write (default: the package data)")
+    parser.add_argument("--perturb-joint-rad", type=float, default=DemoConfig().perturb_joint_rad,
+                        help="σ of the joint errors of the robustness check, radians (0: the check before issue 14)")
+    parser.add_argument("--check", action="store_true",
+                        help="only check the stored demos: perturbed lifts out of 16 (no search, nothing written)")
     args = parser.parse_args(argv)
-    regenerate_demos(args.names, out_dir=args.out, workers=args.workers, log=print)
+    config = DemoConfig(perturb_joint_rad=args.perturb_joint_rad)
+    if args.check:
+        for name in args.names:
+            print(f"{name}: {perturbation_check(name, config=config)}/16 lifted under 5 mm, 5° and σ {config.perturb_joint_rad:g} rad")
+        return
+    regenerate_demos(args.names, out_dir=args.out, workers=args.workers, log=print, config=config)
 
 
 if __name__ == "__main__":
