@@ -19,6 +19,7 @@ from sparsedff.cli import main
 from sparsedff.hand import shadow_hand
 from sparsedff.hand.pose import HandPose
 from sparsedff.model import load_model
+from sparsedff.methods import get_method
 from sparsedff.sim.tabletop import SceneRequest, render_scene
 
 ITERATIONS = "150"
@@ -89,13 +90,23 @@ def test_corr_follows_the_rigid_motion_without_ground_truth(scenes, model_dir, t
     assert np.median(err) < 0.03, f"median correspondence error {100 * np.median(err):.1f} cm"
 
 
-def test_no_refine_no_prune_is_the_naive_field(scenes, tmp_path):
+@pytest.mark.parametrize("flags", [["--no-refine", "--no-prune"], ["--method", "dff"], ["--method", "no-refine", "--no-prune"]])
+def test_no_refine_no_prune_is_the_naive_field(scenes, tmp_path, flags):
     out = tmp_path / "naive"
-    code = main(["fit", "--scene", str(scenes / "src"), "--demo", str(scenes / "demo.json"), "--out", str(out), "--no-refine", "--no-prune", "--quiet"])
+    code = main(["fit", "--scene", str(scenes / "src"), "--demo", str(scenes / "demo.json"), "--out", str(out), *flags, "--quiet"])
     assert code == 0
     model = load_model(out)
     assert model.refiner is None and model.delta is None and not (out / "refine.safetensors").exists()
     assert model.source.features.shape[1] == model.feature_dim
+    assert not model.config.prune.enabled and model.config == get_method("dff").fit_config()
+
+
+def test_fit_refuses_an_unknown_or_benchmark_only_method(scenes, tmp_path, capsys):
+    for name in ("unidexgrasp", "oracle-pose"):
+        code = main(["fit", "--scene", str(scenes / "src"), "--demo", str(scenes / "demo.json"), "--out", str(tmp_path / name), "--method", name])
+        err = capsys.readouterr().err.strip().splitlines()
+        assert code == 2 and len(err) == 1 and err[0].startswith(f"sparsedff: error: --method: unknown method '{name}'")
+        assert not (tmp_path / name).exists()
 
 
 @pytest.mark.parametrize("damage", ["config", "weights", "cloud", "demo"])

@@ -24,6 +24,9 @@ from typer.exceptions import TyperException
 
 from sparsedff.errors import InputError, environment_fault
 from sparsedff.interrupt import Interrupted, raise_interrupted, signal_actions
+from sparsedff.methods import DEFAULT_METHOD, LEGACY_VARIANTS, METHODS
+
+METHOD_NAMES = tuple(METHODS)
 
 app = typer.Typer(
     no_args_is_help=True,
@@ -68,12 +71,15 @@ def demo_command(
     out: Annotated[Path, typer.Option("--out", help="Directory for the scenes, model, result and outcome.")] = Path("out/demo"),
     quick: Annotated[bool, typer.Option("--quick", help="Small version (320×240, short training and optimisation).")] = False,
     trial: Annotated[int, typer.Option(help="Which target placement of the bowl1_to_mug task.", min=0)] = 0,
+    method: Annotated[str, typer.Option(help=f"Named method: {', '.join(METHOD_NAMES)}.")] = DEFAULT_METHOD,
     quiet: Annotated[bool, typer.Option("--quiet", help="Print nothing.")] = False,
 ) -> None:
     """The whole pipeline on Bowl1 → Mug: render, demo, fit, transfer, execute; print success."""
     from sparsedff.demo import DemoSettings, run_demo
+    from sparsedff.methods import get_method
 
-    settings = DemoSettings.quick(trial) if quick else DemoSettings(trial=trial)
+    get_method(method)  # an unknown name is one line naming --method
+    settings = DemoSettings.quick(trial, method) if quick else DemoSettings(trial=trial, method=method)
     summary = run_demo(out, settings, log=lambda m: _say(quiet, m))
     p = summary["paths"]
     verdict = "success" if summary["success"] else "failure"
@@ -256,6 +262,9 @@ def fit_command(
     backbone: Annotated[str | None, typer.Option(help="2D backbone name or a local DINOv2 directory.")] = None,
     iterations: Annotated[int | None, typer.Option(help="Refinement training iterations.", min=1)] = None,
     seed: Annotated[int | None, typer.Option(help="Training seed.")] = None,
+    method: Annotated[
+        str, typer.Option(help=f"Named method (sparsedff.methods): {', '.join(METHOD_NAMES)}.")
+    ] = DEFAULT_METHOD,
     no_refine: Annotated[bool, typer.Option("--no-refine", help="Skip the refinement network φ.")] = False,
     no_prune: Annotated[bool, typer.Option("--no-prune", help="Skip feature-voting pruning.")] = False,
     clamp: Annotated[bool, typer.Option("--clamp", help="Clamp demo joints outside their limits (with a warning).")] = False,
@@ -268,22 +277,20 @@ def fit_command(
 ) -> None:
     """Build the source feature field and train the refinement network; write the model directory."""
     from sparsedff.hand.pose import read_pose
-    from sparsedff.model import MODEL_OUTPUT, FitConfig, save_model
+    from sparsedff.methods import get_method, method_from_switches
+    from sparsedff.model import MODEL_OUTPUT, save_model
     from sparsedff.outputs import claim_directory
     from sparsedff.pipeline import fit
     from sparsedff.scene.io import read_scene
 
-    config = FitConfig()
+    chosen = get_method(method)
+    config = method_from_switches(chosen.refine and not no_refine, chosen.prune and not no_prune).fit_config()
     updates: dict[str, object] = {}
     if backbone is not None:
         updates["backbone"] = backbone
-    if no_refine:
-        updates["refine"] = None
-    elif config.refine is not None and (iterations is not None or seed is not None):
+    if config.refine is not None and (iterations is not None or seed is not None):
         refine_updates = {k: v for k, v in (("iterations", iterations), ("seed", seed)) if v is not None}
         updates["refine"] = config.refine.model_copy(update=refine_updates)
-    if no_prune:
-        updates["prune"] = config.prune.model_copy(update={"enabled": False})
     if align_views:
         updates["cloud"] = config.cloud.model_copy(update={"align_views": True})
     config = config.model_copy(update=updates)
@@ -426,6 +433,21 @@ def _closing_config(off: bool, overrides: list[str] | None):
         raise InputError("--closing", f"invalid override {'.'.join(str(p) for p in first['loc'])}: {first['msg'].lower()}") from None
 
 
+def _corr_methods(methods: str | None, variants: str | None) -> list[str] | None:
+    """``bench corr``'s methods: ``--methods``, or the deprecated ``--variants`` (its former
+    names mapped to the registry's; a warning says so)."""
+    if variants is None:
+        return _csv(methods, "--methods")
+    if methods is not None:
+        raise InputError("--variants", "is the deprecated spelling of --methods; give only --methods")
+    names = _csv(variants, "--variants") or []
+    if bad := [v for v in names if v not in LEGACY_VARIANTS and v not in METHODS]:
+        raise InputError("--variants", f"unknown variant(s) {', '.join(bad)}; valid: {', '.join(dict.fromkeys([*LEGACY_VARIANTS, *METHODS]))}")
+    mapped = [LEGACY_VARIANTS.get(v, v) for v in names]
+    print(f"sparsedff: warning: --variants is deprecated; use --methods {','.join(mapped)}", file=sys.stderr)
+    return mapped
+
+
 def _csv(value: str | None, option: str, kind: type = str) -> list | None:
     """``"a,b"`` → ``["a", "b"]`` (converted by ``kind``); ``None`` stays ``None``."""
     if value is None:
@@ -443,7 +465,8 @@ def bench_corr(
     quick: Annotated[bool, typer.Option("--quick", help="Small smoke run: box1 and bowl1_to_bowl2, 2 poses, 320×240.")] = False,
     tasks: Annotated[str | None, typer.Option(help="Comma-separated task names (default: all).")] = None,
     backbones: Annotated[str | None, typer.Option(help="Comma-separated backbones (default: the fit default).")] = None,
-    variants: Annotated[str | None, typer.Option(help="Comma-separated of full,no-refine,no-prune,neither.")] = None,
+    methods: Annotated[str | None, typer.Option(help=f"Comma-separated of {','.join(METHOD_NAMES)} (default: all).")] = None,
+    variants: Annotated[str | None, typer.Option(hidden=True, help="Deprecated spelling of --methods (full = sparsedff, neither = dff).")] = None,
     noise: Annotated[str | None, typer.Option(help="Comma-separated depth-noise σ at 1 m, metres.")] = None,
     seeds: Annotated[str | None, typer.Option(help="Comma-separated training seeds.")] = None,
     split: Annotated[str, typer.Option(help="test (report) or val (choose defaults).")] = "test",
@@ -461,7 +484,7 @@ def bench_corr(
 
     main_corr(
         out, quick=quick, tasks=_csv(tasks, "--tasks"), backbones=_csv(backbones, "--backbones"),
-        variants=_csv(variants, "--variants"), noise=_csv(noise, "--noise", float), seeds=_csv(seeds, "--seeds", int),
+        methods=_corr_methods(methods, variants), noise=_csv(noise, "--noise", float), seeds=_csv(seeds, "--seeds", int),
         split=split, poses=poses, width=width, height=height, iterations=iterations, cache=cache, quiet=quiet,
         refine=parse_overrides(refine or [], "--refine"), prune=parse_overrides(prune or [], "--prune"),
     )

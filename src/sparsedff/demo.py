@@ -24,8 +24,9 @@ from collections.abc import Callable
 from pathlib import Path
 from typing import Any
 
-from pydantic import BaseModel, ConfigDict, Field
+from pydantic import BaseModel, ConfigDict, Field, field_validator
 
+from sparsedff.methods import DEFAULT_METHOD, METHODS, get_method
 from sparsedff.outputs import OutputKind, claim_directory, format_is
 
 #: The demo's task: a row of the built-in ``paper-rigid`` suite.
@@ -50,11 +51,20 @@ class DemoSettings(BaseModel):
     """Optimiser restarts and iterations (``None``: ``transfer``'s defaults)."""
     trial: int = Field(0, ge=0)
     """Which trial's target placement of the task to use."""
+    method: str = DEFAULT_METHOD
+    """The named method (:data:`sparsedff.methods.METHODS`)."""
+
+    @field_validator("method")
+    @classmethod
+    def _registered(cls, value: str) -> str:
+        if value not in METHODS:
+            raise ValueError(f"unknown method {value!r}; valid: {', '.join(METHODS)}")
+        return value
 
     @classmethod
-    def quick(cls, trial: int = 0) -> DemoSettings:
+    def quick(cls, trial: int = 0, method: str = DEFAULT_METHOD) -> DemoSettings:
         """320 × 240 renders, 300 φ iterations, 8 restarts × 150 iterations (about 4× faster)."""
-        return cls(width=320, height=240, fit_iterations=300, restarts=8, iterations=150, trial=trial)
+        return cls(width=320, height=240, fit_iterations=300, restarts=8, iterations=150, trial=trial, method=method)
 
 
 def run_demo(out: Path, settings: DemoSettings | None = None, log: Callable[[str], None] | None = None) -> dict[str, Any]:
@@ -72,8 +82,7 @@ def run_demo(out: Path, settings: DemoSettings | None = None, log: Callable[[str
     from sparsedff.atomic import atomic_directory
     from sparsedff.bench.suite import load_suite, source_request, target_request
     from sparsedff.hand import shadow_hand
-    from sparsedff.hand.optimize import OptimizeConfig
-    from sparsedff.model import FitConfig, save_model
+    from sparsedff.model import save_model
     from sparsedff.pipeline import fit
     from sparsedff.scene.io import read_scene
     from sparsedff.sim.demo import stored_demo
@@ -105,7 +114,8 @@ def run_demo(out: Path, settings: DemoSettings | None = None, log: Callable[[str
         stage("render source", lambda: render_scene(source_request(suite, task, settings.width, settings.height), work["source"]))
         demo = stored_demo(task.demo.object, hand)
         demo.write(work["demo"])
-        config = FitConfig()
+        method = get_method(settings.method)
+        config = method.fit_config()
         if settings.fit_iterations is not None and config.refine is not None:
             config = config.model_copy(update={"refine": config.refine.model_copy(update={"iterations": settings.fit_iterations})})
         model = stage("fit", lambda: fit(read_scene(work["source"]), demo, config))
@@ -113,7 +123,7 @@ def run_demo(out: Path, settings: DemoSettings | None = None, log: Callable[[str
         save_model(model, work["model"])
         target_req = target_request(suite, task, settings.trial, settings.width, settings.height)
         stage("render target", lambda: render_scene(target_req, work["target"]))
-        opt = OptimizeConfig().model_copy(update={k: v for k, v in (("restarts", settings.restarts), ("iterations", settings.iterations)) if v is not None})
+        opt = method.optimize_config().model_copy(update={k: v for k, v in (("restarts", settings.restarts), ("iterations", settings.iterations)) if v is not None})
         result = stage("transfer", lambda: transfer(model, read_scene(work["target"]), hand, opt,
                                                     inputs={"model": str(paths["model"]), "scene": str(paths["target"])}))
         result.pose.write(work["result"])

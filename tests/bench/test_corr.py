@@ -13,6 +13,7 @@ import sparsedff  # noqa: F401  (selects the headless GL backend before mujoco i
 from sparsedff.bench import corr
 from sparsedff.model import FitConfig, PruneConfig
 from sparsedff.field.refine import RefineConfig
+from sparsedff.methods import METHODS, method_of
 
 W, H = 160, 120
 
@@ -113,11 +114,11 @@ def test_tasks_keep_validation_and_test_apart():
         corr.default_tasks("test", names=["nope"])
 
 
-def test_method_configs_are_the_four_variants():
+def test_method_configs_are_the_registered_methods_on_each_backbone():
     methods = corr.method_configs(["rgb"])
-    assert list(methods) == [f"rgb/{v}" for v in corr.VARIANTS]
-    assert [corr.variant_of(c) for c in methods.values()] == list(corr.VARIANTS)
-    naive = methods["rgb/neither"]
+    assert list(methods) == [f"rgb/{m}" for m in METHODS]
+    assert [method_of(c) for c in methods.values()] == list(METHODS)
+    naive = methods["rgb/dff"]
     assert naive.refine is None and not naive.prune.enabled and naive.backbone == "rgb"
 
 
@@ -185,17 +186,17 @@ def test_body_local_ground_truth_lands_on_the_reposed_toy(cache):
 def test_tiny_end_to_end_run(tmp_path, cache):
     tasks = corr.default_tasks("test", 1, ["box1"])
     base = FitConfig(refine=RefineConfig(iterations=30, batch_pairs=64))
-    methods = corr.method_configs(["rgb"], ["full", "neither"], base)
+    methods = corr.method_configs(["rgb"], ["sparsedff", "dff"], base)
     rows = corr.run_corr_bench(tasks, methods, [0.0], [0], cache.root, corr.QuerySpec(n_object=100, n_grasp=50), W, H)
     assert {(r["method"], r["queries"]) for r in rows} == {(m, q) for m in methods for q in ("object", "grasp")}
     for r in rows:
         assert "error" not in r and r["task"] == "box1" and r["n"] > 0
         assert 0 <= r["median_cm"] < 30 and 0 <= r["within_5cm"] <= 1 and r["part_acc"] is not None
-    assert next(r for r in rows if r["method"] == "rgb/neither")["seed"] is None
+    assert next(r for r in rows if r["method"] == "rgb/dff")["seed"] is None
     text = corr.format_markdown(rows)
-    assert "box1" in text and "rgb/full" in text and "| method |" in text
+    assert "box1" in text and "rgb/sparsedff" in text and "| method |" in text
 
-    corr.main_corr(tmp_path / "out", tasks=["box1"], backbones=["rgb"], variants=["neither"], noise=[0.0], poses=1,
+    corr.main_corr(tmp_path / "out", tasks=["box1"], backbones=["rgb"], methods=["dff"], noise=[0.0], poses=1,
                    width=W, height=H, cache=cache.root, quiet=True)
     results = json.loads((tmp_path / "out" / "results.json").read_text())
     assert results["bench"] == "corr" and results["rows"] and results["config"]["width"] == W

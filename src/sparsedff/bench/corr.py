@@ -63,6 +63,7 @@ from typing import Any, Literal
 import numpy as np
 import numpy.typing as npt
 
+from sparsedff.methods import METHODS, get_method, method_of
 from sparsedff.model import FieldModel, FitConfig
 from sparsedff.outputs import OutputKind, claim_directory
 from sparsedff.pipeline import apply_features, fit_features
@@ -75,8 +76,6 @@ FloatArray = npt.NDArray[np.float64]
 IntArray = npt.NDArray[np.int64]
 
 Kind = Literal["rigid", "articulated", "cross-instance"]
-#: The four ablation variants of a backbone (issue 3): φ and pruning, each on or off.
-VARIANTS = ("full", "no-refine", "no-prune", "neither")
 #: The default depth noise σ at 1 m of the simulator (``sim scene --depth-noise-m``).
 DEFAULT_NOISE = DepthNoise().sigma_at_1m
 #: First pose/scene seed of each split. Validation (seeds 100…) chooses defaults; the test split
@@ -274,29 +273,21 @@ class QuerySpec:
     seed: int = 0
 
 
-def method_configs(backbones: Sequence[str], variants: Sequence[str] = VARIANTS, base: FitConfig | None = None) -> dict[str, FitConfig]:
-    """``{"<backbone>/<variant>": FitConfig}`` for the ablation variants of each backbone:
-    ``full`` (φ and pruning), ``no-refine``, ``no-prune``, ``neither`` (the naive field)."""
+def method_configs(backbones: Sequence[str], methods: Sequence[str] = tuple(METHODS), base: FitConfig | None = None) -> dict[str, FitConfig]:
+    """``{"<backbone>/<method>": FitConfig}``: each registered method
+    (:data:`sparsedff.methods.METHODS`, default all four) on each backbone.
+
+    Raises:
+        InputError: for an unknown method (naming ``--methods``).
+    """
     base = base or FitConfig()
+    chosen = [get_method(m, "--methods") for m in methods]
     out: dict[str, FitConfig] = {}
     for bb in backbones:
         cfg = base.model_copy(update={"backbone": bb, "backbone_options": {}})
-        for v in variants:
-            if v not in VARIANTS:
-                raise ValueError(f"unknown variant {v!r}; valid: {', '.join(VARIANTS)}")
-            update: dict[str, Any] = {}
-            if v in ("no-refine", "neither"):
-                update["refine"] = None
-            if v in ("no-prune", "neither"):
-                update["prune"] = cfg.prune.model_copy(update={"enabled": False})
-            out[f"{bb}/{v}"] = cfg.model_copy(update=update)
+        for method in chosen:
+            out[f"{bb}/{method.name}"] = method.fit_config(cfg)
     return out
-
-
-def variant_of(config: FitConfig) -> str:
-    """The ablation variant a configuration is (``full``, ``no-refine``, ``no-prune``, ``neither``)."""
-    refine, prune = config.refine is not None, config.prune.enabled
-    return {(True, True): "full", (False, True): "no-refine", (True, False): "no-prune", (False, False): "neither"}[(refine, prune)]
 
 
 # --------------------------------------------------------------------------------------------
@@ -690,7 +681,8 @@ def run_corr_bench(
     Methods without φ are deterministic and run once (their rows have ``seed: None``); methods
     with φ run once per seed (``RefineConfig.seed``).
 
-    Row fields: ``task``, ``kind``, ``split``, ``method``, ``backbone``, ``variant``, ``noise_m``,
+    Row fields: ``task``, ``kind``, ``split``, ``method`` (``<backbone>/<method>``), ``backbone``,
+    ``variant`` (the registered method, :data:`sparsedff.methods.METHODS`), ``noise_m``,
     ``seed``, ``queries``, ``width``, ``height``, ``n_targets``, ``n`` (scored queries, pooled
     over targets), ``median_cm``, ``within_1cm``, ``within_2cm``, ``within_5cm`` (``None`` for
     cross-instance), ``part_acc``, ``n_part``, ``per_target_median_cm``, for bowls
@@ -726,7 +718,7 @@ def run_corr_bench(
                     say(f"{task.name} · {name} · noise {noise:g} · seed {seed}")
                     base = {
                         "task": task.name, "kind": task.kind, "split": task.split, "method": name,
-                        "backbone": config.backbone, "variant": variant_of(config), "noise_m": noise,
+                        "backbone": config.backbone, "variant": method_of(config), "noise_m": noise,
                         "seed": seed, "width": width, "height": height, "n_targets": len(tgts),
                     }
                     t0 = time.perf_counter()
@@ -929,7 +921,7 @@ def main_corr(
     quick: bool = False,
     tasks: Sequence[str] | None = None,
     backbones: Sequence[str] | None = None,
-    variants: Sequence[str] | None = None,
+    methods: Sequence[str] | None = None,
     noise: Sequence[float] | None = None,
     seeds: Sequence[int] | None = None,
     split: str = "test",
@@ -953,7 +945,7 @@ def main_corr(
             overridable by the other arguments).
         tasks: task names (:func:`default_tasks`); default all.
         backbones: backbone names; default the configured default (``FitConfig().backbone``).
-        variants: ablation variants (:data:`VARIANTS`); default all four.
+        methods: registered methods (:data:`sparsedff.methods.METHODS`); default all four.
         noise: depth-noise levels σ at 1 m, metres; default ``0`` and :data:`DEFAULT_NOISE`.
         seeds: training seeds; default ``SPLIT_SEEDS[split] + (0, 1)``.
         split: ``test`` (report) or ``val`` (choose defaults).
@@ -964,8 +956,8 @@ def main_corr(
             (default ``OUT.parent / ".sparsedff-corr-cache"``).
         quiet: no progress output (progress is shown only on a TTY anyway).
         refine: overrides of :class:`~sparsedff.field.refine.RefineConfig` fields for the
-            variants with φ (e.g. ``{"temperature": 0.1}``; see :func:`parse_overrides`).
-        prune: overrides of :class:`~sparsedff.model.PruneConfig` fields for the variants
+            methods with φ (e.g. ``{"temperature": 0.1}``; see :func:`parse_overrides`).
+        prune: overrides of :class:`~sparsedff.model.PruneConfig` fields for the methods
             with pruning.
     """
     from pydantic import ValidationError
@@ -1001,9 +993,7 @@ def main_corr(
         known = {t.name for t in default_tasks(split, 1)}
         if unknown := [t for t in tasks if t not in known]:
             raise InputError("--tasks", f"unknown task(s) {', '.join(unknown)}; known: {', '.join(sorted(known))}")
-    if variants and (bad := [v for v in variants if v not in VARIANTS]):
-        raise InputError("--variants", f"unknown variant(s) {', '.join(bad)}; valid: {', '.join(VARIANTS)}")
-    methods = method_configs(list(backbones) if backbones else [base.backbone], list(variants) if variants else VARIANTS, base)
+    configs = method_configs(list(backbones) if backbones else [base.backbone], list(methods) if methods else tuple(METHODS), base)
     task_list = default_tasks(split, poses, task_names)
     claim_directory(out, CORR_OUTPUT)  # refuse a foreign --out before the benchmark runs, not after
     cache_dir = Path(cache) if cache else out.parent / ".sparsedff-corr-cache"
@@ -1015,12 +1005,12 @@ def main_corr(
 
         console = Console(stderr=True)
         with console.status("bench corr") as status:
-            rows = run_corr_bench(task_list, methods, noise, seeds, cache_dir, QuerySpec(), width, height,
+            rows = run_corr_bench(task_list, configs, noise, seeds, cache_dir, QuerySpec(), width, height,
                                   log=lambda m: status.update(f"bench corr · {m} · {time.perf_counter() - t0:.0f} s"))
     else:
-        rows = run_corr_bench(task_list, methods, noise, seeds, cache_dir, QuerySpec(), width, height)
+        rows = run_corr_bench(task_list, configs, noise, seeds, cache_dir, QuerySpec(), width, height)
     config = {
-        "tasks": [asdict(t) for t in task_list], "methods": {k: v.model_dump(mode="json") for k, v in methods.items()},
+        "tasks": [asdict(t) for t in task_list], "methods": {k: v.model_dump(mode="json") for k, v in configs.items()},
         "noise_m": noise, "seeds": seeds, "split": split, "width": width, "height": height,
         "queries": asdict(QuerySpec()), "wall_s": time.perf_counter() - t0,
     }

@@ -19,7 +19,8 @@ calibration); ``gt.json`` lives in ``eval/`` and is read by the grasp execution 
 with clutter is given to the method without its object mask (the paper removes the table by
 RANSAC in multi-object scenes).
 
-**Methods** (:data:`METHODS`): ``sparsedff`` (full), ``dff`` (raw features, no φ, no pruning,
+**Methods** (:data:`sparsedff.methods.METHODS`, and the oracles of
+:mod:`sparsedff.bench.oracles`): ``sparsedff`` (full), ``dff`` (raw features, no φ, no pruning,
 the same optimiser: the paper's naive baseline), ``no-refine`` and ``no-prune``.
 
 **Resumable.** Each finished (task, trial, method) writes ``trials/<task>/<trial>/<method>.json``
@@ -54,17 +55,11 @@ from sparsedff.bench.suite import Suite, TaskSpec, has_clutter, load_suite, sour
 from sparsedff.errors import InputError
 from sparsedff.hand.closing import ClosingConfig
 from sparsedff.interrupt import signal_actions
+from sparsedff.methods import DEFAULT_METHOD, METHODS, Method, get_method
 from sparsedff.model import FitConfig
 from sparsedff.outputs import OutputKind, claim_directory, format_is
 from sparsedff.versions import software_versions
 
-#: The benchmark's methods: the full method, the paper's naive DFF, and the two ablations.
-METHODS: dict[str, dict[str, bool]] = {
-    "sparsedff": {"refine": True, "prune": True},
-    "dff": {"refine": False, "prune": False},
-    "no-refine": {"refine": False, "prune": True},
-    "no-prune": {"refine": True, "prune": False},
-}
 RUN_FORMAT = "sparsedff-bench-run/1"
 RUN_OUTPUT = OutputKind(
     "bench-run", "bench run directory", "work/run.json", format_is(RUN_FORMAT),
@@ -74,8 +69,9 @@ RUN_OUTPUT = OutputKind(
 nothing but the run's own files; the run never removes anything in it."""
 
 
-def method_config(method: str, base: FitConfig | None = None) -> FitConfig:
-    """The :class:`~sparsedff.model.FitConfig` of a benchmark method.
+def benchmark_method(method: str) -> Method:
+    """The registered method a benchmark method runs (:data:`sparsedff.methods.METHODS`); an
+    oracle (:data:`~sparsedff.bench.oracles.ORACLES`) runs the method it starts from.
 
     Raises:
         InputError: for an unknown method name.
@@ -83,17 +79,13 @@ def method_config(method: str, base: FitConfig | None = None) -> FitConfig:
     from sparsedff.bench.oracles import ORACLES
 
     if method in ORACLES:
-        return method_config(ORACLES[method] or "sparsedff", base)
-    if method not in METHODS:
-        raise InputError("--methods", f"unknown method {method!r}; valid: {', '.join([*METHODS, *ORACLES])}")
-    base = base or FitConfig()
-    flags = METHODS[method]
-    update: dict[str, Any] = {}
-    if not flags["refine"]:
-        update["refine"] = None
-    if not flags["prune"]:
-        update["prune"] = base.prune.model_copy(update={"enabled": False})
-    return base.model_copy(update=update)
+        method = ORACLES[method] or DEFAULT_METHOD
+    return get_method(method, "--methods", extra=tuple(ORACLES))
+
+
+def method_config(method: str, base: FitConfig | None = None) -> FitConfig:
+    """The :class:`~sparsedff.model.FitConfig` of a benchmark method (:func:`benchmark_method`)."""
+    return benchmark_method(method).fit_config(base)
 
 
 class RunSettings(BaseModel):
@@ -159,16 +151,18 @@ class RunSettings(BaseModel):
             base = base.model_copy(update={"refine": refined})
         return method_config(method, base)
 
-    def optimize_config(self) -> Any:
+    def optimize_config(self, method: str = DEFAULT_METHOD) -> Any:
+        """The optimiser's settings for ``method``: its registered overrides, then this run's."""
         from sparsedff.hand.optimize import OptimizeConfig
 
+        base = benchmark_method(method).optimize_config()
         update: dict[str, Any] = {k: v for k, v in (("restarts", self.restarts), ("iterations", self.iterations)) if v is not None}
         if not self.halving:
             update["prune_at"] = ()
         weights = {k: v for k, v in (("surface_distance", self.surface_distance), ("joint_prior", self.joint_prior)) if v is not None}
         if weights:
-            update["weights"] = OptimizeConfig().weights.model_copy(update=weights)
-        return OptimizeConfig().model_copy(update=update)
+            update["weights"] = base.weights.model_copy(update=weights)
+        return base.model_copy(update=update)
 
 
 @dataclass(frozen=True)
@@ -420,7 +414,7 @@ def run_trial(
             target = type(target)(target.cloud, target.features, {"features": features_s, **target.timing_s})
             if method == "oracle-features":
                 model, target = _oracle_inputs(task, model, target, cache, source, entry)
-            pose = transfer_features(model, target, hand, settings.optimize_config(), settings.init_config(),
+            pose = transfer_features(model, target, hand, settings.optimize_config(method), settings.init_config(),
                                      inputs={"model": str(layout.model_dir(task.name, method)), "scene": str(entry.scene_dir)},
                                      closing=settings.closing).pose
         pose.write(folder / f"{method}.pose.json")
