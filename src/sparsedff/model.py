@@ -88,9 +88,9 @@ class FitConfig(BaseModel):
     model_config = ConfigDict(frozen=True, extra="forbid")
 
     backbone: str = "combined"
-    """2D backbone name (``sparsedff.features.BACKBONE_NAMES``) or a local DINOv2 directory."""
+    """2D backbone name (``sparsedff.features.registry.BACKBONE_NAMES``) or a local DINOv2 directory."""
     backbone_options: dict[str, Any] = Field(default_factory=dict)
-    """Options of the backbone's config (see ``sparsedff.features.make_backbone``)."""
+    """Options of the backbone's config (see ``sparsedff.features.registry.make_backbone``)."""
     cloud: CloudConfig = CloudConfig(use_mask=True)
     """Fusion and cleaning of the views. The object mask is used when the views have one, as
     the paper segments the object (SAM) in single-object scenes."""
@@ -241,7 +241,7 @@ def _load_cloud(path: Path, dim: int) -> SourceCloud:
 
 def _known_backbone(name: str) -> bool:
     """Whether ``name`` is a registered backbone, a DINOv2 hub id or an existing directory."""
-    from sparsedff.features import BACKBONE_NAMES
+    from sparsedff.features.registry import BACKBONE_NAMES
 
     return name in BACKBONE_NAMES or name.startswith("facebook/dinov2") or Path(name).is_dir()
 

@@ -16,7 +16,8 @@ import numpy as np
 import numpy.typing as npt
 
 from sparsedff.errors import InputError
-from sparsedff.features import Backbone, backbone_options, lift, make_backbone
+from sparsedff.features.base import Backbone, lift
+from sparsedff.features.registry import backbone_options, make_backbone
 from sparsedff.field.field import FeatureField
 from sparsedff.field.prune import calibrate_and_prune, prune
 from sparsedff.field.refine import TrainedRefiner, train_refiner

@@ -7,7 +7,8 @@ import pytest
 from scipy import ndimage
 
 from sparsedff.errors import InputError
-from sparsedff.features import BACKBONE_NAMES, Backbone, FeatureMap, lift, make_backbone, sample
+from sparsedff.features.base import Backbone, FeatureMap, lift, sample
+from sparsedff.features.registry import BACKBONE_NAMES, make_backbone
 from sparsedff.scene.geometry import PointCloud, fuse
 from sparsedff.scene.types import RGBDView, Scene
 
@@ -213,7 +214,7 @@ def test_registry_passes_options_and_configs() -> None:
 def test_backbone_options_round_trip_through_json(name: str) -> None:
     import json
 
-    from sparsedff.features import backbone_options
+    from sparsedff.features.registry import backbone_options
 
     custom = {
         "lab-daisy": {"step": 8, "lab_sigmas_px": [3.0]},

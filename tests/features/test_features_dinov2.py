@@ -10,7 +10,8 @@ import pytest
 import torch
 
 from sparsedff.errors import InputError
-from sparsedff.features import Backbone, backbone_options, lift, make_backbone, sample
+from sparsedff.features.base import Backbone, lift, sample
+from sparsedff.features.registry import backbone_options, make_backbone
 from sparsedff.features.dinov2 import DinoV2Backbone, DinoV2Config, resized_size
 from sparsedff.scene.geometry import fuse
 from sparsedff.scene.types import RGBDView

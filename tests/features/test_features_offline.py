@@ -8,7 +8,8 @@ import numpy as np
 import pytest
 from skimage.feature import daisy
 
-from sparsedff.features import FeatureMap, lift, make_backbone, sample
+from sparsedff.features.base import FeatureMap, lift, sample
+from sparsedff.features.registry import make_backbone
 from sparsedff.features.offline import (
     CombinedBackbone,
     CombinedConfig,

@@ -397,7 +397,7 @@ class SceneCache:
     # raw features --------------------------------------------------------------------------
     def features(self, entry: CachedScene, config: FitConfig) -> tuple[PointCloud, npt.NDArray[np.float32], dict[str, Any]]:
         """(cloud, raw backbone features, resolved backbone options) of a scene for a config."""
-        from sparsedff.features import backbone_options, make_backbone
+        from sparsedff.features.registry import backbone_options, make_backbone
 
         backbone = make_backbone(config.backbone, **config.backbone_options)
         options = backbone_options(backbone)
@@ -408,7 +408,7 @@ class SceneCache:
         if path.is_file():
             with np.load(path, allow_pickle=False) as z:
                 return cloud, np.ascontiguousarray(z["features"], dtype=np.float32), options
-        from sparsedff.features import lift
+        from sparsedff.features.base import lift
         from sparsedff.scene.io import read_scene
 
         self.log(f"features {config.backbone} on {entry.request.object}")

@@ -21,7 +21,7 @@ from dataclasses import dataclass, replace
 import numpy as np
 from pydantic import BaseModel, ConfigDict, Field
 
-from sparsedff.scene.clean import _o3d_cloud, _open3d
+from sparsedff.scene._o3d import o3d_cloud, o3d_module
 from sparsedff.scene.geometry import backproject
 from sparsedff.scene.types import FloatArray, Scene
 
@@ -112,11 +112,11 @@ def align_views(scene: Scene, config: AlignConfig | None = None) -> tuple[Scene,
     fitness, rmse = np.zeros(K), np.zeros(K)
     if K < 2:
         return scene, AlignReport(corrections, fitness, rmse)
-    o3d = _open3d()
+    o3d = o3d_module()
     base = [_view_points(scene, k, cfg.voxel_m) for k in range(K)]
     clouds = []
     for points in base:
-        cloud = _o3d_cloud(points)
+        cloud = o3d_cloud(points)
         cloud.estimate_normals(o3d.geometry.KDTreeSearchParamHybrid(radius=cfg.normals_radius_m, max_nn=30))
         clouds.append(cloud)
     method = o3d.pipelines.registration.TransformationEstimationPointToPlane()
@@ -130,9 +130,9 @@ def align_views(scene: Scene, config: AlignConfig | None = None) -> tuple[Scene,
             others = [j for j in range(K) if j != k and base[j].shape[0]]
             if base[k].shape[0] == 0 or not others:
                 continue
-            target = _o3d_cloud(np.concatenate([moved(j) for j in others]))
+            target = o3d_cloud(np.concatenate([moved(j) for j in others]))
             target.estimate_normals(o3d.geometry.KDTreeSearchParamHybrid(radius=cfg.normals_radius_m, max_nn=30))
-            source = _o3d_cloud(moved(k))
+            source = o3d_cloud(moved(k))
             result = o3d.pipelines.registration.registration_icp(
                 source, target, cfg.max_correspondence_m, np.eye(4), method, criteria
             )

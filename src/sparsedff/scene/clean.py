@@ -9,35 +9,20 @@ vectorised numpy (voxel keys). Open3D is imported on first use, so importing
 
 from __future__ import annotations
 
-import importlib
 import logging
 from dataclasses import dataclass
-from types import ModuleType
-from typing import TYPE_CHECKING
 
 import numpy as np
 import numpy.typing as npt
 from pydantic import BaseModel, ConfigDict, Field
 
 from sparsedff.errors import InputError
+from sparsedff.scene._o3d import o3d_cloud, o3d_module
+from sparsedff.scene.align import align_views
 from sparsedff.scene.geometry import PointCloud, camera_centers, fuse
 from sparsedff.scene.types import FloatArray, Scene
 
-if TYPE_CHECKING:
-    import open3d
-
 _log = logging.getLogger(__name__)
-
-
-def _open3d() -> ModuleType:
-    return importlib.import_module("open3d")
-
-
-def _o3d_cloud(points: FloatArray) -> open3d.geometry.PointCloud:
-    o3d = _open3d()
-    return o3d.geometry.PointCloud(
-        o3d.utility.Vector3dVector(np.ascontiguousarray(points, dtype=np.float64))
-    )
 
 
 @dataclass(frozen=True)
@@ -103,11 +88,11 @@ def fit_table_plane(
         up_arr = np.asarray(up, dtype=np.float64).reshape(3)
         up_unit = up_arr / np.linalg.norm(up_arr)
     candidates = np.arange(len(cloud))
-    _open3d().utility.random.seed(int(seed))
+    o3d_module().utility.random.seed(int(seed))
     for _ in range(max_attempts):
         if candidates.size < max(ransac_n, 3):
             break
-        pcd = _o3d_cloud(cloud.points[candidates])
+        pcd = o3d_cloud(cloud.points[candidates])
         _, inlier_list = pcd.segment_plane(
             distance_threshold=float(distance_m),
             ransac_n=int(ransac_n),
@@ -192,7 +177,7 @@ def remove_outliers(
     """
     if len(cloud) <= nb_neighbors:
         return cloud
-    _, kept = _o3d_cloud(cloud.points).remove_statistical_outlier(
+    _, kept = o3d_cloud(cloud.points).remove_statistical_outlier(
         nb_neighbors=int(nb_neighbors), std_ratio=float(std_ratio)
     )
     return cloud.select(np.sort(np.asarray(kept, dtype=np.int64)))
@@ -253,9 +238,9 @@ def estimate_normals(
     """
     if len(cloud) == 0:
         return cloud.with_normals(np.zeros((0, 3)))
-    pcd = _o3d_cloud(cloud.points)
+    pcd = o3d_cloud(cloud.points)
     pcd.estimate_normals(
-        _open3d().geometry.KDTreeSearchParamHybrid(radius=float(radius), max_nn=int(max_nn))
+        o3d_module().geometry.KDTreeSearchParamHybrid(radius=float(radius), max_nn=int(max_nn))
     )
     normals = np.asarray(pcd.normals, dtype=np.float64).copy()
     if camera_centers is not None:
@@ -315,8 +300,6 @@ def prepare_cloud(scene: Scene, config: CloudConfig | None = None) -> PointCloud
     """
     cfg = config or CloudConfig()
     if cfg.align_views:
-        from sparsedff.scene.align import align_views
-
         scene = align_views(scene)[0]
     cloud = fuse(scene, use_mask=cfg.use_mask, crop=cfg.crop)
 

@@ -10,6 +10,9 @@ import numpy.typing as npt
 
 FloatArray = npt.NDArray[np.float64]
 
+#: Colour of the pruned points in the field pictures and the field report, RGB in [0, 1].
+PRUNED_RGB = (0.85, 0.1, 0.1)
+
 #: Rows used to fit the PCA (a deterministic subsample of the stacked features).
 PCA_SAMPLE = 20000
 

@@ -30,10 +30,9 @@ from sparsedff.errors import InputError
 from sparsedff.model import FieldModel
 from sparsedff.scene.geometry import PointCloud
 from sparsedff.scene.types import Scene
-from sparsedff.viz.colors import pca_colors, similarity_colors
+from sparsedff.viz.colors import PRUNED_RGB, pca_colors, similarity_colors
+from sparsedff.viz.html import field_html
 from sparsedff.viz.render import cloud_image, grid, save_png
-
-PRUNED_RGB = (0.85, 0.1, 0.1)
 
 
 @dataclass(frozen=True)
@@ -150,7 +149,5 @@ def field_pictures(
     panels.extend(sim_images)
     written.append(save_png(grid(panels, 3), out / "field.png"))
     if html:
-        from sparsedff.viz.html import field_html
-
         written.append(field_html(model, views, out / "field.html"))
     return written

@@ -15,6 +15,8 @@ from typing import Any
 import numpy as np
 import numpy.typing as npt
 
+from sparsedff.viz.colors import PRUNED_RGB, similarity_colors
+
 
 def _rgb(colors: npt.ArrayLike) -> list[str]:
     c = (255 * np.clip(np.asarray(colors, dtype=np.float64), 0, 1)).round().astype(int)
@@ -66,8 +68,6 @@ def field_html(model: Any, views: Any, path: Path, title: str = "sparsedff field
     import plotly.graph_objects as go
 
     from sparsedff.hand import shadow_hand
-    from sparsedff.viz.colors import similarity_colors
-    from sparsedff.viz.field import PRUNED_RGB
 
     traces, groups = [], []
     shift = {}
