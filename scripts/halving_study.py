@@ -68,7 +68,7 @@ def _job(args: tuple) -> dict[str, Any]:
     from sparsedff.hand import HandPose, shadow_hand
     from sparsedff.pipeline import apply_features
     from sparsedff.sim.grasp import execute_grasp
-    from sparsedff.transfer import transfer_features
+    from sparsedff.grasp_transfer import transfer_features
 
     torch.set_num_threads(1)
     layout = Layout(Path(run) / "work")

@@ -29,7 +29,7 @@ from sparsedff.atomic import atomic_directory
 from sparsedff.bench.corr import CORR_FORMAT, CORR_OUTPUT
 from sparsedff.bench.grasp import RUN_FORMAT
 from sparsedff.cli import app, main
-from sparsedff.demo import DEMO_FORMAT, DEMO_OUTPUT, DemoSettings, run_demo
+from sparsedff.end_to_end import DEMO_FORMAT, DEMO_OUTPUT, DemoSettings, run_demo
 from sparsedff.errors import InputError, environment_fault
 from sparsedff.model import MODEL_OUTPUT, load_model
 from sparsedff.outputs import MANIFEST, claim_directory, foreign_entry

@@ -75,7 +75,7 @@ def demo_command(
     quiet: Annotated[bool, typer.Option("--quiet", help="Print nothing.")] = False,
 ) -> None:
     """The whole pipeline on Bowl1 → Mug: render, demo, fit, transfer, execute; print success."""
-    from sparsedff.demo import DemoSettings, run_demo
+    from sparsedff.end_to_end import DemoSettings, run_demo
     from sparsedff.methods import get_method
 
     get_method(method)  # an unknown name is one line naming --method
@@ -374,7 +374,7 @@ def transfer_command(
     from sparsedff.hand.optimize import OptimizeConfig
     from sparsedff.model import load_model
     from sparsedff.scene.io import read_scene
-    from sparsedff.transfer import transfer
+    from sparsedff.grasp_transfer import transfer
 
     _file_out(out)
     fitted = load_model(model)

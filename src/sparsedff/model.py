@@ -25,7 +25,7 @@ from pydantic import BaseModel, ConfigDict, Field, ValidationError
 from safetensors import SafetensorError, safe_open
 from safetensors.numpy import save as safetensors_bytes
 
-from sparsedff import __version__
+from sparsedff._version import __version__
 from sparsedff.atomic import atomic_directory
 from sparsedff.errors import InputError
 from sparsedff.outputs import OutputKind, format_is

@@ -211,7 +211,7 @@ def write_manifest(root: Path, kind: OutputKind) -> None:
 
 
 def _version() -> str:
-    from sparsedff import __version__
+    from sparsedff._version import __version__
 
     return f"sparsedff {__version__}"
 

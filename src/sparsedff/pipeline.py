@@ -74,14 +74,28 @@ def raw_features(scene: Scene, config: FitConfig) -> tuple[PointCloud, npt.NDArr
 def fit(
     scene: Scene,
     demo: HandPose,
-    config: FitConfig,
+    config: FitConfig | None = None,
     progress: Callable[[int, float], None] | None = None,
 ) -> FieldModel:
     """Build the source field: lift features, train φ on cross-view pairs, prune.
 
+    Args:
+        scene: the source scene (:func:`sparsedff.scene.io.read_scene`).
+        demo: the demonstrated hand pose on it (world frame).
+        config: the fit's settings (default: :class:`~sparsedff.model.FitConfig`'s, the
+            ``sparsedff`` method; ``get_method(name).fit_config()`` for another).
+        progress: called with (iteration, loss) during φ's training.
+
+    Returns:
+        The model (:func:`sparsedff.model.save_model` writes it as ``fit --out`` does).
+
+    Example:
+        >>> model = fit(read_scene("out/demo/source"), read_pose("out/demo/demo.json")[0])  # doctest: +SKIP
+
     Raises:
         InputError: for an empty cloud or views that do not overlap (no contrastive positives).
     """
+    config = config or FitConfig()
     cloud, raw, options, t_features = raw_features(scene, config)
     model = fit_features(cloud, raw, config, demo, options, label=scene.label, progress=progress)
     model.info["timing_s"] = {"features": t_features, **model.info["timing_s"]}

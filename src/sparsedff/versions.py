@@ -11,7 +11,7 @@ def software_versions() -> dict[str, str]:
     import numpy
     import torch
 
-    from sparsedff import __version__
+    from sparsedff._version import __version__
 
     return {"sparsedff": __version__, "python": platform.python_version(), "numpy": numpy.__version__,
             "torch": torch.__version__, "mujoco": mujoco.__version__}

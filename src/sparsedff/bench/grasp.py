@@ -153,8 +153,6 @@ class RunSettings(BaseModel):
 
     def optimize_config(self, method: str = DEFAULT_METHOD) -> Any:
         """The optimiser's settings for ``method``: its registered overrides, then this run's."""
-        from sparsedff.hand.optimize import OptimizeConfig
-
         base = benchmark_method(method).optimize_config()
         update: dict[str, Any] = {k: v for k, v in (("restarts", self.restarts), ("iterations", self.iterations)) if v is not None}
         if not self.halving:
@@ -379,7 +377,7 @@ def run_trial(
     from sparsedff.pipeline import apply_features
     from sparsedff.sim.grasp import execute_grasp
     from sparsedff.sim.touch import execute_touch
-    from sparsedff.transfer import transfer_features
+    from sparsedff.grasp_transfer import transfer_features
 
     todo = [m for m in methods if applies(m, task) and not layout.record(task.name, trial, m).is_file()]
     if not todo:

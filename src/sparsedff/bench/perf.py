@@ -149,7 +149,7 @@ def main_perf(out: Path, cache: Path | None = None, quiet: bool = True) -> dict[
     from sparsedff.pipeline import apply_features, fit, fit_features, raw_features, target_field
     from sparsedff.scene.io import read_scene
     from sparsedff.sim.demo import stored_demo
-    from sparsedff.transfer import transfer, transfer_features
+    from sparsedff.grasp_transfer import transfer, transfer_features
 
     suite = load_suite(PERF_SUITE)
     task = next(t for t in suite.tasks if t.name == PERF_TASK)

@@ -57,7 +57,7 @@ def _isolated(fn: Any, *args: Any) -> dict[str, Any]:
 
 def _baseline_job() -> dict[str, Any]:
     import sparsedff.pipeline  # noqa: F401 - the imports are what is measured
-    import sparsedff.transfer  # noqa: F401
+    import sparsedff.grasp_transfer  # noqa: F401
 
     return {"peak_rss_mb": peak_rss_mb()}
 
@@ -122,7 +122,7 @@ def _transfer_job(model_dir: str, scene: str, restarts: int, query_points: int, 
     from sparsedff.hand.surface import SurfaceSamplingConfig
     from sparsedff.model import load_model
     from sparsedff.scene.io import read_scene
-    from sparsedff.transfer import transfer
+    from sparsedff.grasp_transfer import transfer
 
     model = load_model(Path(model_dir))
     target = read_scene(scene)

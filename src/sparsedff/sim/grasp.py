@@ -49,7 +49,7 @@ import numpy.typing as npt
 from pydantic import BaseModel, ConfigDict, Field
 from scipy.spatial import cKDTree
 
-from sparsedff import __version__
+from sparsedff._version import __version__
 from sparsedff.atomic import atomic_file
 from sparsedff.errors import InputError
 from sparsedff.hand.model import HandModel, shadow_hand

@@ -21,7 +21,7 @@ import numpy as np
 from PIL import Image
 from pydantic import BaseModel, ConfigDict, Field, field_validator
 
-from sparsedff import __version__
+from sparsedff._version import __version__
 from sparsedff.errors import InputError
 from sparsedff.outputs import claim_directory
 from sparsedff.scene.io import SCENE_OUTPUT, write_scene

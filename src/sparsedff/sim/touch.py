@@ -37,7 +37,7 @@ import numpy as np
 import numpy.typing as npt
 from pydantic import BaseModel, ConfigDict, Field
 
-from sparsedff import __version__
+from sparsedff._version import __version__
 from sparsedff.atomic import atomic_file
 from sparsedff.errors import InputError
 from sparsedff.hand.model import HandModel, shadow_hand

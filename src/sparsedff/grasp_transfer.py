@@ -19,7 +19,7 @@ from pathlib import Path
 
 from sparsedff.hand.closing import ClosingConfig, close_onto, demo_contacts
 from sparsedff.hand.init import InitConfig, initial_poses
-from sparsedff.hand.model import HandModel
+from sparsedff.hand.model import HandModel, shadow_hand
 from sparsedff.hand.optimize import (
     OptimizeConfig,
     OptimizeResult,
@@ -67,7 +67,7 @@ def optimization_record(result: OptimizeResult) -> dict[str, object]:
 def transfer(
     model: FieldModel,
     scene: Scene,
-    hand: HandModel,
+    hand: HandModel | None = None,
     optimize: OptimizeConfig | None = None,
     init: InitConfig | None = None,
     inputs: dict[str, str] | None = None,
@@ -76,16 +76,20 @@ def transfer(
 ) -> TransferResult:
     """Optimise the demo's grasp on ``scene`` with the model's fields.
 
+    Example:
+        >>> result = transfer(load_model("out/demo/model"), read_scene("out/demo/target"))  # doctest: +SKIP
+        >>> result.pose.write("grasp.json")  # doctest: +SKIP
+
     Args:
         model: from ``fit``; its demo pose is the grasp to transfer.
         scene: the target scene (never its ground truth).
-        hand: the hand the demo was recorded with.
+        hand: the hand the demo was recorded with (default: the Shadow Hand).
         optimize: optimiser settings (restarts, iterations, weights, seed).
         init: initialisation settings (``feature_guided=False`` for the ablation).
         inputs: paths to record in the result (``model``, ``scene``).
         closing: closing onto the target after the optimisation (default on).
     """
-    return transfer_features(model, scene_features(model, scene), hand, optimize, init, inputs, closing=closing)
+    return transfer_features(model, scene_features(model, scene), hand or shadow_hand(), optimize, init, inputs, closing=closing)
 
 
 def transfer_features(

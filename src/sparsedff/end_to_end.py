@@ -88,7 +88,7 @@ def run_demo(out: Path, settings: DemoSettings | None = None, log: Callable[[str
     from sparsedff.sim.demo import stored_demo
     from sparsedff.sim.grasp import execute_grasp
     from sparsedff.sim.tabletop import render_scene
-    from sparsedff.transfer import transfer
+    from sparsedff.grasp_transfer import transfer
 
     settings = settings or DemoSettings()
     log = log or (lambda _m: None)
