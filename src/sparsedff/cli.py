@@ -25,6 +25,7 @@ from typer.exceptions import TyperException
 from sparsedff.errors import InputError, environment_fault
 from sparsedff.interrupt import Interrupted, raise_interrupted, signal_actions
 from sparsedff.methods import DEFAULT_METHOD, LEGACY_VARIANTS, METHODS
+from sparsedff.validation import option_error
 
 METHOD_NAMES = tuple(METHODS)
 
@@ -44,12 +45,6 @@ app.add_typer(bench_app, name="bench")
 app.add_typer(viz_app, name="viz")
 
 _out = Console(highlight=False, soft_wrap=True)
-
-
-def _option_error(exc) -> InputError:
-    """A pydantic ``ValidationError`` of command options → the first problem, naming its option."""
-    first = exc.errors()[0]
-    return InputError("--" + str(first["loc"][0]).replace("_", "-"), first["msg"].lower())
 
 
 def _file_out(*paths: Path | None) -> None:
@@ -124,7 +119,7 @@ def sim_scene(
     try:
         request = SceneRequest(**fields)
     except ValidationError as exc:
-        raise _option_error(exc) from None
+        raise option_error(exc, {"yaw_deg": "--yaw", "quaternion_wxyz": "--quaternion"}) from None
     gt = render_scene(request, out)
     per_view = gt["timing_s"]["render_per_view"]
     _say(
@@ -429,8 +424,7 @@ def _closing_config(off: bool, overrides: list[str] | None):
     try:
         return ClosingConfig(**fields)
     except ValidationError as exc:
-        first = exc.errors()[0]
-        raise InputError("--closing", f"invalid override {'.'.join(str(p) for p in first['loc'])}: {first['msg'].lower()}") from None
+        raise option_error(exc, override="--closing") from None
 
 
 def _corr_methods(methods: str | None, variants: str | None) -> list[str] | None:
@@ -491,6 +485,16 @@ def bench_corr(
     _say(quiet, f"wrote {out}/results.json and {out}/report.md")
 
 
+#: ``bench run``'s flags of the :class:`~sparsedff.bench.grasp.RunSettings` fields not named
+#: after them (:func:`~sparsedff.validation.option_flag`).
+RUN_FLAGS = {
+    "surface_distance": "--surface-distance-weight", "joint_prior": "--joint-prior-weight",
+    "sensor.extrinsic_m": "--extrinsic-noise-m", "sensor.extrinsic_deg": "--extrinsic-noise-deg",
+    "sensor.missing_depth": "--missing-depth-fraction", "feature_init": "--no-feature-init",
+    "halving": "--no-halving", "closing": "--closing",
+}
+
+
 @bench_app.command("run")
 def bench_run(
     out: Annotated[Path, typer.Option("--out", help="Output directory (results.json, report.md, work/).")],
@@ -533,8 +537,6 @@ def bench_run(
     from sparsedff.bench.corr import parse_overrides
     from sparsedff.bench.grasp import RunSettings, main_run
 
-    if missing_depth_fraction >= 1:
-        raise InputError("--missing-depth-fraction", f"must be below 1, got {missing_depth_fraction:g}")
     try:
         settings = RunSettings(width=width, height=height, depth_noise_m=depth_noise_m, fit_iterations=fit_iterations,
                                restarts=restarts, iterations=iterations, surface_distance=surface_distance_weight,
@@ -545,7 +547,7 @@ def bench_run(
                                refine=parse_overrides(refine or [], "--refine"), seed_offset=seed_offset,
                                closing=_closing_config(no_closing, closing))
     except ValidationError as exc:
-        raise _option_error(exc) from None
+        raise option_error(exc, RUN_FLAGS) from None
     command = "sparsedff " + " ".join(sys.argv[1:]) if sys.argv[1:3] == ["bench", "run"] else None
     results = main_run(out, suite, _csv(methods, "--methods"), trials, _csv(tasks, "--tasks"), workers, settings,
                        quiet=quiet, command=command, html=html)

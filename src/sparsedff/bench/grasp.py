@@ -58,6 +58,7 @@ from sparsedff.interrupt import signal_actions
 from sparsedff.methods import DEFAULT_METHOD, METHODS, Method, get_method
 from sparsedff.model import FitConfig
 from sparsedff.outputs import OutputKind, claim_directory, format_is
+from sparsedff.validation import option_error
 from sparsedff.versions import software_versions
 
 RUN_FORMAT = "sparsedff-bench-run/1"
@@ -145,9 +146,7 @@ class RunSettings(BaseModel):
             try:
                 refined = RefineConfig.model_validate(fields)
             except ValidationError as exc:
-                first = exc.errors()[0]
-                where = ".".join(str(p) for p in first["loc"])
-                raise InputError("--refine", f"invalid override {where}: {first['msg']}") from None
+                raise option_error(exc, override="--refine") from None
             base = base.model_copy(update={"refine": refined})
         return method_config(method, base)
 

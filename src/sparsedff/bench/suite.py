@@ -38,6 +38,7 @@ from pydantic import BaseModel, ConfigDict, Field, ValidationError, field_valida
 
 from sparsedff.errors import InputError
 from sparsedff.sim.tabletop import SceneRequest
+from sparsedff.validation import file_error
 
 #: The built-in suites (files ``sparsedff/data/suites/<name>.yaml``); ``paper`` = the paper's
 #: Tables 1 and 2; ``paper-beyond`` = its §4.2 touches; ``rigid-reposing`` = issue 4's
@@ -182,9 +183,7 @@ def parse_suite(path: Path) -> Suite:
     try:
         suite = Suite.model_validate({**data, "root": path.parent.resolve()})
     except ValidationError as exc:
-        first = exc.errors()[0]
-        where = ".".join(str(p) for p in first["loc"])
-        raise InputError(path, f"{where}: {first['msg']}") from None
+        raise file_error(path, exc) from None
     for i, task in enumerate(suite.tasks):
         for role, spec in (("demo", task.demo), ("target", task.target)):
             resolved = suite.resolve(spec.object)

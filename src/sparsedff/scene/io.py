@@ -26,7 +26,7 @@ import json
 import math
 import os
 import re
-from collections.abc import Mapping, Sequence
+from collections.abc import Mapping
 from pathlib import Path, PurePosixPath
 from typing import Any
 
@@ -39,6 +39,7 @@ from sparsedff.atomic import atomic_directory
 from sparsedff.errors import InputError
 from sparsedff.outputs import OutputKind, format_is
 from sparsedff.scene.types import FloatArray, RGBDView, Scene, Workspace
+from sparsedff.validation import file_error
 
 SCENE_FORMAT = "sparsedff-scene/1"
 """The value of ``format`` in scene.json that this module reads and writes."""
@@ -90,44 +91,6 @@ class _SceneModel(_Strict):
     depth_unit_m: float
     views: list[_ViewModel]
     workspace: _WorkspaceModel | None = None
-
-
-_PYDANTIC_MESSAGES = {
-    "model_type": "must be a JSON object",
-    "dict_type": "must be a JSON object",
-    "list_type": "must be a JSON array",
-    "float_type": "must be a number",
-    "int_type": "must be an integer",
-    "string_type": "must be a string",
-    "bool_type": "must be true or false",
-}
-
-
-def _loc(parts: Sequence[int | str]) -> str:
-    """A pydantic error location as ``views[0].K[1]``."""
-    out = ""
-    for part in parts:
-        out += f"[{part}]" if isinstance(part, int) else (f".{part}" if out else str(part))
-    return out or "(top level)"
-
-
-def validation_problem(error: ValidationError) -> str:
-    """A pydantic error as one lower-case line: the first problem and a count of the others."""
-    errors = error.errors()
-    first = errors[0]
-    where = _loc(first["loc"])
-    if first["type"] == "missing":
-        problem = f"missing required key '{where}'"
-    else:
-        msg = _PYDANTIC_MESSAGES.get(first["type"], first["msg"])
-        problem = f"{where}: {msg[:1].lower()}{msg[1:]}"
-        if "input" in first:
-            shown = json.dumps(first["input"], default=str)
-            if len(shown) <= 40:
-                problem += f", got {shown}"
-    if len(errors) > 1:
-        problem += f" (and {len(errors) - 1} more problem{'s' if len(errors) > 2 else ''})"
-    return problem
 
 
 # --------------------------------------------------------------------------- shared checks
@@ -401,7 +364,7 @@ def read_scene(path: Path | str) -> Scene:
     try:
         model = _SceneModel.model_validate(raw)
     except ValidationError as exc:
-        raise InputError(scene_json, validation_problem(exc)) from None
+        raise file_error(scene_json, exc) from None
 
     unit = _check_depth_unit(model.depth_unit_m, scene_json)
     workspace = (

@@ -55,7 +55,8 @@ from pydantic import BaseModel, ConfigDict, ValidationError
 
 from sparsedff.errors import InputError
 from sparsedff.outputs import claim_directory
-from sparsedff.scene.io import SCENE_OUTPUT, check_intrinsics, check_rotation, validation_problem, write_scene
+from sparsedff.scene.io import SCENE_OUTPUT, check_intrinsics, check_rotation, write_scene
+from sparsedff.validation import file_error
 from sparsedff.scene.types import FloatArray, RGBDView, Scene, Workspace
 
 DEPTH_UNIT_M = 0.001
@@ -244,7 +245,7 @@ def _read_table_pose(path: Path) -> FloatArray:
     try:
         model = _TableModel.model_validate(raw)
     except ValidationError as exc:
-        raise InputError(path, validation_problem(exc)) from None
+        raise file_error(path, exc) from None
     p = model.pose.position
     t = np.array([p.x, p.y, p.z], dtype=np.float64)
     if not np.all(np.isfinite(t)):
@@ -272,7 +273,7 @@ def _read_calibration(path: Path) -> tuple[str, dict[str, FloatArray], dict[str,
     try:
         model = _CalibrationModel.model_validate(raw)
     except ValidationError as exc:
-        raise InputError(path, validation_problem(exc)) from None
+        raise file_error(path, exc) from None
     bases = [key for key in model.camera_poses if "_to_" not in key]
     if len(bases) != 1:
         raise InputError(

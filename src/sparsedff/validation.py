@@ -1,0 +1,102 @@
+"""One path from a pydantic ``ValidationError`` to the one-line error (issue 15).
+
+Every input is validated by a pydantic model: a file's content (a scene's ``scene.json``, a
+suite YAML, a calibration) or a command's options (``RunSettings``, ``SceneRequest``,
+``ClosingConfig``, …). Its first problem becomes an :class:`~sparsedff.errors.InputError`, which
+the CLI prints as ``sparsedff: error: <file or --flag>: <problem>`` and exits 2:
+
+- :func:`file_error` names the file and the field inside it (``views[0].K[1]: must be a number``);
+- :func:`option_error` names the command-line flag of the field, nested fields included
+  (``RunSettings.sensor.missing_depth`` is ``--missing-depth-fraction``), or, for a model built
+  from ``--refine KEY=VALUE``-style overrides, the flag and the key.
+"""
+
+from __future__ import annotations
+
+import json
+import os
+from collections.abc import Mapping, Sequence
+
+from pydantic import ValidationError
+
+from sparsedff.errors import InputError
+
+
+_PYDANTIC_MESSAGES = {
+    "model_type": "must be a JSON object",
+    "dict_type": "must be a JSON object",
+    "list_type": "must be a JSON array",
+    "float_type": "must be a number",
+    "int_type": "must be an integer",
+    "string_type": "must be a string",
+    "bool_type": "must be true or false",
+}
+
+
+def _loc(parts: Sequence[int | str]) -> str:
+    """A pydantic error location as ``views[0].K[1]``."""
+    out = ""
+    for part in parts:
+        out += f"[{part}]" if isinstance(part, int) else (f".{part}" if out else str(part))
+    return out or "(top level)"
+
+
+def validation_problem(error: ValidationError) -> str:
+    """A pydantic error as one lower-case line: the first problem and a count of the others."""
+    errors = error.errors()
+    first = errors[0]
+    where = _loc(first["loc"])
+    if first["type"] == "missing":
+        problem = f"missing required key '{where}'"
+    else:
+        msg = _PYDANTIC_MESSAGES.get(first["type"], first["msg"])
+        problem = f"{where}: {msg[:1].lower()}{msg[1:]}"
+        if "input" in first:
+            shown = json.dumps(first["input"], default=str)
+            if len(shown) <= 40:
+                problem += f", got {shown}"
+    if len(errors) > 1:
+        problem += f" (and {len(errors) - 1} more problem{'s' if len(errors) > 2 else ''})"
+    return problem
+
+
+
+def file_error(path: str | os.PathLike[str], error: ValidationError) -> InputError:
+    """A file's content failed its model: the :class:`InputError` naming the file (and, in the
+    message, the field: :func:`validation_problem`)."""
+    return InputError(path, validation_problem(error))
+
+
+def option_flag(loc: Sequence[int | str], flags: Mapping[str, str] | None = None) -> str:
+    """The command-line flag of a settings field at pydantic location ``loc``.
+
+    ``flags`` maps a dotted field path (``sensor.missing_depth``) or its first component to the
+    flag; otherwise the flag is the last named component, ``--`` and dashes for underscores
+    (``drop_views`` and ``sensor.drop_views`` both give ``--drop-views``).
+    """
+    names = [str(p) for p in loc if not isinstance(p, int)]
+    flags = flags or {}
+    dotted = ".".join(names)
+    if dotted in flags:
+        return flags[dotted]
+    if names and names[0] in flags:
+        return flags[names[0]]
+    return "--" + (names[-1] if names else "options").replace("_", "-")
+
+
+def option_error(error: ValidationError, flags: Mapping[str, str] | None = None, *, override: str | None = None) -> InputError:
+    """A command's options failed their model: the :class:`InputError` naming the flag.
+
+    Args:
+        error: the validation error of the settings model.
+        flags: field path → flag, for the fields whose flag is not their own name
+            (:func:`option_flag`).
+        override: the model was built from ``KEY=VALUE`` overrides given with this flag
+            (``--refine``): the error names the flag and the key
+            (``--refine: invalid override temperature: …``).
+    """
+    first = error.errors()[0]
+    msg = first["msg"].lower()
+    if override is not None:
+        return InputError(override, f"invalid override {'.'.join(str(p) for p in first['loc'])}: {msg}")
+    return InputError(option_flag(first["loc"], flags), msg)
