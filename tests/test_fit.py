@@ -19,7 +19,7 @@ from sparsedff.cli import main
 from sparsedff.hand import shadow_hand
 from sparsedff.hand.pose import HandPose
 from sparsedff.model import load_model
-from sparsedff.methods import get_method
+from sparsedff.methods import method_of
 from sparsedff.sim.tabletop import SceneRequest, render_scene
 
 ITERATIONS = "150"
@@ -98,7 +98,7 @@ def test_no_refine_no_prune_is_the_naive_field(scenes, tmp_path, flags):
     model = load_model(out)
     assert model.refiner is None and model.delta is None and not (out / "refine.safetensors").exists()
     assert model.source.features.shape[1] == model.feature_dim
-    assert not model.config.prune.enabled and model.config == get_method("dff").fit_config()
+    assert not model.config.prune.enabled and method_of(model.config) == "dff"
 
 
 def test_fit_refuses_an_unknown_or_benchmark_only_method(scenes, tmp_path, capsys):

@@ -3,9 +3,10 @@ field over the pruned cloud.
 
 Public API:
 
-* :mod:`~sparsedff.field.refine` — :class:`RefineConfig`, :func:`train_refiner`,
-  :class:`TrainedRefiner`, :func:`find_positive_pairs`, :func:`save_refiner`,
-  :func:`load_refiner`;
+* :mod:`~sparsedff.field.refine` — :class:`RefineConfig` (defined in
+  :mod:`~sparsedff.field.refine_config`), :func:`train_refiner`, :class:`TrainedRefiner`,
+  :func:`save_refiner`, :func:`load_refiner`;
+* :mod:`~sparsedff.field.pairs` — :func:`find_positive_pairs` (cross-view positives);
 * :mod:`~sparsedff.field.prune` — :func:`prune_votes`, :func:`calibrate_delta` and
   ``prune`` (import it from the submodule, ``from sparsedff.field.prune import prune``: a
   package-level ``prune`` would shadow the submodule ``sparsedff.field.prune``);
@@ -15,11 +16,11 @@ Public API:
 
 from sparsedff.field.field import FeatureField, dense_reference_query
 from sparsedff.field.prune import calibrate_delta, keep_count, prune_votes
+from sparsedff.field.pairs import find_positive_pairs
 from sparsedff.field.refine import (
     RefineConfig,
     Refiner,
     TrainedRefiner,
-    find_positive_pairs,
     info_nce_loss,
     load_refiner,
     resolve_positive_radius,

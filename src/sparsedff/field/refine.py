@@ -23,23 +23,8 @@ features (so the skip path keeps as much of the input as D dimensions can), ``α
 unit vectors (``‖φ(f)‖ = 1``), which fixes their scale for pruning (§3.2) and the field's L1
 energy. The MLP uses ReLU between layers and no activation on its output.
 
-**Measurement behind the design** (synthetic textured ball, 4 ray-cast views at 320 × 240,
-12.8k points; φ trained on the half x > 0.5 cm, cross-view nearest-feature matching scored on
-the *unseen* half x < −0.5 cm as the fraction of matches within 1 cm; 2000 iterations, τ =
-0.02, one seed; "Fourier" = 128 noisy random Fourier features of the world position, which are
-view-consistent by construction, concatenated with the ``lab-daisy`` channels):
-
-====================================  =====  ========================
-features                              raw    residual α=1 / plain MLP
-====================================  =====  ========================
-poor: ``lab-daisy``                   0.262  0.444 / 0.498
-good + poor: Fourier ‖ ``lab-daisy``  0.983  0.988 / 0.935
-====================================  =====  ========================
-
-"Plain MLP" is ``residual=False`` with the same sizes (hidden 256). It gains more on poor
-features but degrades good ones on unseen data; the residual φ improves both. At τ = 0.07
-(1000 iterations) the residual φ gained less (0.299 / 0.984), and a larger α (16) behaved like
-the plain MLP (0.336 / 0.918).
+The measurement behind this design (residual against plain φ on a synthetic ball) is in
+``docs/correspondence.md`` ("Why φ is residual").
 
 **Loss** (:func:`info_nce_loss`): SimCLR's NT-Xent, which the paper's eq. (1) follows, with
 optional masking of near-positives; see that function for the exact formula.
@@ -54,22 +39,19 @@ import time
 from collections.abc import Callable
 from dataclasses import dataclass, field
 from pathlib import Path
-from typing import Annotated, Literal
 
 import numpy as np
 import numpy.typing as npt
 import torch
 import torch.nn.functional as F
-from pydantic import BaseModel, ConfigDict, Field, PositiveInt
-from pykdtree.kdtree import KDTree
 from safetensors import SafetensorError, safe_open
 from safetensors.torch import save as safetensors_bytes
-from scipy.spatial import cKDTree
 from torch import nn
 
 from sparsedff.atomic import write_bytes
 from sparsedff.errors import InputError
-from sparsedff.field.prune import mean_neighbors
+from sparsedff.field.refine_config import RefineConfig
+from sparsedff.field.pairs import as_points, as_view_id, find_positive_pairs, median_point_spacing, pair_candidates
 from sparsedff.field.threads import torch_threads
 
 Float32Array = npt.NDArray[np.float32]
@@ -77,134 +59,6 @@ IntArray = npt.NDArray[np.int64]
 
 #: ``format`` entry of the safetensors metadata written by :func:`save_refiner`.
 REFINER_FORMAT = "sparsedff-refiner/1"
-#: Configuration fields that change φ's computation (checked when loading weights).
-_ARCHITECTURE_FIELDS = ("hidden", "out_dim", "residual", "residual_scale", "input_norm")
-
-PositiveFloat = Annotated[float, Field(gt=0)]
-
-
-class RefineConfig(BaseModel):
-    """Network sizes and training parameters of the refinement network φ (paper §3.1).
-
-    The defaults are this implementation's (a CPU-sized residual network); the paper's released
-    code uses the sizes in :meth:`paper_reference`.
-    """
-
-    model_config = ConfigDict(frozen=True, extra="forbid", use_attribute_docstrings=True)
-
-    hidden: tuple[PositiveInt, ...] = (256,)
-    """Hidden layer widths of φ's MLP, input side first (paper's released code: ``(3072,)``)."""
-
-    out_dim: PositiveInt | None = None
-    """Dimension D of the refined features; ``None`` = the input dimension C (paper: 768 = C)."""
-
-    head_dim: PositiveInt = 64
-    """Output dimension of the projection head g (a single linear layer; paper's code: 64)."""
-
-    residual: bool = True
-    """``True``: φ(f) = normalize(ẑPᵀ + α·MLP(ẑ)), the identity at initialisation (see the module
-    docstring). ``False``: φ(f) = normalize(MLP(ẑ)), the paper's plain MLP."""
-
-    residual_scale: PositiveFloat = 1.0
-    """α, the weight of the MLP branch of the residual φ."""
-
-    input_norm: Literal["none", "center", "scene-center", "standardize"] = "none"
-    """Normalisation ẑ = (f − μ)/s of the input, with statistics of the training features:
-    ``"none"`` (μ = 0, s = 1), ``"center"`` (μ = mean feature, s = one global RMS of the centred
-    entries, which keeps the relative weight of the channels) or ``"standardize"`` (per-channel
-    mean and standard deviation). ``"scene-center"`` is ``"center"`` with μ taken from each scene
-    that :meth:`TrainedRefiner.apply` refines (its mean feature) instead of the source's; s stays
-    the training one. ``"none"`` by measurement on the validation split (docs/correspondence.md):
-    centring by the *source's* mean made φ lose 10–17 points of part accuracy against the naive
-    field on cross-instance bowls (a target of another instance has another mean, which the
-    centred, normalised features exaggerate); ``"none"`` loses at most 5 and keeps most of φ's
-    re-posing gain; per-scene centring lost 21 on bowl1 → mug."""
-
-    temperature: PositiveFloat = 0.02
-    """τ of the contrastive loss (SimCLR: 0.07; the paper's released code: 0.007). 0.02 by
-    measurement (module docstring): it generalised better to unseen features than 0.07."""
-
-    learning_rate: PositiveFloat = 1e-3
-    """Adam step size (paper's released code: 1e-4 for 20 000 iterations)."""
-
-    iterations: PositiveInt = 2000
-    """Training iterations (minibatches). The paper trains 20 000 on a GPU (≈ 300 s)."""
-
-    batch_pairs: PositiveInt = 256
-    """N, positive pairs per minibatch (2N items, 2(N − 1) negatives per anchor; paper §3.1). Fewer
-    when the scene has fewer pairs."""
-
-    positive_radius: PositiveFloat | Literal["auto"] = 0.01
-    """Cross-view point pairs closer than this (metres) are positives (paper: 1 cm). ``"auto"``:
-    ``auto_radius_factor`` × the median within-view nearest-neighbour spacing pooled over all
-    views, capped at ``max_positive_radius`` (see :func:`resolve_positive_radius`)."""
-
-    auto_radius_factor: PositiveFloat = 1.5
-    """Multiple of the point spacing used by ``positive_radius="auto"``."""
-
-    max_positive_radius: PositiveFloat = 0.01
-    """Upper bound of the ``"auto"`` positive radius, metres (the paper's 1 cm)."""
-
-    max_neighbors: PositiveInt | None = None
-    """Keep at most this many nearest other-view points per point and view pair when finding
-    positives (bounds memory on dense clouds); ``None`` = every pair within the radius."""
-
-    max_pair_density: PositiveInt | None = 64
-    """In a cloud with on average more than this many points within the positive radius of a
-    point (no voxel down-sampling), positive pairs are searched among a random subset of the
-    points, a fraction ``max_pair_density / mean`` of them (:func:`pair_candidates`): the search
-    is O(N²) in a dense cloud (143 s for 200 k points on a 25 cm patch) while training draws only
-    ``iterations × batch_pairs`` pairs. The default 4 mm voxel clouds have 25–42 and use every
-    point. ``None`` = never."""
-
-    exclude_radius_factor: Annotated[float, Field(ge=0)] | None = 2.0
-    """Items whose points lie within this multiple of the positive radius of the anchor's point
-    (other than its positive) are left out of the anchor's denominator: they are near-duplicates
-    of the positive, not negatives. ``None`` or 0 = plain NT-Xent (only exact duplicates of the
-    anchor's point are left out)."""
-
-    min_pairs: PositiveInt = 32
-    """Fewer cross-view positive pairs than this means the views do not overlap: an input error."""
-
-    seed: int = 0
-    """Seed of the weight initialisation and of the minibatch sampling (training is
-    deterministic for a seed and thread count)."""
-
-    threads: PositiveInt | None = 1
-    """PyTorch intra-op threads for training and :meth:`TrainedRefiner.apply` (``None`` = leave the
-    process setting). 1 by default, measured on the 2-core development machine (table in
-    :mod:`sparsedff.field.threads`): a step (256 pairs, C = 220) takes 7.9 ms with 1 thread and
-    5.4 ms with 2 on an idle machine, but 8.9 ms vs 69 ms while another process keeps a core
-    busy; the whole trainer ran 110 iterations/s with 1 thread (165 with 2, idle). Choose 2
-    only when the process has the machine to itself."""
-
-    apply_batch: PositiveInt = 16384
-    """Rows per forward pass in :meth:`TrainedRefiner.apply`."""
-
-    @classmethod
-    def paper_reference(cls, **overrides: object) -> RefineConfig:
-        """The configuration of the paper's released code (C = 768 DINOv2 features): plain MLP
-        768 → 3072 → 768, head 64, τ = 0.007, Adam 1e-4, 20 000 iterations, no input
-        normalisation."""
-        values: dict[str, object] = {
-            "hidden": (3072,),
-            "out_dim": 768,
-            "head_dim": 64,
-            "residual": False,
-            "input_norm": "none",
-            "temperature": 0.007,
-            "learning_rate": 1e-4,
-            "iterations": 20000,
-        }
-        values.update(overrides)
-        return cls.model_validate(values)
-
-    def architecture(self) -> dict[str, object]:
-        """The fields that determine φ's computation, JSON-compatible."""
-        dumped = self.model_dump(mode="json")
-        return {name: dumped[name] for name in _ARCHITECTURE_FIELDS}
-
-
 def _linear(a: int, b: int, generator: torch.Generator, zero: bool = False) -> nn.Linear:
     """An ``nn.Linear(a, b)`` with PyTorch's default initialisation drawn from ``generator`` (or
     zeros); the global random state is left untouched."""
@@ -322,120 +176,7 @@ class ProjectionHead(nn.Module):
 
 
 # --------------------------------------------------------------------------------------------
-# Positive pairs
-
-
-def _as_points(points: npt.ArrayLike, name: str = "points") -> npt.NDArray[np.float64]:
-    x = np.ascontiguousarray(points, dtype=np.float64)
-    if x.ndim != 2 or x.shape[1] != 3:
-        raise ValueError(f"{name} must be (N, 3), got {x.shape}")
-    return x
-
-
-def _as_view_id(view_id: npt.ArrayLike, n: int) -> IntArray:
-    v = np.asarray(view_id)
-    if v.shape != (n,) or not np.issubdtype(v.dtype, np.integer):
-        raise ValueError(
-            f"view_id must be an (N,) integer array with N = {n}, got {v.shape} {v.dtype}"
-        )
-    return v.astype(np.int64, copy=False)
-
-
-def find_positive_pairs(
-    points: npt.ArrayLike,
-    view_id: npt.ArrayLike,
-    radius: float,
-    max_neighbors: int | None = None,
-) -> IntArray:
-    """Index pairs of points from different views closer than ``radius``.
-
-    One kd-tree per view; every unordered pair of views is matched in C (scipy's
-    ``sparse_distance_matrix``, or pykdtree's bounded k-NN query in both directions when
-    ``max_neighbors`` is given).
-
-    Args:
-        points: (N, 3) world points, metres.
-        view_id: (N,) integer view of each point.
-        radius: strict upper bound of the pair distance ``‖x_i − x_j‖ < radius``, metres.
-        max_neighbors: keep, per point and other view, only its ``max_neighbors`` nearest points
-            of that view (a pair is kept if either side selects it); ``None`` = all pairs.
-
-    Returns:
-        (P, 2) int64 pairs ``(i, j)`` with ``i < j``, ``view_id[i] != view_id[j]``, unique,
-        sorted lexicographically.
-    """
-    x = _as_points(points)
-    v = _as_view_id(view_id, x.shape[0])
-    if radius <= 0:
-        raise ValueError(f"radius must be positive, got {radius}")
-    members = [np.flatnonzero(v == u) for u in np.unique(v)]
-    n = x.shape[0]
-    keys: list[IntArray] = []
-    for a in range(len(members)):
-        for b in range(a + 1, len(members)):
-            ia, ib = members[a], members[b]
-            if max_neighbors is None:
-                m = cKDTree(x[ia]).sparse_distance_matrix(
-                    cKDTree(x[ib]), radius, output_type="ndarray"
-                )
-                close = m["v"] < radius
-                i, j = ia[m["i"][close]], ib[m["j"][close]]
-            else:
-                i1, j1 = _bounded_knn(x[ia], x[ib], radius, max_neighbors)
-                j2, i2 = _bounded_knn(x[ib], x[ia], radius, max_neighbors)
-                i = np.concatenate([ia[i1], ia[i2]])
-                j = np.concatenate([ib[j1], ib[j2]])
-            lo, hi = np.minimum(i, j), np.maximum(i, j)
-            keys.append(lo * n + hi)
-    if not keys:
-        return np.zeros((0, 2), dtype=np.int64)
-    key = np.unique(np.concatenate(keys))
-    return np.stack([key // n, key % n], axis=1).astype(np.int64)
-
-
-def pair_candidates(
-    points: npt.ArrayLike, radius: float, max_density: int | None, seed: int = 0
-) -> IntArray | None:
-    """The points among which :func:`train_refiner` searches positive pairs: ``None`` (all of
-    them) while a point has on average at most ``max_density`` points within ``radius``
-    (:func:`sparsedff.field.prune.mean_neighbors`), else the sorted indices of a deterministic
-    random subset, a fraction ``max_density / mean`` of the points."""
-    if max_density is None:
-        return None
-    x = _as_points(points)
-    density = mean_neighbors(x, radius, seed=seed)
-    if density <= max_density:
-        return None
-    return np.flatnonzero(np.random.default_rng([seed, 3]).random(x.shape[0]) < max_density / density).astype(np.int64)
-
-
-def _bounded_knn(
-    query: npt.NDArray[np.float64], data: npt.NDArray[np.float64], radius: float, k: int
-) -> tuple[IntArray, IntArray]:
-    """(query index, data index) of each query's ≤ k nearest data points closer than radius."""
-    k = min(k, data.shape[0])
-    dist, idx = KDTree(data).query(query, k=k, distance_upper_bound=radius)
-    dist = dist.reshape(query.shape[0], k)
-    idx = idx.reshape(query.shape[0], k).astype(np.int64)
-    ok = (dist < radius) & (idx < data.shape[0])
-    rows = np.broadcast_to(np.arange(query.shape[0])[:, None], ok.shape)
-    return rows[ok].astype(np.int64), idx[ok]
-
-
-def median_point_spacing(points: npt.ArrayLike, view_id: npt.ArrayLike) -> float | None:
-    """Median distance from each point to its nearest other point of the same view, pooled
-    over all views (metres); ``None`` when no view has two points."""
-    x = _as_points(points)
-    v = _as_view_id(view_id, x.shape[0])
-    spacings = []
-    for u in np.unique(v):
-        xs = x[v == u]
-        if xs.shape[0] >= 2:
-            dist, _ = KDTree(xs).query(xs, k=2)
-            spacings.append(dist.reshape(-1, 2)[:, 1])
-    if not spacings:
-        return None
-    return float(np.median(np.concatenate(spacings)))
+# Positive radius
 
 
 def resolve_positive_radius(
@@ -626,10 +367,10 @@ def train_refiner(
     """
     config = config or RefineConfig()
     f = np.ascontiguousarray(features, dtype=np.float32)
-    x = _as_points(points)
+    x = as_points(points)
     if f.ndim != 2 or f.shape[0] != x.shape[0]:
         raise ValueError(f"features must be (N, C) with N = {x.shape[0]}, got {f.shape}")
-    v = _as_view_id(view_id, x.shape[0])
+    v = as_view_id(view_id, x.shape[0])
     if not np.isfinite(f).all():
         raise InputError(source, "features contain NaN or infinite values")
     radius = resolve_positive_radius(x, v, config)
