@@ -13,13 +13,14 @@ import sparsedff  # noqa: F401  (selects the headless GL backend before mujoco i
 from sparsedff.bench import corr
 from sparsedff.model import FitConfig, PruneConfig
 from sparsedff.field.refine import RefineConfig
+from sparsedff.transforms import yaw_matrix_np
 
 W, H = 160, 120
 
 
 def _pose(yaw_deg: float, t: tuple[float, float, float]) -> np.ndarray:
     T = np.eye(4)
-    T[:3, :3] = corr._yaw_matrix(yaw_deg)
+    T[:3, :3] = yaw_matrix_np(yaw_deg)
     T[:3, 3] = t
     return T
 

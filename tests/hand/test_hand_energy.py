@@ -25,7 +25,7 @@ from sparsedff.hand.energy import (
     signed_distance,
 )
 from sparsedff.hand.model import PRIMITIVE_TYPES, CollisionPrimitives, HandModel, PosedPrimitives
-from sparsedff.hand.transforms import make_transform, quat_to_matrix
+from sparsedff.transforms import make_transform, quat_to_matrix
 
 F64 = torch.float64
 

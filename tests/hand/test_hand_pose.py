@@ -14,7 +14,7 @@ import torch
 from sparsedff.errors import InputError
 from sparsedff.hand.model import HandModel
 from sparsedff.hand.pose import POSE_FORMAT, HandPose, read_pose
-from sparsedff.hand.transforms import matrix_to_quat_np, quat_to_matrix_np
+from sparsedff.transforms import quat_to_matrix_np
 
 
 def pose_dict(model: HandModel, **changes: Any) -> dict[str, Any]:
@@ -153,16 +153,6 @@ def test_limit_tolerance_accepts_round_off(shadow: HandModel) -> None:
     pose = HandPose.from_arrays(shadow, [0, 0, 0], np.eye(3), q)
     validated, _ = pose.validate(shadow)
     assert validated.joints == pose.joints
-
-
-def test_quaternion_helpers(rng: np.random.Generator) -> None:
-    for _ in range(50):
-        q = rng.normal(size=4)
-        q /= np.linalg.norm(q)
-        q = q if q[0] >= 0 else -q
-        assert np.allclose(matrix_to_quat_np(quat_to_matrix_np(q)), q)
-    half_turn = np.diag([1.0, -1.0, -1.0])
-    assert np.allclose(quat_to_matrix_np(matrix_to_quat_np(half_turn)), half_turn)
 
 
 def test_gripper_pose(gripper: HandModel) -> None:

@@ -17,10 +17,10 @@ from sparsedff.hand.init import (
     mutual_nearest_neighbours,
     ransac_rigid,
     restarts_around_cloud,
-    rotation_about,
 )
 from sparsedff.hand.model import HandModel
 from sparsedff.hand.pose import HandPose
+from sparsedff.transforms import axis_angle_to_matrix_np
 
 
 def random_rotation(rng: np.random.Generator) -> np.ndarray:
@@ -48,21 +48,6 @@ def demo_pose(hand: HandModel, position: tuple[float, float, float] = (0.1, 0.0,
         q[hand.joint_index(name)] = 0.4
     q = hand.expand(hand.reduce(torch.as_tensor(q))).numpy()
     return HandPose.from_arrays(hand, np.asarray(position), R, q)
-
-
-# ----------------------------------------------------------------------------- rotations
-
-
-def test_rotation_about_is_rodrigues(rng: np.random.Generator) -> None:
-    axis = rng.normal(size=(5, 3))
-    angle = rng.uniform(-3, 3, size=5)
-    R = rotation_about(axis, angle)
-    unit = axis / np.linalg.norm(axis, axis=1, keepdims=True)
-    assert np.allclose(R @ R.transpose(0, 2, 1), np.eye(3), atol=1e-12)
-    assert np.allclose(np.linalg.det(R), 1.0)
-    assert np.allclose(np.einsum("bij,bj->bi", R, unit), unit, atol=1e-12)
-    assert np.allclose([angle_between(np.eye(3), r) for r in R], np.abs(angle))
-    assert np.allclose(rotation_about([0, 0, 1], np.pi / 2) @ [1, 0, 0], [0, 1, 0], atol=1e-12)
 
 
 # ----------------------------------------------------------------------------- rigid fits
@@ -168,7 +153,7 @@ def test_demo_region(shadow: HandModel, rng: np.random.Generator) -> None:
 def test_feature_guided_guess_recovers_rigid_motion(shadow: HandModel, rng: np.random.Generator) -> None:
     obj_s, obj_t = sphere_cloud(rng, 2000), sphere_cloud(rng, 2000)
     f_s, f_t = smooth_features(obj_s), smooth_features(obj_t)
-    R = rotation_about([0, 0, 1], 2.3)
+    R = axis_angle_to_matrix_np([0, 0, 1], 2.3)
     t = np.array([0.05, -0.07, 0.0])
     tgt = obj_t @ R.T + t
     demo = demo_pose(shadow)
@@ -202,7 +187,7 @@ def test_restarts_around_cloud_yaw_stratified(shadow: HandModel, rng: np.random.
     assert np.allclose(steps, 2 * np.pi / B)
     # Orientation turned by the same yaw, joints kept.
     for b in range(B):
-        assert np.allclose(init.rotations[b], rotation_about([0, 0, 1], yaw[b]) @ demo.rotation, atol=1e-9)
+        assert np.allclose(init.rotations[b], axis_angle_to_matrix_np([0, 0, 1], yaw[b]) @ demo.rotation, atol=1e-9)
     assert np.allclose(init.q, demo.to_arrays(shadow)[2])
     # Tilt and opening.
     tilted = restarts_around_cloud(tgt, demo, B, 5, hand=shadow, source_centroid=src_c, tilt_deg=10.0,
@@ -220,7 +205,7 @@ def test_restarts_around_cloud_yaw_stratified(shadow: HandModel, rng: np.random.
 def test_initial_poses_mix(shadow: HandModel, rng: np.random.Generator) -> None:
     obj_s, obj_t = sphere_cloud(rng, 1500), sphere_cloud(rng, 1500)
     f_s, f_t = smooth_features(obj_s), smooth_features(obj_t)
-    tgt = obj_t @ rotation_about([0, 0, 1], 1.0).T + np.array([0.03, 0.0, 0.0])
+    tgt = obj_t @ axis_angle_to_matrix_np([0, 0, 1], 1.0).T + np.array([0.03, 0.0, 0.0])
     demo = demo_pose(shadow)
     kw = dict(src_points=obj_s, tgt_points=tgt, src_features=f_s, tgt_features=f_t)
     on = initial_poses(shadow, demo, 16, **kw)

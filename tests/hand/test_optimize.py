@@ -12,7 +12,7 @@ import torch
 
 from sparsedff.field.field import FeatureField
 from sparsedff.hand.energy import e_feature
-from sparsedff.hand.init import InitConfig, InitialPoses, initial_poses, rotation_about
+from sparsedff.hand.init import InitConfig, InitialPoses, initial_poses
 from sparsedff.hand.model import HandModel
 from sparsedff.hand.optimize import (
     HALVING,
@@ -21,15 +21,14 @@ from sparsedff.hand.optimize import (
     _Adam,
     _BlendL1,
     free_joint_limits,
-    matrix_to_rotation_6d,
     optimize_grasp,
     query_points,
-    rotation_6d_to_matrix,
     source_features,
     subsample_points,
 )
 from sparsedff.hand.pose import HandPose
 from sparsedff.hand.surface import SurfaceSamplingConfig
+from sparsedff.transforms import axis_angle_to_matrix_np
 
 # ----------------------------------------------------------------------------- synthetic task
 
@@ -63,7 +62,7 @@ def object_features(x_obj: np.ndarray, C: int = 32, length: float = 0.03) -> np.
 
 def rigid(yaw: float, shift: np.ndarray) -> np.ndarray:
     T = np.eye(4)
-    T[:3, :3] = rotation_about([0, 0, 1], yaw)
+    T[:3, :3] = axis_angle_to_matrix_np([0, 0, 1], yaw)
     T[:3, 3] = shift
     return T
 
@@ -132,25 +131,6 @@ def transfer(hand: HandModel, task: Task, cfg: OptimizeConfig, init_cfg: InitCon
         src_features=task.f_src_points, tgt_features=task.f_tgt_points, config=init_cfg,
     )
     return optimize_grasp(hand, target, f_src, query, task.tgt, init.poses, cfg), init
-
-
-# ----------------------------------------------------------------------------- rotations
-
-
-def test_rotation_6d_is_a_rotation_and_differentiable(rng: np.random.Generator) -> None:
-    d6 = torch.tensor(rng.normal(size=(64, 6)), dtype=torch.float64, requires_grad=True)
-    R = rotation_6d_to_matrix(d6)
-    eye = torch.eye(3, dtype=torch.float64)
-    assert torch.allclose(R @ R.transpose(-1, -2), eye.expand(64, 3, 3), atol=1e-12)
-    assert torch.allclose(torch.linalg.det(R), torch.ones(64, dtype=torch.float64))
-    # The first column is a1's direction; the second lies in the a1–a2 plane.
-    a1 = d6[:, :3] / d6[:, :3].norm(dim=1, keepdim=True)
-    assert torch.allclose(R[:, :, 0], a1)
-    R.sum().backward()
-    assert d6.grad is not None and torch.isfinite(d6.grad).all() and d6.grad.abs().sum() > 0
-    assert torch.autograd.gradcheck(rotation_6d_to_matrix, (d6[:4].detach().requires_grad_(),))
-    # Round trip on rotations.
-    assert torch.allclose(rotation_6d_to_matrix(matrix_to_rotation_6d(R)), R, atol=1e-12)
 
 
 # ----------------------------------------------------------------------------- fast field

@@ -11,7 +11,6 @@ import pytest
 from sparsedff.errors import InputError
 from sparsedff.hand.model import shadow_hand
 from sparsedff.hand.pose import HandPose
-from sparsedff.hand.transforms import matrix_to_quat_np
 from sparsedff.sim import builder
 from sparsedff.sim.assets import BodyRegion, ObjectAsset
 from sparsedff.sim.demo import TOUCH_DEMOS, _palm_face_y, canonical_source_request, demo_path, stored_demo
@@ -28,6 +27,7 @@ from sparsedff.sim.touch import (
     render_touch,
     run_touch,
 )
+from sparsedff.transforms import matrix_to_quat_np
 
 
 @pytest.fixture(scope="module")

@@ -48,7 +48,6 @@ from __future__ import annotations
 
 import hashlib
 import json
-import math
 import os
 import shutil
 import sys
@@ -69,6 +68,7 @@ from sparsedff.pipeline import apply_features, fit_features
 from sparsedff.scene.geometry import PointCloud
 from sparsedff.sim.render import DepthNoise
 from sparsedff.sim.tabletop import SceneRequest
+from sparsedff.transforms import yaw_matrix_np
 from sparsedff.versions import software_versions
 
 FloatArray = npt.NDArray[np.float64]
@@ -189,12 +189,7 @@ class CorrTask:
     def palm_world(self) -> FloatArray:
         """(3,) the demo palm in world coordinates, placed with the source *request's* pose."""
         local = np.asarray(self.palm or DEMO_PALMS.get(self.source.object, (0.0, 0.0, 0.0)), dtype=np.float64)
-        return _yaw_matrix(self.source.yaw_deg) @ (self.source.scale * local) + np.array([*self.source.xy, 0.0])
-
-
-def _yaw_matrix(deg: float) -> FloatArray:
-    c, s = math.cos(math.radians(deg)), math.sin(math.radians(deg))
-    return np.array([[c, -s, 0.0], [s, c, 0.0], [0.0, 0.0, 1.0]])
+        return yaw_matrix_np(self.source.yaw_deg) @ (self.source.scale * local) + np.array([*self.source.xy, 0.0])
 
 
 def _stable_hash(text: str) -> int:

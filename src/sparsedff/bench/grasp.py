@@ -300,8 +300,8 @@ def pose_error(hand: Any, pose: Any, truth: Any, axis: tuple[np.ndarray, np.ndar
     """
     import torch
 
-    from sparsedff.hand.transforms import matrix_to_quat_np
     from sparsedff.hand.pose import HandPose
+    from sparsedff.transforms import axis_angle_to_matrix_np, matrix_to_quat_np
 
     tips = _fingertips(hand)
 
@@ -327,10 +327,9 @@ def pose_error(hand: Any, pose: Any, truth: Any, axis: tuple[np.ndarray, np.ndar
     if axis is not None:
         point, direction = (np.asarray(v, dtype=np.float64) for v in axis)
         k = direction / np.linalg.norm(direction)
-        K = np.array([[0, -k[2], k[1]], [k[2], 0, -k[0]], [-k[1], k[0], 0]])
         rotated = []
         for theta in np.radians(np.arange(360.0)):
-            Rz = np.eye(3) + np.sin(theta) * K + (1 - np.cos(theta)) * K @ K
+            Rz = axis_angle_to_matrix_np(k, theta, normalize=False, scale_first=True)
             rotated.append(HandPose(position=point + Rz @ (truth.position - point),
                                     quaternion_wxyz=matrix_to_quat_np(Rz @ truth.rotation), joints=dict(truth.joints),
                                     hand=truth.hand))

@@ -21,6 +21,7 @@ from pydantic import BaseModel, ConfigDict, Field
 from scipy import ndimage
 
 from sparsedff.scene.types import Scene
+from sparsedff.transforms import axis_angle_to_matrix_np
 
 
 class SensorPerturbation(BaseModel):
@@ -41,11 +42,6 @@ class SensorPerturbation(BaseModel):
 def _unit(rng: np.random.Generator) -> np.ndarray:
     v = rng.normal(size=3)
     return v / np.linalg.norm(v)
-
-
-def _rotation(axis: np.ndarray, angle: float) -> np.ndarray:
-    K = np.array([[0, -axis[2], axis[1]], [axis[2], 0, -axis[0]], [-axis[1], axis[0], 0]])
-    return np.eye(3) + np.sin(angle) * K + (1 - np.cos(angle)) * K @ K
 
 
 #: Blob size of the missing depth, pixels (the random field's grid spacing).
@@ -85,7 +81,9 @@ def perturb_scene(scene: Scene, perturbation: SensorPerturbation, seed: int) -> 
         moved = []
         for v in views:
             error = np.eye(4)
-            error[:3, :3] = _rotation(_unit(rng), np.radians(perturbation.extrinsic_deg))
+            error[:3, :3] = axis_angle_to_matrix_np(
+                _unit(rng), np.radians(perturbation.extrinsic_deg), normalize=False, scale_first=True
+            )
             error[:3, 3] = perturbation.extrinsic_m * _unit(rng)
             T = np.asarray(v.cam_to_world, dtype=np.float64)
             perturbed = T.copy()

@@ -39,6 +39,7 @@ from pydantic import BaseModel, ConfigDict, Field
 
 from sparsedff.hand.model import HandModel
 from sparsedff.hand.pose import HandPose
+from sparsedff.transforms import axis_angle_to_matrix_np
 
 FloatArray = npt.NDArray[np.float64]
 IntArray = npt.NDArray[np.int64]
@@ -203,22 +204,10 @@ class FeatureGuess:
 # ---------------------------------------------------------------------- rotations
 
 
-def rotation_about(axis: npt.ArrayLike, angle: npt.ArrayLike) -> FloatArray:
-    """Rodrigues: unit axes ``(..., 3)`` and angles ``(...)`` (rad) → rotations ``(..., 3, 3)``."""
-    a = np.asarray(axis, dtype=np.float64)
-    a = a / np.linalg.norm(a, axis=-1, keepdims=True)
-    th = np.asarray(angle, dtype=np.float64)[..., None, None]
-    K = np.zeros(a.shape[:-1] + (3, 3))
-    K[..., 0, 1], K[..., 0, 2] = -a[..., 2], a[..., 1]
-    K[..., 1, 0], K[..., 1, 2] = a[..., 2], -a[..., 0]
-    K[..., 2, 0], K[..., 2, 1] = -a[..., 1], a[..., 0]
-    return np.eye(3) + np.sin(th) * K + (1.0 - np.cos(th)) * (K @ K)
-
-
 def _random_rotations(rng: np.random.Generator, n: int, max_angle: float) -> FloatArray:
     """(n, 3, 3) rotations about uniform random axes by angles uniform in [0, max_angle]."""
     axes = rng.normal(size=(n, 3))
-    return rotation_about(axes, rng.uniform(0.0, max_angle, size=n))
+    return axis_angle_to_matrix_np(axes, rng.uniform(0.0, max_angle, size=n))
 
 
 def _open(hand: HandModel, q: FloatArray, fraction: float) -> FloatArray:
@@ -268,10 +257,10 @@ def restarts_around_cloud(
     p, R, q = demo_pose.to_arrays(hand)
     rng = np.random.default_rng(seed)
     yaws = 2.0 * np.pi * (np.arange(B) + rng.uniform()) / max(B, 1)
-    Rz = rotation_about(np.tile([0.0, 0.0, 1.0], (B, 1)), yaws)
+    Rz = axis_angle_to_matrix_np(np.tile([0.0, 0.0, 1.0], (B, 1)), yaws)
     phi = rng.uniform(0.0, 2.0 * np.pi, size=B)
     horizontal = np.stack([np.cos(phi), np.sin(phi), np.zeros(B)], -1)
-    R_tilt = rotation_about(horizontal, rng.uniform(-1.0, 1.0, size=B) * np.radians(tilt_deg))
+    R_tilt = axis_angle_to_matrix_np(horizontal, rng.uniform(-1.0, 1.0, size=B) * np.radians(tilt_deg))
     R_i = R_tilt @ Rz
     q_open = _open(hand, q, open_fraction)
     return InitialPoses(

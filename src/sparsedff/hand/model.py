@@ -47,11 +47,13 @@ from sparsedff.hand.constants import (
     SHADOW_PALM_NORMAL,
     SHADOW_ROOT_BODY,
 )
-from sparsedff.hand.transforms import (
+from sparsedff.transforms import (
     make_transform,
+    make_transform_np,
     quat_to_matrix_np,
-    transform_np,
+    skew_np,
     transform_points,
+    transform_points_np,
 )
 
 FloatArray = npt.NDArray[np.float64]
@@ -239,15 +241,6 @@ class _Constants:
     free_index: torch.Tensor  # (F,) long
 
 
-def _skew(v: FloatArray) -> FloatArray:
-    """(J, 3) vectors → (J, 3, 3) cross-product matrices."""
-    out = np.zeros(v.shape[:-1] + (3, 3))
-    out[..., 0, 1], out[..., 0, 2] = -v[..., 2], v[..., 1]
-    out[..., 1, 0], out[..., 1, 2] = v[..., 2], -v[..., 0]
-    out[..., 2, 0], out[..., 2, 1] = -v[..., 1], v[..., 0]
-    return out
-
-
 def shadow_hand_mjcf() -> Path:
     """Path of the Shadow Hand MJCF inside the installed ``gymnasium-robotics`` package.
 
@@ -412,7 +405,7 @@ class HandModel:
         self.link_depth = np.asarray(depth, dtype=np.int64)
         self._levels = tuple(levels)
         T_parent = np.stack(
-            [transform_np(quat_to_matrix_np(m.body_quat[b]), m.body_pos[b]) for b in order]
+            [make_transform_np(quat_to_matrix_np(m.body_quat[b]), m.body_pos[b]) for b in order]
         )
         T_parent[0] = np.eye(4)
         self._T_parent_link = T_parent
@@ -573,7 +566,7 @@ class HandModel:
                 continue
             gname = m.geom(g).name or f"geom{g}"
             gtype = int(m.geom_type[g])
-            T_lg = transform_np(quat_to_matrix_np(m.geom_quat[g]), m.geom_pos[g])
+            T_lg = make_transform_np(quat_to_matrix_np(m.geom_quat[g]), m.geom_pos[g])
             collides = int(m.geom_contype[g]) != 0 or int(m.geom_conaffinity[g]) != 0
             if not collides:
                 mesh = _geom_mesh(m, g, gname, link, T_lg)
@@ -588,7 +581,7 @@ class HandModel:
             elif gtype == _MJ_MESH:
                 kind = "box"
                 centre, half = m.geom_aabb[g, :3], m.geom_aabb[g, 3:]
-                T_lg = T_lg @ transform_np(np.eye(3), centre)
+                T_lg = T_lg @ make_transform_np(np.eye(3), centre)
                 size = np.asarray(half, dtype=np.float64).copy()
             else:
                 raise InputError(
@@ -691,7 +684,7 @@ class HandModel:
             return torch.as_tensor(np.asarray(a, dtype=np.float64), dtype=dtype, device=device)
 
         axis = np.asarray([j.axis for j in self.joints], dtype=np.float64).reshape(-1, 3)
-        K = _skew(axis)
+        K = skew_np(axis)
         levels = tuple(
             (start, stop, torch.as_tensor(self.link_parents[start:stop], device=device))
             for start, stop in self._levels[1:]
@@ -803,10 +796,6 @@ def _half_extents(kind: str, size: FloatArray) -> FloatArray:
     return np.asarray(size[:3], dtype=np.float64).copy()
 
 
-def _transform_vertices(T: FloatArray, v: FloatArray) -> FloatArray:
-    return v @ T[:3, :3].T + T[:3, 3]
-
-
 def _geom_mesh(m: mujoco.MjModel, g: int, name: str, link: int, T_lg: FloatArray) -> LinkMesh | None:
     """A non-colliding geom as a link-frame mesh (meshes as stored, primitives tessellated)."""
     gtype = int(m.geom_type[g])
@@ -816,11 +805,11 @@ def _geom_mesh(m: mujoco.MjModel, g: int, name: str, link: int, T_lg: FloatArray
         f0, nf = int(m.mesh_faceadr[mid]), int(m.mesh_facenum[mid])
         vertices = np.asarray(m.mesh_vert[v0 : v0 + nv], dtype=np.float64)
         faces = np.asarray(m.mesh_face[f0 : f0 + nf], dtype=np.int64)
-        return LinkMesh(name, link, _transform_vertices(T_lg, vertices), faces)
+        return LinkMesh(name, link, transform_points_np(T_lg, vertices), faces)
     if gtype in _MJ_PRIMITIVE:
         size = np.asarray(m.geom_size[g], dtype=np.float64)
         vertices, faces = _tessellate(_MJ_PRIMITIVE[gtype], size)
-        return LinkMesh(name, link, _transform_vertices(T_lg, vertices), faces)
+        return LinkMesh(name, link, transform_points_np(T_lg, vertices), faces)
     return None
 
 
@@ -848,7 +837,7 @@ def _tessellate(kind: str, size: FloatArray) -> tuple[FloatArray, IntArray]:
 
 def _primitive_mesh(prims: CollisionPrimitives, i: int) -> LinkMesh:
     vertices, faces = _tessellate(PRIMITIVE_TYPES[int(prims.types[i])], prims.sizes[i])
-    vertices = _transform_vertices(prims.T_link_geom[i], vertices)
+    vertices = transform_points_np(prims.T_link_geom[i], vertices)
     return LinkMesh(prims.names[i], int(prims.links[i]), vertices, faces)
 
 
@@ -884,7 +873,7 @@ def _keypoints(prims: CollisionPrimitives, spacing: float) -> LinkPoints:
             axes = np.meshgrid(*(_segment(float(h), spacing) for h in inset), indexing="ij")
             pts = np.stack([a.ravel() for a in axes], -1)
         links.append(np.full(len(pts), prims.links[i], dtype=np.int64))
-        local.append(_transform_vertices(prims.T_link_geom[i], pts))
+        local.append(transform_points_np(prims.T_link_geom[i], pts))
     if not links:
         return LinkPoints(np.zeros(0, dtype=np.int64), np.zeros((0, 3)))
     return LinkPoints(np.concatenate(links), np.concatenate(local))

@@ -11,13 +11,13 @@ with ``E_feat`` the mean L1 difference between the demonstration's query-point f
 **Parameters** (per restart): the root (wrist) translation ``t`` (3,) in world metres, the
 continuous 6D rotation representation (Zhou et al., CVPR 2019) ``r`` (6,) — the first two
 *columns* of ``R_world_root`` stacked, mapped back to a rotation by Gram–Schmidt
-(:func:`rotation_6d_to_matrix`) — and the F *free* joints (18 for the Shadow Hand), expanded to
-the J joints by the tendon couplings (``J0 = 1.1418·J1``, :meth:`HandModel.expand`), so every
-optimised pose satisfies the couplings exactly, as MuJoCo will execute it. Joint limits are
-the energy ``E_pose`` during the optimisation; at the end the free joints are clamped to the
-limits they imply (their own range intersected with the range that keeps each coupled joint
-inside its own), so the output satisfies both the limits and the couplings; every clamped
-joint is reported.
+(:func:`~sparsedff.transforms.rotation_6d_to_matrix`) — and the F *free* joints (18 for the
+Shadow Hand), expanded to the J joints by the tendon couplings (``J0 = 1.1418·J1``,
+:meth:`HandModel.expand`), so every optimised pose satisfies the couplings exactly, as MuJoCo
+will execute it. Joint limits are the energy ``E_pose`` during the optimisation; at the end the
+free joints are clamped to the limits they imply (their own range intersected with the range
+that keeps each coupled joint inside its own), so the output satisfies both the limits and the
+couplings; every clamped joint is reported.
 
 **Restarts** are independent: the loss is the sum of the restarts' energies and Adam works per
 element. After the last step all restarts are clamped and evaluated once more, exactly (all
@@ -79,6 +79,7 @@ from sparsedff.hand.init import InitialPoses, restarts_around_cloud
 from sparsedff.hand.model import HandModel, LinkPoints, shadow_hand
 from sparsedff.hand.pose import HandPose
 from sparsedff.hand.surface import SurfaceSamplingConfig, sample_query_points
+from sparsedff.transforms import matrix_to_rotation_6d, rotation_6d_to_matrix
 
 FloatArray = npt.NDArray[np.float64]
 
@@ -157,34 +158,6 @@ def default_threads() -> int:
     torch intra-op thread count (one per core unless set, e.g. 1 in the benchmark's workers),
     at most 2 (the loop's tensors are small: more threads only add synchronisation)."""
     return max(1, min(2, torch.get_num_threads()))
-
-
-# ---------------------------------------------------------------------- rotations
-
-
-def rotation_6d_to_matrix(d6: torch.Tensor) -> torch.Tensor:
-    """Continuous 6D rotation representation → rotation matrix (Zhou et al. 2019).
-
-    Args:
-        d6: (..., 6) two 3-vectors ``a1 = d6[..., :3]``, ``a2 = d6[..., 3:]`` (not necessarily
-            orthonormal, ``a1`` and ``a2`` not parallel).
-
-    Returns:
-        (..., 3, 3) rotation whose columns are ``b1 = a1/‖a1‖``, ``b2`` = ``a2`` minus its
-        ``b1`` component, normalised, and ``b3 = b1 × b2`` (Gram–Schmidt); differentiable.
-    """
-    a1, a2 = d6[..., :3], d6[..., 3:]
-    b1 = a1 / torch.linalg.vector_norm(a1, dim=-1, keepdim=True).clamp_min(1e-12)
-    a2 = a2 - (b1 * a2).sum(-1, keepdim=True) * b1
-    b2 = a2 / torch.linalg.vector_norm(a2, dim=-1, keepdim=True).clamp_min(1e-12)
-    b3 = torch.linalg.cross(b1, b2, dim=-1)
-    return torch.stack([b1, b2, b3], dim=-1)
-
-
-def matrix_to_rotation_6d(R: torch.Tensor) -> torch.Tensor:
-    """(..., 3, 3) rotation → (..., 6) its first two columns (the inverse of
-    :func:`rotation_6d_to_matrix` on rotations)."""
-    return torch.cat([R[..., :, 0], R[..., :, 1]], dim=-1)
 
 
 # ---------------------------------------------------------------------- field evaluation

@@ -40,7 +40,7 @@ import numpy.typing as npt
 from sparsedff.atomic import atomic_file
 from sparsedff.errors import InputError
 from sparsedff.hand.constants import SHADOW_HAND_NAME
-from sparsedff.hand.transforms import matrix_to_quat_np, quat_to_matrix_np
+from sparsedff.transforms import matrix_to_quat_np, quat_to_matrix_np
 
 if TYPE_CHECKING:
     from sparsedff.hand.model import HandModel

@@ -57,6 +57,7 @@ from sparsedff.errors import InputError
 from sparsedff.outputs import claim_directory
 from sparsedff.scene.io import SCENE_OUTPUT, check_intrinsics, check_rotation, validation_problem, write_scene
 from sparsedff.scene.types import FloatArray, RGBDView, Scene, Workspace
+from sparsedff.transforms import inverse_transform_np, quat_to_matrix_np
 
 DEPTH_UNIT_M = 0.001
 """The reference layout's depth unit: millimetres."""
@@ -220,13 +221,7 @@ def _quaternion_matrix(q: _Quat, source: Path) -> FloatArray:
             source, f"pose.orientation: not a unit quaternion (norm {norm:.6g}, expected 1)"
         )
     x, y, z, w = values / norm
-    return np.array(
-        [
-            [1 - 2 * (y * y + z * z), 2 * (x * y - z * w), 2 * (x * z + y * w)],
-            [2 * (x * y + z * w), 1 - 2 * (x * x + z * z), 2 * (y * z - x * w)],
-            [2 * (x * z - y * w), 2 * (y * z + x * w), 1 - 2 * (x * x + y * y)],
-        ]
-    )
+    return quat_to_matrix_np(np.array([w, x, y, z]), normalize=False)
 
 
 def _read_table_pose(path: Path) -> FloatArray:
@@ -407,10 +402,7 @@ def import_reference(
         color_bgr, depth_mm, K, dist = _load_camera(src_dir / pairing[name])
         color_bgr, depth_mm = undistort_images(color_bgr, depth_mm, K, dist)
         world_to_cam = poses[name] @ world_to_base
-        R = world_to_cam[:3, :3]
-        cam_to_world = np.eye(4)
-        cam_to_world[:3, :3] = R.T
-        cam_to_world[:3, 3] = -R.T @ world_to_cam[:3, 3]
+        cam_to_world = inverse_transform_np(world_to_cam)
         views.append(
             RGBDView(
                 name=name,

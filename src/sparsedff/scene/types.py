@@ -13,6 +13,8 @@ from pathlib import Path
 import numpy as np
 import numpy.typing as npt
 
+from sparsedff.transforms import inverse_transform_np
+
 FloatArray = npt.NDArray[np.float64]
 
 
@@ -66,12 +68,7 @@ class RGBDView:
     @property
     def world_to_cam(self) -> FloatArray:
         """(4, 4) the rigid inverse of ``cam_to_world``: world → camera (OpenCV)."""
-        T = np.asarray(self.cam_to_world, dtype=np.float64)
-        R = T[:3, :3]
-        inv = np.eye(4)
-        inv[:3, :3] = R.T
-        inv[:3, 3] = -R.T @ T[:3, 3]
-        return inv
+        return inverse_transform_np(self.cam_to_world)
 
 
 @dataclass(frozen=True)

@@ -19,7 +19,6 @@ from dataclasses import dataclass, field, replace
 import mujoco
 import numpy as np
 from scipy.spatial import ConvexHull
-from scipy.spatial.transform import Rotation
 
 from sparsedff.sim.assets import (
     PART_VOCABULARY,
@@ -31,6 +30,7 @@ from sparsedff.sim.assets import (
     VisualPart,
 )
 from sparsedff.sim.objects.geometry import smooth_vertex_normals
+from sparsedff.transforms import quat_multiply_np
 
 VISUAL_GROUP = 1
 COLLISION_GROUP = 3
@@ -86,12 +86,6 @@ class Placement:
     quat_wxyz: tuple[float, float, float, float] = (1.0, 0.0, 0.0, 0.0)
     scale: float = 1.0
     articulation: dict[str, float] = field(default_factory=dict)
-
-
-def yaw_quaternion(yaw_deg: float) -> tuple[float, float, float, float]:
-    """Rotation about world +z by ``yaw_deg`` degrees as (w, x, y, z)."""
-    half = np.deg2rad(yaw_deg) / 2.0
-    return (float(np.cos(half)), 0.0, 0.0, float(np.sin(half)))
 
 
 def scale_asset(asset: ObjectAsset, s: float) -> ObjectAsset:
@@ -206,7 +200,7 @@ def add_object(
             mj_body = spec.worldbody.add_body(
                 name=f"{prefix}/{spec_body.name}",
                 pos=[placement.xy[0], placement.xy[1], 0.0],
-                quat=list(quat_mul(placement.quat_wxyz, spec_body.quat)),
+                quat=quat_multiply_np(placement.quat_wxyz, spec_body.quat).tolist(),
             )
             mj_body.add_freejoint(name=f"{prefix}/root")
         else:
@@ -406,10 +400,3 @@ def _shape_volume(c: CollisionShape) -> float:
 
 def _mul3(v: tuple[float, float, float], s: float) -> tuple[float, float, float]:
     return (v[0] * s, v[1] * s, v[2] * s)
-
-
-def quat_mul(a: tuple[float, ...], b: tuple[float, ...]) -> tuple[float, float, float, float]:
-    ra = Rotation.from_quat(a, scalar_first=True)
-    rb = Rotation.from_quat(b, scalar_first=True)
-    q = (ra * rb).as_quat(scalar_first=True)
-    return (float(q[0]), float(q[1]), float(q[2]), float(q[3]))

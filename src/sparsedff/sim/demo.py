@@ -47,12 +47,10 @@ import numpy as np
 import numpy.typing as npt
 import torch
 from pydantic import BaseModel, ConfigDict, Field
-from scipy.spatial.transform import Rotation
 
 from sparsedff.errors import InputError
 from sparsedff.hand.model import HandModel, shadow_hand
 from sparsedff.hand.pose import HandPose, read_pose
-from sparsedff.hand.transforms import matrix_to_quat_np
 from sparsedff.sim.assets import VisualPart
 from sparsedff.sim.grasp import (
     HAND_PREFIX,
@@ -72,6 +70,7 @@ from sparsedff.sim.grasp import (
 from sparsedff.sim.objects import LIBRARY_NAMES, make_object
 from sparsedff.sim.tabletop import SceneRequest
 from sparsedff.sim.touch import TouchConfig, TouchOutcome, on_region, region_of, run_touch
+from sparsedff.transforms import matrix_to_quat_np, mean_rotation_np, rotvec_to_matrix_np
 
 FloatArray = npt.NDArray[np.float64]
 
@@ -460,7 +459,7 @@ def perturb(pose: HandPose, rng: np.random.Generator, translation_m: float, rota
     the execution, which drives them from the joints they follow)."""
     d = rng.normal(size=3)
     w = rng.normal(size=3)
-    dR = Rotation.from_rotvec(np.deg2rad(rotation_deg) * w / np.linalg.norm(w)).as_matrix()
+    dR = rotvec_to_matrix_np(np.deg2rad(rotation_deg) * w / np.linalg.norm(w))
     joints = dict(pose.joints)
     if joint_rad > 0:
         hand = hand or shadow_hand()
@@ -491,7 +490,7 @@ class _Candidate:
 def recentre(pose: HandPose, passing: Sequence[HandPose]) -> HandPose:
     """The mean palm pose and mean joints of ``pose`` and the perturbed poses that passed."""
     group = [pose, *passing]
-    rotation = Rotation.from_matrix(np.stack([p.rotation for p in group])).mean().as_matrix()
+    rotation = mean_rotation_np(np.stack([p.rotation for p in group]))
     return HandPose(
         position=np.mean([p.position for p in group], axis=0),
         quaternion_wxyz=matrix_to_quat_np(rotation),

@@ -54,11 +54,11 @@ from sparsedff.atomic import atomic_file
 from sparsedff.errors import InputError
 from sparsedff.hand.model import HandModel, shadow_hand
 from sparsedff.hand.pose import HandPose
-from sparsedff.hand.transforms import matrix_to_quat_np
 from sparsedff.sim import builder
 from sparsedff.sim.assets import ObjectAsset, VisualPart
 from sparsedff.sim.objects import make_object
 from sparsedff.sim.tabletop import GT_FORMAT, OBJECT_PREFIX, SceneRequest, load_asset, scene_extras, simulate
+from sparsedff.transforms import matrix_to_quat_np
 
 FloatArray = npt.NDArray[np.float64]
 

@@ -32,6 +32,7 @@ from sparsedff.sim.cameras import CameraRig, add_cameras, rig_cameras
 from sparsedff.sim.meshes import load_mesh_object
 from sparsedff.sim.objects import COMPOSITIONS, DEFAULT_CLUTTER, LIBRARY_NAMES, Composition, make_clutter, make_object
 from sparsedff.sim.render import DepthNoise, ViewRenderer
+from sparsedff.transforms import quat_multiply_np, yaw_matrix_np, yaw_quat_np
 
 GT_FORMAT = "sparsedff-gt/1"
 OBJECT_PREFIX = "object"
@@ -113,7 +114,7 @@ def build(request: SceneRequest, rig: CameraRig, physics: builder.PhysicsConfig 
     physics = physics or builder.PhysicsConfig()
     asset, scale = load_asset(request)
     quat = request.quaternion_wxyz or (1.0, 0.0, 0.0, 0.0)
-    quat = builder.quat_mul(builder.yaw_quaternion(request.yaw_deg), quat)
+    quat = tuple(quat_multiply_np(yaw_quat_np(request.yaw_deg), quat).tolist())
     xy = (0.0, 0.0) if request.position is None else request.position[:2]
     articulation = {}
     if request.articulation is not None:
@@ -124,16 +125,15 @@ def build(request: SceneRequest, rig: CameraRig, physics: builder.PhysicsConfig 
 
     composition, clutter, rng = scene_extras(request)
     n_companions = len(composition.companions)
-    turn = np.deg2rad(request.yaw_deg)
-    rot = np.array([[np.cos(turn), -np.sin(turn)], [np.sin(turn), np.cos(turn)]])
+    rot = yaw_matrix_np(request.yaw_deg)[:2, :2]
     for i, companion in enumerate(composition.companions):
         pos = tuple(float(v) for v in np.asarray(xy) + rot @ np.asarray(companion.offset))
-        yaw = builder.yaw_quaternion(request.yaw_deg + companion.yaw_deg)
+        yaw = tuple(yaw_quat_np(request.yaw_deg + companion.yaw_deg).tolist())
         builder.add_object(spec, clutter[i], f"clutter{i}", builder.Placement(pos, yaw), physics)
     footprint = _footprint_radius(asset) * scale
     spots = _clutter_positions(rng, xy, footprint, len(clutter) - n_companions)
     for i, (item, pos) in enumerate(zip(clutter[n_companions:], spots, strict=True), start=n_companions):
-        yaw = builder.yaw_quaternion(float(rng.uniform(0.0, 360.0)))
+        yaw = tuple(yaw_quat_np(float(rng.uniform(0.0, 360.0))).tolist())
         builder.add_object(spec, item, f"clutter{i}", builder.Placement(pos, yaw), physics)
 
     add_cameras(spec, rig_cameras(rig), rig.fovy_deg)

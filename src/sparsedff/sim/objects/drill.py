@@ -17,18 +17,16 @@ from sparsedff.sim.objects.geometry import (
     Lathe,
     Mesh,
     atlas_uv,
-    axis_angle,
     box_shape,
     capsule_profile,
     cuboid_faces,
     hull_shape,
-    quat_wxyz,
-    rotation_between,
     visual,
 )
+from sparsedff.transforms import axis_angle_to_matrix_np, matrix_to_quat_np, rotation_between_np
 
 _AXIS_Z = 0.21
-_TO_X = axis_angle((0.0, 1.0, 0.0), 0.5 * np.pi)
+_TO_X = axis_angle_to_matrix_np((0.0, 1.0, 0.0), 0.5 * np.pi)
 _BODY_PROFILE = np.array([
     [0.0, -0.100], [0.014, -0.0985], [0.024, -0.095], [0.031, -0.089], [0.035, -0.081],
     [0.037, -0.070], [0.037, -0.040], [0.036, -0.020], [0.034, 0.000], [0.031, 0.020],
@@ -81,14 +79,14 @@ def _body_parts() -> tuple[list[VisualPart], list[CollisionShape]]:
     coarse = Lathe(_BODY_PROFILE[::2], scale=_BODY_SCALE, rotation=_TO_X,
                    translation=(0, 0, _AXIS_Z)).mesh(16)
     chuck_shape = CollisionShape("cylinder", (0.02, 0.0235), (0.0805, 0.0, _AXIS_Z),
-                                 quat_wxyz(_TO_X))
+                                 tuple(matrix_to_quat_np(_TO_X, trace_first=True).tolist()))
     return visuals, [hull_shape(coarse.vertices), chuck_shape]
 
 
 def _handle_parts() -> tuple[list[VisualPart], list[CollisionShape]]:
     axis = _GRIP_TOP - _GRIP_BOTTOM
     length = float(np.linalg.norm(axis))
-    rotation = rotation_between((0.0, 0.0, 1.0), axis)
+    rotation = rotation_between_np((0.0, 0.0, 1.0), axis)
     centre = 0.5 * (_GRIP_TOP + _GRIP_BOTTOM)
     grip = Lathe(capsule_profile(_GRIP_RADII[0], length - 2 * _GRIP_RADII[0], 5),
                  scale=(1.0, _GRIP_RADII[1] / _GRIP_RADII[0], 1.0), rotation=rotation,

@@ -2,7 +2,8 @@
 
 Everything here works in one frame chosen by the caller (a body frame), metres, +z up.
 Rotations are (3, 3) matrices acting on column vectors (``p_out = R @ p + t``); quaternions
-are ``(w, x, y, z)`` as :class:`~sparsedff.sim.assets.CollisionShape` expects.
+are ``(w, x, y, z)`` as :class:`~sparsedff.sim.assets.CollisionShape` expects; both come from
+:mod:`sparsedff.transforms`.
 
 The workhorse is :class:`Lathe`, a surface of revolution of an (r, z) profile polyline around
 the local z axis, followed by a scale, a rotation and a translation. Bowls, mugs, the drill body,
@@ -23,6 +24,7 @@ import numpy.typing as npt
 from scipy.spatial import ConvexHull
 
 from sparsedff.sim.assets import CollisionShape, FloatArray, IntArray, UInt8Array, VisualPart
+from sparsedff.transforms import matrix_to_quat_np, rotation_between_np
 
 _EPS = 1e-9
 
@@ -75,58 +77,6 @@ class Mesh:
             raise ValueError("cannot mix textured and untextured meshes")
         uv = np.concatenate([m.uv for m in meshes if m.uv is not None]) if all(textured) else None
         return Mesh(vertices, faces.astype(np.int64), uv)
-
-
-def rotation_between(source: Sequence[float], target: Sequence[float]) -> FloatArray:
-    """(3, 3) rotation taking the direction ``source`` (3,) onto ``target`` (3,)."""
-    a = np.asarray(source, dtype=np.float64)
-    b = np.asarray(target, dtype=np.float64)
-    a = a / np.linalg.norm(a)
-    b = b / np.linalg.norm(b)
-    axis = np.cross(a, b)
-    s = np.linalg.norm(axis)
-    c = float(np.dot(a, b))
-    if s < 1e-12:
-        if c > 0:
-            return np.eye(3)
-        helper = np.array([1.0, 0.0, 0.0]) if abs(a[0]) < 0.9 else np.array([0.0, 1.0, 0.0])
-        k = np.cross(a, helper)
-        k /= np.linalg.norm(k)
-        return 2.0 * np.outer(k, k) - np.eye(3)
-    k = axis / s
-    skew = np.array([[0.0, -k[2], k[1]], [k[2], 0.0, -k[0]], [-k[1], k[0], 0.0]])
-    return np.eye(3) + s * skew + (1.0 - c) * (skew @ skew)
-
-
-def axis_angle(axis: Sequence[float], angle: float) -> FloatArray:
-    """(3, 3) rotation by ``angle`` radians about ``axis`` (3,), right-handed."""
-    k = np.asarray(axis, dtype=np.float64)
-    k = k / np.linalg.norm(k)
-    skew = np.array([[0.0, -k[2], k[1]], [k[2], 0.0, -k[0]], [-k[1], k[0], 0.0]])
-    return np.eye(3) + np.sin(angle) * skew + (1.0 - np.cos(angle)) * (skew @ skew)
-
-
-def quat_wxyz(rotation: FloatArray) -> tuple[float, float, float, float]:
-    """Unit quaternion ``(w, x, y, z)`` of a (3, 3) rotation matrix, with w ≥ 0."""
-    m = np.asarray(rotation, dtype=np.float64)
-    trace = np.trace(m)
-    if trace > 0:
-        s = 2.0 * np.sqrt(trace + 1.0)
-        q = np.array([0.25 * s, (m[2, 1] - m[1, 2]) / s, (m[0, 2] - m[2, 0]) / s,
-                      (m[1, 0] - m[0, 1]) / s])
-    else:
-        i = int(np.argmax(np.diag(m)))
-        j, k = (i + 1) % 3, (i + 2) % 3
-        s = 2.0 * np.sqrt(1.0 + m[i, i] - m[j, j] - m[k, k])
-        q = np.zeros(4)
-        q[0] = (m[k, j] - m[j, k]) / s
-        q[1 + i] = 0.25 * s
-        q[1 + j] = (m[j, i] + m[i, j]) / s
-        q[1 + k] = (m[k, i] + m[i, k]) / s
-    q /= np.linalg.norm(q)
-    if q[0] < 0:
-        q = -q
-    return (float(q[0]), float(q[1]), float(q[2]), float(q[3]))
 
 
 def arc_length_parameter(points: FloatArray) -> FloatArray:
@@ -259,7 +209,7 @@ def capsule(start: Sequence[float], end: Sequence[float], radius: float,
     b = np.asarray(end, dtype=np.float64)
     length = float(np.linalg.norm(b - a))
     return Lathe(capsule_profile(radius, length, cap_rows),
-                 rotation=rotation_between((0, 0, 1), b - a),
+                 rotation=rotation_between_np((0, 0, 1), b - a),
                  translation=tuple(float(x) for x in 0.5 * (a + b)))
 
 
@@ -366,14 +316,16 @@ def capsule_shape(start: Sequence[float], end: Sequence[float], radius: float) -
     a = np.asarray(start, dtype=np.float64)
     b = np.asarray(end, dtype=np.float64)
     half = 0.5 * float(np.linalg.norm(b - a))
-    return CollisionShape("capsule", (radius, half), tuple(float(x) for x in 0.5 * (a + b)),
-                          quat_wxyz(rotation_between((0, 0, 1), b - a)))
+    quat = matrix_to_quat_np(rotation_between_np((0, 0, 1), b - a), trace_first=True)
+    return CollisionShape("capsule", (radius, half), tuple(float(x) for x in 0.5 * (a + b)), tuple(quat.tolist()))
 
 
 def box_shape(centre: Sequence[float], size: Sequence[float],
               rotation: FloatArray | None = None) -> CollisionShape:
     """A box collision shape of full extents ``size`` (3,) at ``centre`` (3,)."""
-    quat = (1.0, 0.0, 0.0, 0.0) if rotation is None else quat_wxyz(rotation)
+    quat = (1.0, 0.0, 0.0, 0.0)
+    if rotation is not None:
+        quat = tuple(matrix_to_quat_np(rotation, trace_first=True).tolist())
     return CollisionShape("box", tuple(0.5 * float(s) for s in size),
                           tuple(float(c) for c in centre), quat)
 
@@ -381,7 +333,9 @@ def box_shape(centre: Sequence[float], size: Sequence[float],
 def ellipsoid_shape(centre: Sequence[float], semi_axes: Sequence[float],
                     rotation: FloatArray | None = None) -> CollisionShape:
     """An ellipsoid collision shape; ``semi_axes`` (3,) along the rotated x, y, z."""
-    quat = (1.0, 0.0, 0.0, 0.0) if rotation is None else quat_wxyz(rotation)
+    quat = (1.0, 0.0, 0.0, 0.0)
+    if rotation is not None:
+        quat = tuple(matrix_to_quat_np(rotation, trace_first=True).tolist())
     return CollisionShape("ellipsoid", tuple(float(s) for s in semi_axes),
                           tuple(float(c) for c in centre), quat)
 
