@@ -18,7 +18,8 @@ from PIL import Image, ImageDraw
 
 from sparsedff.bench.grasp import Layout
 from sparsedff.hand.pose import read_pose
-from sparsedff.sim.grasp import build_grasp_sim, render_trial
+from sparsedff.sim.grasp import render_trial
+from sparsedff.sim.handsim import build_grasp_sim
 from sparsedff.sim.touch import render_touch
 
 

@@ -20,7 +20,8 @@ from sparsedff.sim.demo import (
     stored_demo,
     synthesize_demo,
 )
-from sparsedff.sim.grasp import build_grasp_sim, run_trial, settled_gt
+from sparsedff.sim.grasp import run_trial
+from sparsedff.sim.handsim import build_grasp_sim, settled_gt
 from sparsedff.sim.objects import make_object
 
 #: A small search that finds a box grasp quickly (seeded, so the test is stable).

@@ -14,18 +14,9 @@ from sparsedff.hand.model import shadow_hand
 from sparsedff.hand.pose import HandPose
 from sparsedff.sim import builder
 from sparsedff.sim.demo import canonical_source_request, stored_demo
-from sparsedff.sim.grasp import (
-    HAND_PREFIX,
-    OUTCOME_FORMAT,
-    GraspConfig,
-    build_grasp_sim,
-    execute_grasp,
-    min_jerk,
-    render_trial,
-    run_trial,
-    settled_gt,
-    squeezed_joints,
-)
+from sparsedff.sim.grasp import OUTCOME_FORMAT, execute_grasp, render_trial, run_trial, squeezed_joints
+from sparsedff.sim.grasp_config import GraspConfig
+from sparsedff.sim.handsim import HAND_PREFIX, build_grasp_sim, min_jerk, settled_gt
 from sparsedff.sim.tabletop import SceneRequest, render_scene, simulate
 
 

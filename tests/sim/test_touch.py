@@ -14,7 +14,7 @@ from sparsedff.hand.pose import HandPose
 from sparsedff.sim import builder
 from sparsedff.sim.assets import BodyRegion, ObjectAsset
 from sparsedff.sim.demo import TOUCH_DEMOS, _palm_face_y, canonical_source_request, demo_path, stored_demo
-from sparsedff.sim.grasp import build_grasp_sim, settled_gt
+from sparsedff.sim.handsim import build_grasp_sim, settled_gt
 from sparsedff.sim.objects import make_object
 from sparsedff.sim.touch import (
     TOUCH_FORMAT,

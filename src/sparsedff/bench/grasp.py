@@ -754,7 +754,8 @@ def trial_gallery(records: Sequence[Mapping[str, Any]], layout: Layout, size: tu
     trial, re-run with pictures (the simulation is deterministic)."""
     from sparsedff.bench.corr import SceneCache
     from sparsedff.hand.pose import read_pose
-    from sparsedff.sim.grasp import build_grasp_sim, render_trial
+    from sparsedff.sim.grasp import render_trial
+    from sparsedff.sim.handsim import build_grasp_sim
     from sparsedff.sim.tabletop import SceneRequest
     from sparsedff.sim.touch import render_touch
 

@@ -52,21 +52,9 @@ from sparsedff.errors import InputError
 from sparsedff.hand.model import HandModel, shadow_hand
 from sparsedff.hand.pose import HandPose, read_pose
 from sparsedff.sim.assets import VisualPart
-from sparsedff.sim.grasp import (
-    HAND_PREFIX,
-    Contact,
-    GraspConfig,
-    GraspOutcome,
-    GraspSim,
-    build_grasp_sim,
-    couple_joints,
-    load_gt,
-    open_joints,
-    pregrasp_position,
-    run_trial,
-    sample_triangles,
-    settled_gt,
-)
+from sparsedff.sim.grasp import GraspOutcome, run_trial
+from sparsedff.sim.grasp_config import GraspConfig
+from sparsedff.sim.handsim import Contact, GraspSim, HAND_PREFIX, build_grasp_sim, couple_joints, load_gt, open_joints, pregrasp_position, sample_triangles, settled_gt
 from sparsedff.sim.objects import LIBRARY_NAMES, make_object
 from sparsedff.sim.tabletop import SceneRequest
 from sparsedff.sim.touch import TouchConfig, TouchOutcome, on_region, region_of, run_touch

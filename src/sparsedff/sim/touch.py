@@ -44,17 +44,8 @@ from sparsedff.hand.model import HandModel, shadow_hand
 from sparsedff.hand.pose import HandPose
 from sparsedff.sim import builder
 from sparsedff.sim.assets import BodyRegion
-from sparsedff.sim.grasp import (
-    HAND_PREFIX,
-    GraspConfig,
-    GraspSim,
-    build_grasp_sim,
-    load_gt,
-    min_jerk,
-    pregrasp_position,
-    render_phases,
-    run_phase,
-)
+from sparsedff.sim.grasp_config import GraspConfig
+from sparsedff.sim.handsim import GraspSim, HAND_PREFIX, build_grasp_sim, load_gt, min_jerk, pregrasp_position, render_phases, run_phase
 
 FloatArray = npt.NDArray[np.float64]
 
@@ -270,7 +261,7 @@ def run_touch(sim: GraspSim, pose: HandPose, part: str, config: TouchConfig | No
 def render_touch(sim: GraspSim, pose: HandPose, part: str, phases: Sequence[str] = ("approach", "dwell"),
                  size: tuple[int, int] = (320, 240), config: TouchConfig | None = None,
                  ) -> tuple[TouchOutcome, npt.NDArray[np.uint8]]:
-    """Run a touch trial and picture it (:func:`~sparsedff.sim.grasp.render_phases`)."""
+    """Run a touch trial and picture it (:func:`~sparsedff.sim.handsim.render_phases`)."""
     return render_phases(sim, lambda snap: run_touch(sim, pose, part, config, on_phase=snap), phases, size=size)
 
 
