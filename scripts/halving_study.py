@@ -62,7 +62,7 @@ def _job(args: tuple) -> dict[str, Any]:
     run, task_name, trial, verify = args
     import torch
 
-    from sparsedff.bench.corr import SceneCache
+    from sparsedff.bench.cache import SceneCache
     from sparsedff.bench.grasp import Layout, RunSettings, _model, _truth_pose, pose_error
     from sparsedff.bench.suite import has_clutter, load_suite, source_request, target_request
     from sparsedff.hand import HandPose, shadow_hand
@@ -78,9 +78,9 @@ def _job(args: tuple) -> dict[str, Any]:
     cache = SceneCache(layout.cache)
     request = target_request(suite, task, trial, settings.width, settings.height, settings.depth_noise_m)
     entry = cache.scene(request, masks=not has_clutter(request), perturbation=settings.sensor)
-    gt = json.loads((entry.eval_dir / "gt.json").read_text())
+    gt = entry.ground_truth()
     src_request = source_request(suite, task, settings.width, settings.height)
-    source_gt = json.loads((cache.scene(src_request, masks=not has_clutter(src_request)).eval_dir / "gt.json").read_text())
+    source_gt = cache.scene(src_request, masks=not has_clutter(src_request)).ground_truth()
     model = _model(layout.model_dir(task.name, "sparsedff"))
     truth = _truth_pose(task, model.demo, source_gt, gt)
     cloud, raw, _ = cache.features(entry, model.config)

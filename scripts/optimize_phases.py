@@ -17,7 +17,7 @@ from pathlib import Path
 
 import numpy as np
 
-from sparsedff.bench.corr import SceneCache
+from sparsedff.bench.cache import SceneCache
 from sparsedff.bench.perf import PERF_SUITE, PERF_TASK
 from sparsedff.bench.suite import load_suite, source_request, target_request
 from sparsedff.hand import shadow_hand

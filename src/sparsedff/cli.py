@@ -25,6 +25,7 @@ from typer.exceptions import TyperException
 from sparsedff.errors import InputError, environment_fault
 from sparsedff.interrupt import Interrupted, raise_interrupted, signal_actions
 from sparsedff.methods import DEFAULT_METHOD, LEGACY_VARIANTS, METHODS
+from sparsedff.overrides import parse_overrides
 
 METHOD_NAMES = tuple(METHODS)
 
@@ -420,7 +421,6 @@ def _closing_config(off: bool, overrides: list[str] | None):
     """The :class:`~sparsedff.hand.closing.ClosingConfig` of ``--no-closing`` and ``--closing KEY=VALUE``."""
     from pydantic import ValidationError
 
-    from sparsedff.bench.corr import parse_overrides
     from sparsedff.hand.closing import ClosingConfig
 
     fields = parse_overrides(overrides or [], "--closing")
@@ -480,13 +480,14 @@ def bench_corr(
     quiet: Annotated[bool, typer.Option("--quiet", help="Print nothing.")] = False,
 ) -> None:
     """Dense correspondence against the simulation's ground truth, per backbone and ablation."""
-    from sparsedff.bench.corr import main_corr, parse_overrides
+    from sparsedff.bench.corr import main_corr
 
+    command = "sparsedff " + " ".join(sys.argv[1:]) if sys.argv[1:3] == ["bench", "corr"] else None
     main_corr(
         out, quick=quick, tasks=_csv(tasks, "--tasks"), backbones=_csv(backbones, "--backbones"),
         methods=_corr_methods(methods, variants), noise=_csv(noise, "--noise", float), seeds=_csv(seeds, "--seeds", int),
         split=split, poses=poses, width=width, height=height, iterations=iterations, cache=cache, quiet=quiet,
-        refine=parse_overrides(refine or [], "--refine"), prune=parse_overrides(prune or [], "--prune"),
+        refine=parse_overrides(refine or [], "--refine"), prune=parse_overrides(prune or [], "--prune"), command=command,
     )
     _say(quiet, f"wrote {out}/results.json and {out}/report.md")
 
@@ -530,7 +531,6 @@ def bench_run(
     """Run a grasp-transfer suite in simulation: fit, transfer and execute every trial and method."""
     from pydantic import ValidationError
 
-    from sparsedff.bench.corr import parse_overrides
     from sparsedff.bench.grasp import RunSettings, main_run
 
     if missing_depth_fraction >= 1:

@@ -19,6 +19,7 @@ from sparsedff.errors import InputError
 from sparsedff.features.base import Backbone, lift
 from sparsedff.features.registry import backbone_options, make_backbone
 from sparsedff.field.field import FeatureField
+from sparsedff.field.nearest import nearest_feature
 from sparsedff.field.prune import calibrate_and_prune, prune
 from sparsedff.field.refine import TrainedRefiner, train_refiner
 from sparsedff.hand.pose import HandPose
@@ -193,19 +194,6 @@ def correspond(model: FieldModel, target: SceneFeatures, query_points: npt.NDArr
     with torch.no_grad():
         f_src = source_field(model)(torch.as_tensor(query_points, dtype=torch.float32))
     return target.cloud.points[nearest_feature(f_src.numpy(), target.features)]
-
-
-def nearest_feature(queries: npt.NDArray[np.float32], features: npt.NDArray[np.float32], block: int = 1024) -> npt.NDArray[np.int64]:
-    """(Q, C) queries, (N, C) features → (Q,) index of the feature nearest each query (L2)."""
-    import torch
-
-    f = torch.as_tensor(np.ascontiguousarray(features, dtype=np.float32))
-    f_sq = (f * f).sum(1)
-    out = []
-    for s in range(0, len(queries), block):
-        q = torch.as_tensor(np.ascontiguousarray(queries[s : s + block], dtype=np.float32))
-        out.append(torch.argmin(f_sq[None, :] - 2.0 * q @ f.T, dim=1))
-    return torch.cat(out).numpy().astype(np.int64) if out else np.zeros(0, np.int64)
 
 
 def pruning_mask(model: FieldModel, cloud: PointCloud, features: npt.NDArray[np.float32]) -> npt.NDArray[np.bool_]:

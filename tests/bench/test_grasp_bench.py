@@ -9,7 +9,7 @@ import numpy as np
 import pytest
 
 from sparsedff.bench import grasp as G
-from sparsedff.bench.corr import SceneCache
+from sparsedff.bench.cache import SceneCache
 from sparsedff.errors import InputError
 from sparsedff.scene.io import read_scene
 from sparsedff.sim.tabletop import SceneRequest

@@ -7,7 +7,7 @@ from dataclasses import replace
 import numpy as np
 import pytest
 
-from sparsedff.bench.corr import SceneCache
+from sparsedff.bench.cache import SceneCache
 from sparsedff.bench.perturb import SensorPerturbation
 from sparsedff.scene.align import AlignConfig, _mean_rigid, align_views
 from sparsedff.scene.io import read_scene

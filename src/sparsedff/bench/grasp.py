@@ -14,7 +14,7 @@ For every task of a suite (:mod:`sparsedff.bench.suite`):
    scene.
 
 **Method side and evaluation side.** Scenes are rendered into the cache of
-:class:`sparsedff.bench.corr.SceneCache`: the method reads ``scene/`` only (images, depth,
+:class:`sparsedff.bench.cache.SceneCache`: the method reads ``scene/`` only (images, depth,
 calibration); ``gt.json`` lives in ``eval/`` and is read by the grasp execution only. A target
 with clutter is given to the method without its object mask (the paper removes the table by
 RANSAC in multi-object scenes).
@@ -153,8 +153,6 @@ class RunSettings(BaseModel):
 
     def optimize_config(self, method: str = DEFAULT_METHOD) -> Any:
         """The optimiser's settings for ``method``: its registered overrides, then this run's."""
-        from sparsedff.hand.optimize import OptimizeConfig
-
         base = benchmark_method(method).optimize_config()
         update: dict[str, Any] = {k: v for k, v in (("restarts", self.restarts), ("iterations", self.iterations)) if v is not None}
         if not self.halving:
@@ -230,14 +228,14 @@ def prepare_task(suite: Suite, task: TaskSpec, methods: Sequence[str], settings:
 
     Returns a record: the demo's origin and, per method, the fit seconds (``None`` if cached).
     """
-    from sparsedff.bench.corr import SceneCache
+    from sparsedff.bench.cache import SceneCache
     from sparsedff.model import save_model
     from sparsedff.pipeline import fit_features
 
     cache = SceneCache(layout.cache)
     request = source_request(suite, task, settings.width, settings.height)
     entry = cache.scene(request, masks=not has_clutter(request))
-    gt = json.loads((entry.eval_dir / "gt.json").read_text())
+    gt = entry.ground_truth()
     demo, origin = _demo_pose(suite, task, gt, request, layout)
     fit_s: dict[str, float | None] = {}
     refiners: dict[str, Any] = {}
@@ -374,7 +372,7 @@ def run_trial(
     Returns the records written now (finished ones are skipped).
     """
     from sparsedff.atomic import atomic_file
-    from sparsedff.bench.corr import SceneCache
+    from sparsedff.bench.cache import SceneCache
     from sparsedff.hand import shadow_hand
     from sparsedff.pipeline import apply_features
     from sparsedff.sim.grasp import execute_grasp
@@ -389,10 +387,10 @@ def run_trial(
     t = time.perf_counter()
     entry = cache.scene(request, masks=not has_clutter(request), perturbation=settings.sensor)
     render_s = time.perf_counter() - t
-    gt = json.loads((entry.eval_dir / "gt.json").read_text())
+    gt = entry.ground_truth()
     src_request = source_request(suite, task, settings.width, settings.height)
     source = cache.scene(src_request, masks=not has_clutter(src_request))
-    source_gt = json.loads((source.eval_dir / "gt.json").read_text())
+    source_gt = source.ground_truth()
     hand = shadow_hand()
     records = []
     extraction_s: dict[str, float] = {}
@@ -756,7 +754,7 @@ def main_run(
 def trial_gallery(records: Sequence[Mapping[str, Any]], layout: Layout, size: tuple[int, int] = (240, 180)) -> dict[str, Any]:
     """Caption → picture of one trial per (task, method): its first failure, else its first
     trial, re-run with pictures (the simulation is deterministic)."""
-    from sparsedff.bench.corr import SceneCache
+    from sparsedff.bench.cache import SceneCache
     from sparsedff.hand.pose import read_pose
     from sparsedff.sim.grasp import build_grasp_sim, render_trial
     from sparsedff.sim.tabletop import SceneRequest
@@ -770,7 +768,7 @@ def trial_gallery(records: Sequence[Mapping[str, Any]], layout: Layout, size: tu
     for (task, method), r in chosen.items():
         request = SceneRequest.model_validate(r["target"])
         entry = cache.scene(request, masks=not has_clutter(request))
-        gt = json.loads((entry.eval_dir / "gt.json").read_text())
+        gt = entry.ground_truth()
         pose, _ = read_pose(layout.trial_dir(task, r["trial"]) / f"{method}.pose.json")
         part = (r.get("touch") or {}).get("part")
         if part is None:

@@ -127,7 +127,7 @@ def _grasp_queries(model: Any, radius_m: float = 0.06) -> np.ndarray:
 def correspondence_error_cm(model: Any, target: Any, src_gt: dict[str, Any], tgt_gt: dict[str, Any]) -> float:
     """Median error (cm) of :func:`sparsedff.pipeline.correspond` on the grasp-region queries,
     against the rigid motion of the object (evaluation side)."""
-    from sparsedff.bench.corr import rigid_truth
+    from sparsedff.bench.corr_metrics import rigid_truth
     from sparsedff.pipeline import correspond
 
     queries = _grasp_queries(model)
@@ -139,7 +139,7 @@ def correspondence_error_cm(model: Any, target: Any, src_gt: dict[str, Any], tgt
 def main_perf(out: Path, cache: Path | None = None, quiet: bool = True) -> dict[str, Any]:
     """Everything ``sparsedff bench perf`` does; writes ``out`` (JSON, atomically) and returns it."""
     from sparsedff.atomic import atomic_file
-    from sparsedff.bench.corr import SceneCache
+    from sparsedff.bench.cache import SceneCache
     from sparsedff.bench.suite import load_suite, source_request, target_request
     from sparsedff.field.refine import RefineConfig
     from sparsedff.hand import shadow_hand
@@ -157,8 +157,8 @@ def main_perf(out: Path, cache: Path | None = None, quiet: bool = True) -> dict[
         scenes = SceneCache(Path(cache) if cache else Path(tmp))
         src = scenes.scene(source_request(suite, task))
         tgt = scenes.scene(target_request(suite, task, 0))
-        src_gt = json.loads((src.eval_dir / "gt.json").read_text())
-        tgt_gt = json.loads((tgt.eval_dir / "gt.json").read_text())
+        src_gt = src.ground_truth()
+        tgt_gt = tgt.ground_truth()
         source, target_scene = read_scene(src.scene_dir), read_scene(tgt.scene_dir)
     hand = shadow_hand()
     demo = stored_demo(task.demo.object, hand)

@@ -10,6 +10,7 @@ Public API:
   ``prune`` (import it from the submodule, ``from sparsedff.field.prune import prune``: a
   package-level ``prune`` would shadow the submodule ``sparsedff.field.prune``);
 * :mod:`~sparsedff.field.field` — :class:`FeatureField`, :func:`dense_reference_query`;
+* :mod:`~sparsedff.field.nearest` — ``nearest_feature`` (nearest neighbour in feature space);
 * :mod:`~sparsedff.field.threads` — :func:`torch_threads`.
 """
 

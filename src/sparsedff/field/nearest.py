@@ -1,0 +1,24 @@
+"""Nearest neighbour in feature space: the matching step of dense correspondence
+(:func:`sparsedff.pipeline.correspond`), also used by the benchmarks' matching and metrics.
+
+Depends on NumPy and torch only (no simulator, no hand model), so evaluation code can use it
+without MuJoCo.
+"""
+
+from __future__ import annotations
+
+import numpy as np
+import numpy.typing as npt
+
+
+def nearest_feature(queries: npt.NDArray[np.float32], features: npt.NDArray[np.float32], block: int = 1024) -> npt.NDArray[np.int64]:
+    """(Q, C) queries, (N, C) features → (Q,) index of the feature nearest each query (L2)."""
+    import torch
+
+    f = torch.as_tensor(np.ascontiguousarray(features, dtype=np.float32))
+    f_sq = (f * f).sum(1)
+    out = []
+    for s in range(0, len(queries), block):
+        q = torch.as_tensor(np.ascontiguousarray(queries[s : s + block], dtype=np.float32))
+        out.append(torch.argmin(f_sq[None, :] - 2.0 * q @ f.T, dim=1))
+    return torch.cat(out).numpy().astype(np.int64) if out else np.zeros(0, np.int64)
