@@ -12,7 +12,7 @@ import json
 from collections import Counter
 from pathlib import Path
 
-from sparsedff.bench.grasp import Layout
+from sparsedff.bench.run_config import Layout
 from sparsedff.bench.suite import load_suite
 
 

@@ -63,7 +63,9 @@ def _job(args: tuple) -> dict[str, Any]:
     import torch
 
     from sparsedff.bench.cache import SceneCache
-    from sparsedff.bench.grasp import Layout, RunSettings, _model, _truth_pose, pose_error
+    from sparsedff.bench.grasp import _model
+    from sparsedff.bench.pose_error import pose_error, truth_pose
+    from sparsedff.bench.run_config import Layout, RunSettings
     from sparsedff.bench.suite import has_clutter, load_suite, source_request, target_request
     from sparsedff.hand import HandPose, shadow_hand
     from sparsedff.pipeline import apply_features
@@ -82,7 +84,7 @@ def _job(args: tuple) -> dict[str, Any]:
     src_request = source_request(suite, task, settings.width, settings.height)
     source_gt = cache.scene(src_request, masks=not has_clutter(src_request)).ground_truth()
     model = _model(layout.model_dir(task.name, "sparsedff"))
-    truth = _truth_pose(task, model.demo, source_gt, gt)
+    truth = truth_pose(task, model.demo, source_gt, gt)
     cloud, raw, _ = cache.features(entry, model.config)
     target = apply_features(model, cloud, raw, label=str(entry.scene_dir))
     hand = shadow_hand()

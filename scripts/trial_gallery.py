@@ -16,7 +16,7 @@ from pathlib import Path
 import numpy as np
 from PIL import Image, ImageDraw
 
-from sparsedff.bench.grasp import Layout
+from sparsedff.bench.run_config import Layout
 from sparsedff.hand.pose import read_pose
 from sparsedff.sim.grasp import render_trial
 from sparsedff.sim.handsim import build_grasp_sim

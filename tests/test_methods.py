@@ -4,8 +4,8 @@ from __future__ import annotations
 
 import pytest
 
-from sparsedff.bench import grasp as G
 from sparsedff.bench.oracles import ORACLES
+from sparsedff.bench.run_config import method_config
 from sparsedff.errors import InputError
 from sparsedff.hand.optimize import OptimizeConfig
 from sparsedff.methods import LEGACY_VARIANTS, METHODS, Method, get_method, method_from_switches, method_of
@@ -46,9 +46,9 @@ def test_oracles_are_registered_apart_and_reach_the_benchmark_only():
     assert not set(ORACLES) & set(METHODS)
     with pytest.raises(InputError):
         get_method("oracle-features")
-    assert G.method_config("oracle-features") == get_method("sparsedff").fit_config()
+    assert method_config("oracle-features") == get_method("sparsedff").fit_config()
     with pytest.raises(InputError, match="oracle-pose"):  # the benchmark's error lists them
-        G.method_config("nope")
+        method_config("nope")
 
 
 def test_legacy_variant_names_map_onto_the_registry():

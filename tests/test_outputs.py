@@ -27,7 +27,7 @@ import typer
 
 from sparsedff.atomic import atomic_directory
 from sparsedff.bench.corr import CORR_FORMAT, CORR_OUTPUT
-from sparsedff.bench.grasp import RUN_FORMAT
+from sparsedff.bench.run_config import RUN_FORMAT
 from sparsedff.cli import app, main
 from sparsedff.end_to_end import DEMO_FORMAT, DEMO_OUTPUT, DemoSettings, run_demo
 from sparsedff.errors import InputError, environment_fault

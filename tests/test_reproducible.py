@@ -55,12 +55,13 @@ def test_fit_and_transfer_reproduce_and_record_versions_and_config(tmp_path):
 
 def test_a_benchmark_trial_reproduces(tmp_path):
     from sparsedff.bench import grasp as G
+    from sparsedff.bench.run_config import Layout, RunSettings
 
     suite = tmp_path / "suite.yaml"
     suite.write_text("suite: r\ntasks:\n  - {name: box, demo: {object: box1}, target: {object: box1}, trials: 1, seed: 5}\n")
-    settings = G.RunSettings(width=128, height=96, fit_iterations=20, restarts=2, iterations=10)
+    settings = RunSettings(width=128, height=96, fit_iterations=20, restarts=2, iterations=10)
     runs = [G.main_run(tmp_path / name, suite, ["sparsedff"], settings=settings, quiet=True) for name in ("a", "b")]
     assert_same(runs[0]["rows"], runs[1]["rows"])
-    records = [json.loads(G.Layout(tmp_path / n / "work").record("box", 0, "sparsedff").read_text()) for n in ("a", "b")]
+    records = [json.loads(Layout(tmp_path / n / "work").record("box", 0, "sparsedff").read_text()) for n in ("a", "b")]
     assert_same(records[0], records[1])
     assert runs[0]["versions"]["mujoco"] and runs[0]["config"]["methods"]["sparsedff"]["backbone"] == "combined"

@@ -7,7 +7,7 @@ import pytest
 import typer
 from pydantic import BaseModel, ConfigDict, Field, ValidationError
 
-from sparsedff.bench.grasp import RunSettings
+from sparsedff.bench.run_config import RunSettings
 from sparsedff.bench.perturb import SensorPerturbation
 from sparsedff.cli import RUN_FLAGS, app
 from sparsedff.validation import file_error, option_error, option_flag

@@ -486,7 +486,7 @@ def bench_corr(
     _say(quiet, f"wrote {out}/results.json and {out}/report.md")
 
 
-#: ``bench run``'s flags of the :class:`~sparsedff.bench.grasp.RunSettings` fields not named
+#: ``bench run``'s flags of the :class:`~sparsedff.bench.run_config.RunSettings` fields not named
 #: after them (:func:`~sparsedff.validation.option_flag`).
 RUN_FLAGS = {
     "surface_distance": "--surface-distance-weight", "joint_prior": "--joint-prior-weight",
@@ -535,7 +535,8 @@ def bench_run(
     """Run a grasp-transfer suite in simulation: fit, transfer and execute every trial and method."""
     from pydantic import ValidationError
 
-    from sparsedff.bench.grasp import RunSettings, main_run
+    from sparsedff.bench.grasp import main_run
+    from sparsedff.bench.run_config import RunSettings
 
     try:
         settings = RunSettings(width=width, height=height, depth_noise_m=depth_noise_m, fit_iterations=fit_iterations,

@@ -10,19 +10,22 @@ import pytest
 
 from sparsedff.bench import grasp as G
 from sparsedff.bench.cache import SceneCache
+from sparsedff.bench.pose_error import pose_error
+from sparsedff.bench.run_config import Layout, RunSettings, method_config
+from sparsedff.bench.suite import load_suite
 from sparsedff.errors import InputError
 from sparsedff.scene.io import read_scene
 from sparsedff.sim.tabletop import SceneRequest
 
-TINY = G.RunSettings(width=160, height=120, fit_iterations=20, restarts=2, iterations=4)
+TINY = RunSettings(width=160, height=120, fit_iterations=20, restarts=2, iterations=4)
 
 
 def test_refine_overrides_and_seed_offset_reach_the_methods_with_phi(tmp_path):
-    settings = G.RunSettings(refine={"input_norm": "center", "iterations": 7})
+    settings = RunSettings(refine={"input_norm": "center", "iterations": 7})
     assert settings.fit_config("sparsedff").refine.input_norm == "center"
     assert settings.fit_config("no-prune").refine.iterations == 7
     assert settings.fit_config("dff").refine is None and settings.fit_config("no-refine").refine is None
-    assert G.RunSettings(fit_iterations=5, refine={"iterations": 7}).fit_config("sparsedff").refine.iterations == 5
+    assert RunSettings(fit_iterations=5, refine={"iterations": 7}).fit_config("sparsedff").refine.iterations == 5
     path = tmp_path / "suite.yaml"
     path.write_text(SUITE)
     out = tmp_path / "run"
@@ -31,14 +34,14 @@ def test_refine_overrides_and_seed_offset_reach_the_methods_with_phi(tmp_path):
 
 
 def test_methods_are_the_full_method_the_naive_baseline_and_the_ablations():
-    full, dff = G.method_config("sparsedff"), G.method_config("dff")
+    full, dff = method_config("sparsedff"), method_config("dff")
     assert full.refine is not None and full.prune.enabled
     assert dff.refine is None and not dff.prune.enabled
-    assert G.method_config("no-refine").refine is None and G.method_config("no-refine").prune.enabled
-    assert G.method_config("no-prune").refine == full.refine and not G.method_config("no-prune").prune.enabled
+    assert method_config("no-refine").refine is None and method_config("no-refine").prune.enabled
+    assert method_config("no-prune").refine == full.refine and not method_config("no-prune").prune.enabled
     assert dff.backbone == full.backbone and dff.field == full.field, "the baseline keeps everything else"
     with pytest.raises(InputError, match="unknown method"):
-        G.method_config("unidexgrasp")
+        method_config("unidexgrasp")
 
 
 def test_a_cluttered_scene_reaches_the_method_without_masks(tmp_path):
@@ -76,7 +79,7 @@ def test_tiny_run_writes_results_and_resumes_without_recomputing(tmp_path):
     on_disk = json.loads((out / "results.json").read_text())
     assert on_disk["rows"] == results["rows"] and on_disk["versions"]["sparsedff"]
 
-    layout = G.Layout(out / "work")
+    layout = Layout(out / "work")
     record = layout.record("box", 0, "sparsedff")
     trial = json.loads(record.read_text())
     assert trial["target"]["position"] == json.loads(layout.record("box", 0, "dff").read_text())["target"]["position"]
@@ -89,8 +92,8 @@ def test_tiny_run_writes_results_and_resumes_without_recomputing(tmp_path):
     assert record.stat().st_mtime_ns == stamp
     assert {r["trials"] for r in again["rows"]} == {2}
     assert again["config"]["prepared"][0]["fit_s"] == {"sparsedff": None, "dff": None}, "models are reused"
-    suite = G.load_suite(path)
-    assert G.run_trial(suite, suite.tasks[0], 0, ["sparsedff", "dff"], TINY, layout) == []
+    suite = load_suite(path)
+    assert G.run_bench_trial(suite, suite.tasks[0], 0, ["sparsedff", "dff"], TINY, layout) == []
 
     with pytest.raises(InputError, match="other settings"):
         G.main_run(out, path, ["sparsedff"], trials=1, settings=TINY.model_copy(update={"restarts": 3}), quiet=True)
@@ -110,7 +113,7 @@ def test_a_touch_task_runs_end_to_end_and_is_judged_by_the_part_it_touches(tmp_p
     results = G.main_run(out, path, ["dff"], trials=1, settings=TINY, quiet=True)
     (row,) = results["rows"]
     assert row["trials"] == 1 and row["median_lift_m"] is None and results["config"]["prepared"][0]["demo"] == "stored"
-    layout = G.Layout(out / "work")
+    layout = Layout(out / "work")
     record = json.loads(layout.record("caress", 0, "dff").read_text())
     assert record["lift_m"] is None and record["touch"]["part"] == "head"
     assert record["success"] == (record["reason"] == "touched")
@@ -123,8 +126,8 @@ def test_a_touch_task_runs_end_to_end_and_is_judged_by_the_part_it_touches(tmp_p
     ("kwargs", "message"),
     [
         ({"methods": ["sparsedff", "magic"]}, "magic"),
-        ({"settings": G.RunSettings(refine={"temperature": -1})}, "temperature"),
-        ({"settings": G.RunSettings(refine={"colour": "red"})}, "colour"),
+        ({"settings": RunSettings(refine={"temperature": -1})}, "temperature"),
+        ({"settings": RunSettings(refine={"colour": "red"})}, "colour"),
         ({"trials": 0}, "--trials"),
         ({"workers": 0}, "--workers"),
         ({"tasks": ["box1_to_teapot"]}, "box1_to_teapot"),
@@ -161,13 +164,13 @@ def test_pose_error_measures_offsets_and_forgives_only_the_symmetry(rng):
 
     hand = shadow_hand()
     demo = stored_demo("bowl1", hand)
-    same = G.pose_error(hand, demo, demo)
+    same = pose_error(hand, demo, demo)
     assert same == pytest.approx({"wrist_m": 0.0, "wrist_deg": 0.0, "fingertip_m": 0.0}, abs=1e-6)
 
     shift = rng.normal(size=3)
     shift *= 0.03 / np.linalg.norm(shift)
     moved = HandPose(position=demo.position + shift, quaternion_wxyz=demo.quaternion_wxyz, joints=demo.joints, hand=demo.hand)
-    err = G.pose_error(hand, moved, demo)
+    err = pose_error(hand, moved, demo)
     assert err["wrist_m"] == pytest.approx(0.03) and err["fingertip_m"] == pytest.approx(0.03) and err["wrist_deg"] < 1e-6
 
     theta = np.radians(rng.uniform(40, 320))
@@ -176,7 +179,7 @@ def test_pose_error_measures_offsets_and_forgives_only_the_symmetry(rng):
     centre = np.array([0.01, -0.02, 0.0])
     spun = HandPose(position=centre + Rz @ (demo.position - centre), quaternion_wxyz=matrix_to_quat_np(Rz @ demo.rotation),
                     joints=demo.joints, hand=demo.hand)
-    err = G.pose_error(hand, spun, demo, axis=(centre, np.array([0, 0, 1.0])))
+    err = pose_error(hand, spun, demo, axis=(centre, np.array([0, 0, 1.0])))
     assert err["wrist_m"] > 0.02 and err["wrist_deg"] > 30
     assert err["wrist_m_sym"] < 0.002 and err["wrist_deg_sym"] < 1.0 and err["fingertip_m_sym"] < 0.003
 

@@ -11,9 +11,11 @@ from scipy.spatial.transform import Rotation
 
 from sparsedff.bench import grasp as G
 from sparsedff.bench.oracles import ORACLES, POSITION_WEIGHT, applies, counterpart_features, oracle_pose, part_features
+from sparsedff.bench.run_config import Layout, RunSettings, method_config
 from sparsedff.bench.suite import TaskSpec
 from sparsedff.hand import shadow_hand
 from sparsedff.hand.pose import HandPose
+from sparsedff.methods import METHODS
 
 ROOT = Path(__file__).resolve().parents[2] / "src" / "sparsedff"
 
@@ -88,8 +90,8 @@ def test_the_oracle_pose_is_the_demo_moved_with_the_object(rng):
 def test_oracles_are_benchmark_methods_only():
     """Named apart from the methods; no module outside ``bench/`` imports them or the ground truth
     reader they use, except the simulation that executes."""
-    assert not set(ORACLES) & set(G.METHODS)
-    assert G.method_config("oracle-features") == G.method_config("sparsedff")
+    assert not set(ORACLES) & set(METHODS)
+    assert method_config("oracle-features") == method_config("sparsedff")
     cross = TaskSpec.model_validate({"name": "x", "demo": {"object": "box1"}, "target": {"object": "box2"}})
     same = TaskSpec.model_validate({"name": "y", "demo": {"object": "box1"}, "target": {"object": "box1"}})
     hug = TaskSpec.model_validate({"name": "z", "demo": {"object": "monkey"}, "target": {"object": "monkey_hug"}})
@@ -115,14 +117,14 @@ def test_the_oracles_run_in_a_benchmark_and_skip_where_they_do_not_apply(tmp_pat
     path = tmp_path / "suite.yaml"
     path.write_text(SUITE)
     out = tmp_path / "run"
-    settings = G.RunSettings(width=160, height=120, fit_iterations=20, restarts=2, iterations=4)
+    settings = RunSettings(width=160, height=120, fit_iterations=20, restarts=2, iterations=4)
     results = G.main_run(out, path, ["oracle-pose", "oracle-features"], settings=settings, quiet=True)
     rows = {(r["task"], r["method"]): r for r in results["rows"]}
     assert rows[("box", "oracle-pose")]["successes"] == 1, "the stored demo, moved with the box, lifts it"
     assert rows[("box", "oracle-pose")]["pose_wrist_m"] == pytest.approx(0.0, abs=1e-9)
     assert rows[("cross", "oracle-pose")]["trials"] == 0 and rows[("cross", "oracle-pose")]["planned_trials"] == 0
     assert rows[("cross", "oracle-features")]["trials"] == 1 and rows[("box", "oracle-features")]["trials"] == 1
-    layout = G.Layout(out / "work")
+    layout = Layout(out / "work")
     assert not layout.record("cross", 0, "oracle-pose").exists() and not layout.model_dir("box", "oracle-pose").exists()
     assert "| oracle-pose | 100 | — |" in (out / "report.md").read_text()
     again = G.main_run(out, path, ["oracle-pose", "oracle-features"], settings=settings, quiet=True)

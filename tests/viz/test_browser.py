@@ -70,11 +70,12 @@ def reports(tmp_path_factory) -> dict[str, Path]:
                  "--html", "--quiet"]) == 0
     assert main(["viz", "transfer", "--result", str(tmp / "result.json"), "--out", str(tmp / "t"), "--html", "--quiet"]) == 0
     from sparsedff.bench import grasp as G
+    from sparsedff.bench.run_config import RunSettings
 
     suite = tmp / "suite.yaml"
     suite.write_text("suite: tiny\ntasks:\n  - {name: box, demo: {object: box1}, target: {object: box1}, trials: 1, seed: 3,"
                      " paper: {sparsedff: 1.0}}\n")
-    G.main_run(tmp / "bench", suite, ["sparsedff", "dff"], settings=G.RunSettings(width=128, height=96, fit_iterations=10,
+    G.main_run(tmp / "bench", suite, ["sparsedff", "dff"], settings=RunSettings(width=128, height=96, fit_iterations=10,
                restarts=2, iterations=4), quiet=True, html=True)
     return {"field": tmp / "f" / "field.html", "transfer": tmp / "t" / "transfer.html", "benchmark": tmp / "bench" / "report.html"}
 

@@ -40,155 +40,21 @@ import os
 import signal
 import sys
 import time
-from collections.abc import Callable, Mapping, Sequence
+from collections.abc import Callable, Sequence
 from concurrent.futures import ProcessPoolExecutor, as_completed
-from dataclasses import dataclass
 from pathlib import Path
 from typing import Any
 
-import numpy as np
-from pydantic import BaseModel, ConfigDict, Field, ValidationError
-
 from sparsedff.bench.oracles import applies, oracle_field, oracle_pose
-from sparsedff.bench.perturb import SensorPerturbation
+from sparsedff.bench.pose_error import pose_error, truth_pose
+from sparsedff.bench.run_config import RUN_FORMAT, RUN_OUTPUT, Layout, RunSettings
+from sparsedff.bench.run_report import collect, format_report, summarise, trial_gallery
 from sparsedff.bench.suite import Suite, TaskSpec, has_clutter, load_suite, source_request, target_request
 from sparsedff.errors import InputError
-from sparsedff.hand.closing import ClosingConfig
 from sparsedff.interrupt import signal_actions
-from sparsedff.methods import DEFAULT_METHOD, METHODS, Method, get_method
-from sparsedff.model import FitConfig
-from sparsedff.outputs import OutputKind, claim_directory, format_is
-from sparsedff.validation import option_error
+from sparsedff.methods import METHODS
+from sparsedff.outputs import claim_directory
 from sparsedff.versions import software_versions
-
-RUN_FORMAT = "sparsedff-bench-run/1"
-RUN_OUTPUT = OutputKind(
-    "bench-run", "bench run directory", "work/run.json", format_is(RUN_FORMAT),
-    files=frozenset({"results.json", "report.md", "report.html"}), trees=frozenset({"work"}),
-)
-"""``bench run --out``: resumed only when it holds an earlier run (its ``work/run.json``) and
-nothing but the run's own files; the run never removes anything in it."""
-
-
-def benchmark_method(method: str) -> Method:
-    """The registered method a benchmark method runs (:data:`sparsedff.methods.METHODS`); an
-    oracle (:data:`~sparsedff.bench.oracles.ORACLES`) runs the method it starts from.
-
-    Raises:
-        InputError: for an unknown method name.
-    """
-    from sparsedff.bench.oracles import ORACLES
-
-    if method in ORACLES:
-        method = ORACLES[method] or DEFAULT_METHOD
-    return get_method(method, "--methods", extra=tuple(ORACLES))
-
-
-def method_config(method: str, base: FitConfig | None = None) -> FitConfig:
-    """The :class:`~sparsedff.model.FitConfig` of a benchmark method (:func:`benchmark_method`)."""
-    return benchmark_method(method).fit_config(base)
-
-
-class RunSettings(BaseModel):
-    """What a benchmark run fixes for every task and method (recorded in ``results.json``; a
-    resumed run must have the same)."""
-
-    model_config = ConfigDict(extra="forbid", frozen=True)
-
-    width: int = Field(640, ge=16)
-    height: int = Field(480, ge=16)
-    depth_noise_m: float | None = Field(None, ge=0)
-    """Depth noise σ at 1 m of the target scenes (``None``: the simulator's default)."""
-    fit_iterations: int | None = Field(None, ge=1)
-    """φ training iterations (``None``: the default of ``fit``)."""
-    restarts: int | None = Field(None, ge=1)
-    iterations: int | None = Field(None, ge=0)
-    """Optimiser restarts and iterations (``None``: the defaults of ``transfer``)."""
-    surface_distance: float | None = Field(None, ge=0)
-    """λdist of the surface-distance term (``None``: the default; 0: the paper's energy)."""
-    joint_prior: float | None = Field(None, ge=0)
-    """λprior of the joint-prior term (``None``: the default; 0: off)."""
-    sensor: SensorPerturbation = SensorPerturbation()
-    """Faults of the target scenes the method sees (dropped views, calibration error)."""
-    feature_init: bool = True
-    """The feature-guided rigid initial guess of ``transfer`` (``False``: the ablation)."""
-    align_views: bool = False
-    """Refine the views' calibration by multi-view ICP before fusing, in source and target
-    (``CloudConfig.align_views``; ``--align-views``)."""
-    halving: bool = True
-    """Successive halving of the restarts (``transfer``'s default; ``False``: every restart to
-    the end, ``--no-halving``)."""
-    refine: dict[str, Any] = Field(default_factory=dict)
-    """Overrides of :class:`~sparsedff.field.refine.RefineConfig` fields for the methods with φ
-    (``--refine KEY=VALUE``)."""
-    seed_offset: int = Field(0, ge=0)
-    """Added to every task's seed (``--seed-offset``): other placements of the same tasks, for
-    choosing settings on placements the benchmark's own seeds never see (validation)."""
-    closing: ClosingConfig = ClosingConfig()
-    """Closing onto the target after the optimisation (:mod:`sparsedff.hand.closing`;
-    ``--no-closing``, ``--closing KEY=VALUE``)."""
-
-    def init_config(self) -> Any:
-        from sparsedff.hand.init import InitConfig
-
-        return InitConfig(feature_guided=self.feature_init)
-
-    def fit_config(self, method: str) -> FitConfig:
-        base = FitConfig()
-        if self.align_views:
-            base = base.model_copy(update={"cloud": base.cloud.model_copy(update={"align_views": True})})
-        if base.refine is not None and (self.refine or self.fit_iterations is not None):
-            from sparsedff.field.refine import RefineConfig
-
-            fields = {**base.refine.model_dump(), **self.refine}
-            if self.fit_iterations is not None:
-                fields["iterations"] = self.fit_iterations
-            try:
-                refined = RefineConfig.model_validate(fields)
-            except ValidationError as exc:
-                raise option_error(exc, override="--refine") from None
-            base = base.model_copy(update={"refine": refined})
-        return method_config(method, base)
-
-    def optimize_config(self, method: str = DEFAULT_METHOD) -> Any:
-        """The optimiser's settings for ``method``: its registered overrides, then this run's."""
-        base = benchmark_method(method).optimize_config()
-        update: dict[str, Any] = {k: v for k, v in (("restarts", self.restarts), ("iterations", self.iterations)) if v is not None}
-        if not self.halving:
-            update["prune_at"] = ()
-        weights = {k: v for k, v in (("surface_distance", self.surface_distance), ("joint_prior", self.joint_prior)) if v is not None}
-        if weights:
-            update["weights"] = base.weights.model_copy(update=weights)
-        return base.model_copy(update=update)
-
-
-@dataclass(frozen=True)
-class Layout:
-    """Where a run keeps its work under ``OUT/work`` (created on demand)."""
-
-    root: Path
-
-    @property
-    def cache(self) -> Path:
-        return self.root / "cache"
-
-    def task_dir(self, task: str) -> Path:
-        return self.root / "tasks" / task
-
-    def model_dir(self, task: str, method: str) -> Path:
-        return self.task_dir(task) / "models" / method
-
-    def demo(self, task: str) -> Path:
-        return self.task_dir(task) / "demo.json"
-
-    def trial_dir(self, task: str, trial: int) -> Path:
-        return self.root / "trials" / task / f"{trial:03d}"
-
-    def record(self, task: str, trial: int, method: str) -> Path:
-        return self.trial_dir(task, trial) / f"{method}.json"
-
-
-# ----------------------------------------------------------------------------------- prepare
 
 
 def _demo_pose(suite: Suite, task: TaskSpec, gt: dict[str, Any], request: Any, layout: Layout) -> tuple[Any, str]:
@@ -257,100 +123,6 @@ def prepare_task(suite: Suite, task: TaskSpec, methods: Sequence[str], settings:
     return {"task": task.name, "demo": origin, "fit_s": fit_s}
 
 
-# ------------------------------------------------------------------------- pose accuracy
-
-#: Library objects whose collision geometry is a solid of revolution about the object's z axis
-#: (the lathed bowls; the cat bowl's ears break the symmetry). Their pose error is also reported
-#: after the best rotation about that axis, which no method can see.
-AXISYMMETRIC = frozenset({"bowl1", "bowl2"})
-#: Objects that are axisymmetric except for a handle: symmetric for a demo that does not touch
-#: the handle (the stored demo records the parts its fingers touch).
-AXISYMMETRIC_BUT_HANDLE = frozenset({"mug", "floating_mug", "beer_barrel"})
-
-
-def _fingertips(hand: Any) -> list[int]:
-    """Link indices of the fingertips: the links without children."""
-    parents = {int(p) for p in hand.link_parents if p >= 0}
-    return [i for i in range(hand.num_links) if i not in parents]
-
-
-def pose_error(hand: Any, pose: Any, truth: Any, axis: tuple[np.ndarray, np.ndarray] | None = None) -> dict[str, float]:
-    """How far a transferred pose is from the true one (evaluation side).
-
-    Args:
-        hand: the hand model.
-        pose, truth: hand poses; ``truth`` is the demo moved rigidly with the object.
-        axis: ``(point, direction)`` of a symmetry axis in world coordinates: the errors are
-            then also taken after the best rotation of ``truth`` about it (``*_sym`` keys,
-            over 1° steps).
-
-    Returns:
-        ``wrist_m`` (palm position), ``wrist_deg`` (palm rotation angle), ``fingertip_m`` (mean
-        fingertip position error, over the links without children), and with ``axis`` the same
-        with a ``_sym`` suffix.
-    """
-    import torch
-
-    from sparsedff.hand.pose import HandPose
-    from sparsedff.transforms import axis_angle_to_matrix_np, matrix_to_quat_np
-
-    tips = _fingertips(hand)
-
-    def tip_positions(poses: Sequence[Any]) -> np.ndarray:
-        arrays = [p.to_arrays(hand) for p in poses]
-        t = torch.as_tensor(np.stack([a[0] for a in arrays]))
-        R = torch.as_tensor(np.stack([a[1] for a in arrays]))
-        q = torch.as_tensor(np.stack([a[2] for a in arrays]))
-        with torch.no_grad():
-            return hand.forward(t, R, q)[:, tips, :3, 3].numpy()
-
-    def errors(candidates: Sequence[Any]) -> tuple[np.ndarray, np.ndarray, np.ndarray]:
-        mine = tip_positions([pose])[0]
-        theirs = tip_positions(candidates)
-        wrist = np.array([np.linalg.norm(pose.position - c.position) for c in candidates])
-        cos = [(np.trace(pose.rotation.T @ c.rotation) - 1) / 2 for c in candidates]
-        angle = np.degrees(np.arccos(np.clip(cos, -1.0, 1.0)))
-        tip = np.linalg.norm(theirs - mine[None], axis=-1).mean(-1)
-        return wrist, angle, tip
-
-    w, a, f = errors([truth])
-    out = {"wrist_m": float(w[0]), "wrist_deg": float(a[0]), "fingertip_m": float(f[0])}
-    if axis is not None:
-        point, direction = (np.asarray(v, dtype=np.float64) for v in axis)
-        k = direction / np.linalg.norm(direction)
-        rotated = []
-        for theta in np.radians(np.arange(360.0)):
-            Rz = axis_angle_to_matrix_np(k, theta, normalize=False, scale_first=True)
-            rotated.append(HandPose(position=point + Rz @ (truth.position - point),
-                                    quaternion_wxyz=matrix_to_quat_np(Rz @ truth.rotation), joints=dict(truth.joints),
-                                    hand=truth.hand))
-        w, a, f = errors(rotated)
-        best = int(np.argmin(w + 0.1 * f))
-        out.update({"wrist_m_sym": float(w[best]), "wrist_deg_sym": float(a[best]), "fingertip_m_sym": float(f[best])})
-    return out
-
-
-def _truth_pose(task: TaskSpec, demo: Any, source_gt: Mapping[str, Any], target_gt: Mapping[str, Any]) -> tuple[Any, Any] | None:
-    """The demo moved rigidly with the object, for same-object rigid tasks (else ``None``), and
-    the target's symmetry axis for axisymmetric objects."""
-    from sparsedff.sim.demo import replace_demo
-
-    src_obj, tgt_obj = source_gt["object"], target_gt["object"]
-    if task.demo.object != task.target.object or len(tgt_obj.get("bodies", [])) > 1 or task.demo.scale != task.target.scale:
-        return None
-    T_src, T_tgt = np.asarray(src_obj["world_from_object"]), np.asarray(tgt_obj["world_from_object"])
-    truth = replace_demo(demo, T_src, T_tgt)
-    parts = set((demo.extra or {}).get("demo", {}).get("contact_parts", {}) or ())
-    symmetric = task.target.object in AXISYMMETRIC or (
-        task.target.object in AXISYMMETRIC_BUT_HANDLE and bool(parts) and "handle" not in parts
-    )
-    axis = (T_tgt[:3, 3], T_tgt[:3, 2]) if symmetric else None
-    return truth, axis
-
-
-# ------------------------------------------------------------------------------------ trials
-
-
 _MODELS: dict[Path, Any] = {}
 
 
@@ -362,7 +134,7 @@ def _model(path: Path) -> Any:
     return _MODELS[path]
 
 
-def run_trial(
+def run_bench_trial(
     suite: Suite, task: TaskSpec, trial: int, methods: Sequence[str], settings: RunSettings, layout: Layout
 ) -> list[dict[str, Any]]:
     """One target scene, every method not yet finished on it: transfer, execute, record.
@@ -371,11 +143,11 @@ def run_trial(
     """
     from sparsedff.atomic import atomic_file
     from sparsedff.bench.cache import SceneCache
+    from sparsedff.grasp_transfer import transfer_features
     from sparsedff.hand import shadow_hand
     from sparsedff.pipeline import apply_features
     from sparsedff.sim.grasp import execute_grasp
     from sparsedff.sim.touch import execute_touch
-    from sparsedff.grasp_transfer import transfer_features
 
     todo = [m for m in methods if applies(m, task) and not layout.record(task.name, trial, m).is_file()]
     if not todo:
@@ -416,7 +188,7 @@ def run_trial(
         pose.write(folder / f"{method}.pose.json")
         out = folder / f"{method}.outcome.json"
         energy = pose.energy or {}
-        truth = _truth_pose(task, demo, source_gt, gt)
+        truth = truth_pose(task, demo, source_gt, gt)
         accuracy = None if truth is None else pose_error(hand, pose, truth[0], truth[1])
         if task.part is None:
             outcome = execute_grasp(gt, pose, hand=hand, out=out)
@@ -450,9 +222,6 @@ def _oracle_inputs(task: TaskSpec, model: Any, target: Any, cache: Any, source: 
                         load_ground_truth(source.eval_dir), load_ground_truth(entry.eval_dir))
 
 
-# ------------------------------------------------------------------------------ the run
-
-
 def _init_worker(parent: int | None = None) -> None:
     """Pool worker set-up: one torch thread, and a watchdog that exits the worker as soon as
     its parent ``parent`` is gone (a killed run), instead of finishing its job as an orphan."""
@@ -480,7 +249,7 @@ def _prepare_job(args: tuple) -> list[dict[str, Any]]:
 
 
 def _trial_job(args: tuple) -> list[dict[str, Any]]:
-    return run_trial(*args)
+    return run_bench_trial(*args)
 
 
 def _map(fn: Callable[[tuple], Any], jobs: Sequence[tuple], workers: int, done: Callable[[Any], None]) -> list[Any]:
@@ -535,109 +304,6 @@ def _check_settings(layout: Layout, suite: Suite, settings: RunSettings) -> None
     write_bytes(path, (json.dumps(mine, indent=1) + "\n").encode())
 
 
-def collect(suite: Suite, methods: Sequence[str], layout: Layout) -> list[dict[str, Any]]:
-    """The trial records of every (task, trial, method) found in the work directory."""
-    records = []
-    for task in suite.tasks:
-        for trial in range(task.trials):
-            for method in methods:
-                path = layout.record(task.name, trial, method)
-                if path.is_file():
-                    records.append(json.loads(path.read_text()))
-    return records
-
-
-def summarise(suite: Suite, methods: Sequence[str], records: Sequence[Mapping[str, Any]]) -> list[dict[str, Any]]:
-    """Rows of ``results.json``: per (task, method), the trials, successes, success rate,
-    median transfer seconds, the trial seeds, the failure reasons and the paper's rate."""
-    rows = []
-    for task in suite.tasks:
-        for method in methods:
-            rs = sorted((r for r in records if r["task"] == task.name and r["method"] == method), key=lambda r: r["trial"])
-            wins = sum(bool(r["success"]) for r in rs)
-            reasons: dict[str, int] = {}
-            for r in rs:
-                if not r["success"]:
-                    reasons[r["reason"]] = reasons.get(r["reason"], 0) + 1
-            times = [r["transfer_s"] for r in rs if r.get("transfer_s") is not None]
-            rows.append({
-                "task": task.name, "method": method, "trials": len(rs), "successes": wins,
-                "success_rate": wins / len(rs) if rs else None,
-                "median_transfer_s": float(np.median(times)) if times else None,
-                "median_lift_m": float(np.median(lifts)) if (lifts := [r["lift_m"] for r in rs if r["lift_m"] is not None]) else None,
-                "failures": reasons, "seeds": [r["seed"] for r in rs], "planned_trials": task.trials if applies(method, task) else 0,
-                "paper_success_rate": task.paper.get(method),
-                **_accuracy([r.get("pose_error") for r in rs]),
-            })
-    return rows
-
-
-def _accuracy(errors: Sequence[Mapping[str, float] | None]) -> dict[str, Any]:
-    """Medians of the trials' pose errors (same-object rigid tasks), and the fraction of trials
-    within 2 cm and 15° of the truth (after the symmetry, where there is one)."""
-    errs = [e for e in errors if e]
-    if not errs:
-        return {}
-    out: dict[str, Any] = {k: float(np.median([e[k] for e in errs])) for k in errs[0]}
-    sym = "_sym" if "wrist_m_sym" in errs[0] else ""
-    out["within_2cm_15deg"] = float(np.mean([e[f"wrist_m{sym}"] <= 0.02 and e[f"wrist_deg{sym}"] <= 15 for e in errs]))
-    return {f"pose_{k}": v for k, v in out.items()}
-
-
-def _pct(rate: float | None) -> str:
-    return "—" if rate is None else f"{100 * rate:.0f}"
-
-
-def format_report(suite_name: str, tasks: Sequence[TaskSpec], methods: Sequence[str], rows: Sequence[Mapping[str, Any]],
-                  command: str | None = None) -> str:
-    """``report.md``: the paper-shaped table (rows = methods, columns = tasks) with the paper's
-    real-robot rate in brackets, then per-task details."""
-    by = {(r["task"], r["method"]): r for r in rows}
-    lines = [f"# Benchmark `{suite_name}`", ""]
-    if command:
-        lines += [f"Reproduce: `{command}`", ""]
-    lines += ["Success rate in % over the trials in simulation; the paper's real-robot rate in brackets.", ""]
-    head = ["method", *[t.name for t in tasks], "mean"]
-    lines += ["| " + " | ".join(head) + " |", "|" + "---|" * len(head)]
-    for m in methods:
-        cells, rates = [m], []
-        for t in tasks:
-            r = by.get((t.name, m))
-            if r is None or not r["trials"]:
-                cells.append("—")
-                continue
-            rates.append(r["success_rate"])
-            paper = r.get("paper_success_rate")
-            partial = "" if r["trials"] == r["planned_trials"] else f" ({r['trials']}/{r['planned_trials']} trials)"
-            cells.append(f"{_pct(r['success_rate'])}{'' if paper is None else f' [{_pct(paper)}]'}{partial}")
-        cells.append(_pct(float(np.mean(rates))) if rates else "—")
-        lines.append("| " + " | ".join(cells) + " |")
-    lines += ["", "## Details", "", "| task | method | successes | median transfer s | median lift cm | failures |",
-              "|---|---|---|---|---|---|"]
-    for t in tasks:
-        for m in methods:
-            r = by.get((t.name, m))
-            if r is None or not r["trials"]:
-                continue
-            fails = ", ".join(f"{k} ×{v}" for k, v in sorted(r["failures"].items())) or "—"
-            tt = "—" if r["median_transfer_s"] is None else f"{r['median_transfer_s']:.1f}"
-            lift = "—" if r["median_lift_m"] is None else f"{100 * r['median_lift_m']:.1f}"
-            lines.append(f"| {t.name} | {m} | {r['successes']}/{r['trials']} | {tt} | {lift} | {fails} |")
-    acc = [(t, m, by[(t.name, m)]) for t in tasks for m in methods if by.get((t.name, m), {}).get("pose_wrist_m") is not None]
-    if acc:
-        lines += ["", "## Pose accuracy (same-object rigid tasks)", "",
-                  "Median error of the transferred pose against the demo moved with the object; "
-                  "for axisymmetric objects also after the best rotation about the axis (sym).", "",
-                  "| task | method | wrist cm | wrist ° | fingertips cm | wrist cm (sym) | wrist ° (sym) | ≤ 2 cm & 15° |",
-                  "|---|---|---|---|---|---|---|---|"]
-        for t, m, r in acc:
-            def c(key: str, scale: float = 1.0, digits: int = 1) -> str:
-                return "—" if r.get(key) is None else f"{scale * r[key]:.{digits}f}"
-            lines.append(f"| {t.name} | {m} | {c('pose_wrist_m', 100)} | {c('pose_wrist_deg', 1, 0)} | {c('pose_fingertip_m', 100)} | "
-                         f"{c('pose_wrist_m_sym', 100)} | {c('pose_wrist_deg_sym', 1, 0)} | {_pct(r['pose_within_2cm_15deg'])} % |")
-    return "\n".join(lines) + "\n"
-
-
 def main_run(
     out: Path,
     suite: str | Path = "paper",
@@ -670,8 +336,6 @@ def main_run(
         InputError: for an unknown suite, task or method, a bad suite file, non-positive
             trials or workers, or a work directory holding another run's settings.
     """
-    from sparsedff.atomic import atomic_file
-
     settings = settings or RunSettings()
     loaded = load_suite(suite)
     methods = list(methods) if methods else list(METHODS)
@@ -681,27 +345,58 @@ def main_run(
         raise InputError("--trials", f"must be positive, got {trials}")
     if workers < 1:
         raise InputError("--workers", f"must be positive, got {workers}")
-    chosen = loaded.tasks
-    if tasks:
-        known = {t.name for t in loaded.tasks}
-        if unknown := [t for t in tasks if t not in known]:
-            raise InputError("--tasks", f"unknown task(s) {', '.join(unknown)}; known: {', '.join(t.name for t in loaded.tasks)}")
-        chosen = [t for t in loaded.tasks if t.name in set(tasks)]
-    if trials is not None:
-        chosen = [t.model_copy(update={"trials": trials}) for t in chosen]
-    if settings.seed_offset:
-        chosen = [t.model_copy(update={"seed": t.seed + settings.seed_offset}) for t in chosen]
-    loaded = loaded.model_copy(update={"tasks": chosen})
+    loaded = loaded.model_copy(update={"tasks": select_tasks(loaded, tasks, trials, settings.seed_offset)})
     out = Path(out)
     claim_directory(out, RUN_OUTPUT)
     layout = Layout(out / "work")
     _check_settings(layout, loaded, settings)
+    t0 = time.perf_counter()
+    prepared = _execute(loaded, methods, settings, layout, workers, show=not quiet and sys.stderr.isatty())
+    records = collect(loaded, methods, layout)
+    rows = summarise(loaded, methods, records)
+    results = {
+        "suite": loaded.suite, "rows": rows,
+        "config": {"settings": settings.model_dump(mode="json"), "methods": {m: settings.fit_config(m).model_dump(mode="json") for m in methods},
+                   "optimize": settings.optimize_config().model_dump(mode="json"),
+                   "tasks": [t.model_dump(mode="json") for t in loaded.tasks], "workers": workers,
+                   "wall_s": time.perf_counter() - t0, "prepared": sorted(prepared, key=lambda r: r["task"]),
+                   "threads_per_worker": 1, "cpu_count": os.cpu_count()},
+        "versions": software_versions(),
+    }
+    _write_results(out, results, format_report(loaded.suite, loaded.tasks, methods, rows, command),
+                   (lambda: trial_gallery(records, layout)) if html else None)
+    return results
 
-    show = not quiet and sys.stderr.isatty()
+
+def select_tasks(suite: Suite, tasks: Sequence[str] | None, trials: int | None, seed_offset: int) -> list[TaskSpec]:
+    """The suite's tasks a run does: only ``tasks`` (all if ``None``), ``trials`` trials each
+    (the suite's if ``None``), every seed moved by ``seed_offset``.
+
+    Raises:
+        InputError: for an unknown task name.
+    """
+    chosen = suite.tasks
+    if tasks:
+        known = {t.name for t in suite.tasks}
+        if unknown := [t for t in tasks if t not in known]:
+            raise InputError("--tasks", f"unknown task(s) {', '.join(unknown)}; known: {', '.join(t.name for t in suite.tasks)}")
+        chosen = [t for t in suite.tasks if t.name in set(tasks)]
+    if trials is not None:
+        chosen = [t.model_copy(update={"trials": trials}) for t in chosen]
+    if seed_offset:
+        chosen = [t.model_copy(update={"seed": t.seed + seed_offset}) for t in chosen]
+    return chosen
+
+
+def _execute(suite: Suite, methods: Sequence[str], settings: RunSettings, layout: Layout, workers: int,
+             show: bool) -> list[dict[str, Any]]:
+    """Prepare every task (grouped by source scene) and run every unfinished trial, with a
+    progress line on stderr when ``show``; returns the preparation records."""
+    chosen = suite.tasks
     total = sum(t.trials for t in chosen)
     t0 = time.perf_counter()
     prepared: list[dict[str, Any]] = []
-    finished = [len(collect(loaded, methods, layout)) // max(len(methods), 1)]
+    finished = [len(collect(suite, methods, layout)) // max(len(methods), 1)]
 
     def say(message: str) -> None:
         if show:
@@ -717,65 +412,27 @@ def main_run(
 
     groups: dict[str, list[TaskSpec]] = {}
     for t in chosen:
-        key = json.dumps(source_request(loaded, t, settings.width, settings.height).model_dump(mode="json"), sort_keys=True)
+        key = json.dumps(source_request(suite, t, settings.width, settings.height).model_dump(mode="json"), sort_keys=True)
         groups.setdefault(key, []).append(t)
-    _map(_prepare_job, [(loaded, g, methods, settings, layout) for g in groups.values()], workers, prepared_group)
-    jobs = [(loaded, t, i, methods, settings, layout) for t in chosen for i in range(t.trials)
+    _map(_prepare_job, [(suite, g, methods, settings, layout) for g in groups.values()], workers, prepared_group)
+    jobs = [(suite, t, i, methods, settings, layout) for t in chosen for i in range(t.trials)
             if not all(layout.record(t.name, i, m).is_file() for m in methods if applies(m, t))]
     _map(_trial_job, jobs, workers, trial_done)
     if show:
         print(file=sys.stderr)
+    return prepared
 
-    records = collect(loaded, methods, layout)
-    rows = summarise(loaded, methods, records)
-    results = {
-        "suite": loaded.suite, "rows": rows,
-        "config": {"settings": settings.model_dump(mode="json"), "methods": {m: settings.fit_config(m).model_dump(mode="json") for m in methods},
-                   "optimize": settings.optimize_config().model_dump(mode="json"),
-                   "tasks": [t.model_dump(mode="json") for t in chosen], "workers": workers,
-                   "wall_s": time.perf_counter() - t0, "prepared": sorted(prepared, key=lambda r: r["task"]),
-                   "threads_per_worker": 1, "cpu_count": os.cpu_count()},
-        "versions": software_versions(),
-    }
-    report = format_report(loaded.suite, chosen, methods, rows, command)
+
+def _write_results(out: Path, results: dict[str, Any], report: str, gallery: Callable[[], dict[str, Any]] | None) -> None:
+    """``results.json``, ``report.md`` and (given a way to picture the trials) ``report.html``,
+    each atomically, in that order."""
+    from sparsedff.atomic import atomic_file
+
     with atomic_file(out / "results.json") as tmp:
         tmp.write_text(json.dumps(results, indent=1, allow_nan=False) + "\n")
     with atomic_file(out / "report.md") as tmp:
         tmp.write_text(report)
-    if html:
+    if gallery is not None:
         from sparsedff.viz.html import benchmark_html
 
-        benchmark_html(results, out / "report.html", trial_gallery(records, layout))
-    return results
-
-
-def trial_gallery(records: Sequence[Mapping[str, Any]], layout: Layout, size: tuple[int, int] = (240, 180)) -> dict[str, Any]:
-    """Caption → picture of one trial per (task, method): its first failure, else its first
-    trial, re-run with pictures (the simulation is deterministic)."""
-    from sparsedff.bench.cache import SceneCache
-    from sparsedff.hand.pose import read_pose
-    from sparsedff.sim.grasp import render_trial
-    from sparsedff.sim.handsim import build_grasp_sim
-    from sparsedff.sim.tabletop import SceneRequest
-    from sparsedff.sim.touch import render_touch
-
-    chosen: dict[tuple[str, str], Mapping[str, Any]] = {}
-    for r in sorted(records, key=lambda r: (r["task"], r["method"], r["success"], r["trial"])):
-        chosen.setdefault((r["task"], r["method"]), r)
-    cache = SceneCache(layout.cache)
-    out = {}
-    for (task, method), r in chosen.items():
-        request = SceneRequest.model_validate(r["target"])
-        entry = cache.scene(request, masks=not has_clutter(request))
-        gt = entry.ground_truth()
-        pose, _ = read_pose(layout.trial_dir(task, r["trial"]) / f"{method}.pose.json")
-        part = (r.get("touch") or {}).get("part")
-        if part is None:
-            outcome, image = render_trial(build_grasp_sim(gt), pose, size=size)
-            verdict = f"{'success' if outcome.success else outcome.reason}, lift {100 * outcome.lift_m:.1f} cm"
-        else:
-            touch, image = render_touch(build_grasp_sim(gt), pose, part, size=size)
-            verdict = "success" if touch.success else f"{touch.reason} {', '.join(touch.elsewhere)}".rstrip()
-        out[f"{task} · {method} · trial {r['trial']}: {verdict}"] = image
-    return out
-
+        benchmark_html(results, out / "report.html", gallery())

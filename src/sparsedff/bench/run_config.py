@@ -1,0 +1,145 @@
+"""What a grasp benchmark run fixes (:mod:`sparsedff.bench.grasp`): the benchmark methods (the
+registered ones and the oracles), the run's settings and the layout of its work directory."""
+
+from __future__ import annotations
+
+from dataclasses import dataclass
+from pathlib import Path
+from typing import Any
+
+from pydantic import BaseModel, ConfigDict, Field, ValidationError
+
+from sparsedff.bench.perturb import SensorPerturbation
+from sparsedff.hand.closing import ClosingConfig
+from sparsedff.methods import DEFAULT_METHOD, Method, get_method
+from sparsedff.model import FitConfig
+from sparsedff.outputs import OutputKind, format_is
+from sparsedff.validation import option_error
+
+RUN_FORMAT = "sparsedff-bench-run/1"
+
+
+RUN_OUTPUT = OutputKind(
+    "bench-run", "bench run directory", "work/run.json", format_is(RUN_FORMAT),
+    files=frozenset({"results.json", "report.md", "report.html"}), trees=frozenset({"work"}),
+)
+"""``bench run --out``: resumed only when it holds an earlier run (its ``work/run.json``) and
+nothing but the run's own files; the run never removes anything in it."""
+
+
+def benchmark_method(method: str) -> Method:
+    """The registered method a benchmark method runs (:data:`sparsedff.methods.METHODS`); an
+    oracle (:data:`~sparsedff.bench.oracles.ORACLES`) runs the method it starts from.
+
+    Raises:
+        InputError: for an unknown method name.
+    """
+    from sparsedff.bench.oracles import ORACLES
+
+    if method in ORACLES:
+        method = ORACLES[method] or DEFAULT_METHOD
+    return get_method(method, "--methods", extra=tuple(ORACLES))
+
+
+def method_config(method: str, base: FitConfig | None = None) -> FitConfig:
+    """The :class:`~sparsedff.model.FitConfig` of a benchmark method (:func:`benchmark_method`)."""
+    return benchmark_method(method).fit_config(base)
+
+
+class RunSettings(BaseModel):
+    """What a benchmark run fixes for every task and method (recorded in ``results.json``; a
+    resumed run must have the same)."""
+
+    model_config = ConfigDict(extra="forbid", frozen=True)
+
+    width: int = Field(640, ge=16)
+    height: int = Field(480, ge=16)
+    depth_noise_m: float | None = Field(None, ge=0)
+    """Depth noise σ at 1 m of the target scenes (``None``: the simulator's default)."""
+    fit_iterations: int | None = Field(None, ge=1)
+    """φ training iterations (``None``: the default of ``fit``)."""
+    restarts: int | None = Field(None, ge=1)
+    iterations: int | None = Field(None, ge=0)
+    """Optimiser restarts and iterations (``None``: the defaults of ``transfer``)."""
+    surface_distance: float | None = Field(None, ge=0)
+    """λdist of the surface-distance term (``None``: the default; 0: the paper's energy)."""
+    joint_prior: float | None = Field(None, ge=0)
+    """λprior of the joint-prior term (``None``: the default; 0: off)."""
+    sensor: SensorPerturbation = SensorPerturbation()
+    """Faults of the target scenes the method sees (dropped views, calibration error)."""
+    feature_init: bool = True
+    """The feature-guided rigid initial guess of ``transfer`` (``False``: the ablation)."""
+    align_views: bool = False
+    """Refine the views' calibration by multi-view ICP before fusing, in source and target
+    (``CloudConfig.align_views``; ``--align-views``)."""
+    halving: bool = True
+    """Successive halving of the restarts (``transfer``'s default; ``False``: every restart to
+    the end, ``--no-halving``)."""
+    refine: dict[str, Any] = Field(default_factory=dict)
+    """Overrides of :class:`~sparsedff.field.refine.RefineConfig` fields for the methods with φ
+    (``--refine KEY=VALUE``)."""
+    seed_offset: int = Field(0, ge=0)
+    """Added to every task's seed (``--seed-offset``): other placements of the same tasks, for
+    choosing settings on placements the benchmark's own seeds never see (validation)."""
+    closing: ClosingConfig = ClosingConfig()
+    """Closing onto the target after the optimisation (:mod:`sparsedff.hand.closing`;
+    ``--no-closing``, ``--closing KEY=VALUE``)."""
+
+    def init_config(self) -> Any:
+        from sparsedff.hand.init import InitConfig
+
+        return InitConfig(feature_guided=self.feature_init)
+
+    def fit_config(self, method: str) -> FitConfig:
+        base = FitConfig()
+        if self.align_views:
+            base = base.model_copy(update={"cloud": base.cloud.model_copy(update={"align_views": True})})
+        if base.refine is not None and (self.refine or self.fit_iterations is not None):
+            from sparsedff.field.refine import RefineConfig
+
+            fields = {**base.refine.model_dump(), **self.refine}
+            if self.fit_iterations is not None:
+                fields["iterations"] = self.fit_iterations
+            try:
+                refined = RefineConfig.model_validate(fields)
+            except ValidationError as exc:
+                raise option_error(exc, override="--refine") from None
+            base = base.model_copy(update={"refine": refined})
+        return method_config(method, base)
+
+    def optimize_config(self, method: str = DEFAULT_METHOD) -> Any:
+        """The optimiser's settings for ``method``: its registered overrides, then this run's."""
+        base = benchmark_method(method).optimize_config()
+        update: dict[str, Any] = {k: v for k, v in (("restarts", self.restarts), ("iterations", self.iterations)) if v is not None}
+        if not self.halving:
+            update["prune_at"] = ()
+        weights = {k: v for k, v in (("surface_distance", self.surface_distance), ("joint_prior", self.joint_prior)) if v is not None}
+        if weights:
+            update["weights"] = base.weights.model_copy(update=weights)
+        return base.model_copy(update=update)
+
+
+@dataclass(frozen=True)
+class Layout:
+    """Where a run keeps its work under ``OUT/work`` (created on demand)."""
+
+    root: Path
+
+    @property
+    def cache(self) -> Path:
+        return self.root / "cache"
+
+    def task_dir(self, task: str) -> Path:
+        return self.root / "tasks" / task
+
+    def model_dir(self, task: str, method: str) -> Path:
+        return self.task_dir(task) / "models" / method
+
+    def demo(self, task: str) -> Path:
+        return self.task_dir(task) / "demo.json"
+
+    def trial_dir(self, task: str, trial: int) -> Path:
+        return self.root / "trials" / task / f"{trial:03d}"
+
+    def record(self, task: str, trial: int, method: str) -> Path:
+        return self.trial_dir(task, trial) / f"{method}.json"
