@@ -1,4 +1,4 @@
-"""What successive halving of the restarts (``OptimizeConfig.prune_at``) would change in a
+"""What successive halving of the restarts (``OptimizeConfig.halve_at``) would change in a
 finished grasp benchmark, measured exactly.
 
 For every (task, trial) of a finished ``sparsedff bench run`` (its cached scenes and fitted
@@ -86,7 +86,7 @@ def _job(args: tuple) -> dict[str, Any]:
     cloud, raw, _ = cache.features(entry, model.config)
     target = apply_features(model, cloud, raw, label=str(entry.scene_dir))
     hand = shadow_hand()
-    everything = settings.optimize_config().model_copy(update={"prune_at": ()})
+    everything = settings.optimize_config().model_copy(update={"halve_at": ()})
     full = transfer_features(model, target, hand, everything, settings.init_config()).optimization
     totals = full.restart_energies["total"]
     picks = {"full": full.best_index}
@@ -103,7 +103,7 @@ def _job(args: tuple) -> dict[str, Any]:
     record: dict[str, Any] = {"task": task_name, "trial": trial, "picks": picks, "cost": cost, "outcomes": outcomes,
                               "optimize_s": full.timing_s["optimize"]}
     if verify:
-        config = everything.model_copy(update={"prune_at": SCHEDULES[0]})
+        config = everything.model_copy(update={"halve_at": SCHEDULES[0]})
         halved = transfer_features(model, target, hand, config, settings.init_config()).optimization
         key = ",".join(f"{f:.3g}" for f in SCHEDULES[0])
         same = halved.best_index == picks[key]

@@ -51,7 +51,7 @@ def main() -> None:
     starts = initial_poses(hand, model.demo, opt.restarts, src_points=model.source.points,
                            tgt_points=target.cloud.points, src_features=model.source.features,
                            tgt_features=target.features)
-    bounds = [0, *sorted({round(f * opt.iterations) for f in opt.prune_at}), opt.iterations]
+    bounds = [0, *sorted({round(f * opt.iterations) for f in opt.halve_at}), opt.iterations]
     sizes = [opt.restarts // 2**k for k in range(len(bounds) - 1)]
     runs: dict[int, list[tuple[float, list[float]]]] = {1: [], 2: []}
     for _ in range(args.repeats):

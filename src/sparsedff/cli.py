@@ -388,7 +388,7 @@ def transfer_command(
     if record:
         opt_updates["record_terms"] = True
     if no_halving:
-        opt_updates["prune_at"] = ()
+        opt_updates["halve_at"] = ()
     init_updates: dict[str, object] = {"feature_guided": not no_feature_init}
     if seed is not None:
         init_updates["seed"] = seed

@@ -22,13 +22,13 @@ from sparsedff.hand.init import InitConfig, initial_poses
 from sparsedff.hand.model import HandModel, shadow_hand
 from sparsedff.hand.optimize import (
     OptimizeConfig,
-    OptimizeResult,
     optimize_grasp,
     query_points,
     source_distances,
     source_features,
 )
 from sparsedff.hand.pose import HandPose
+from sparsedff.hand.result import OptimizeResult
 from sparsedff.model import FieldModel
 from sparsedff.pipeline import SceneFeatures, scene_features, source_field, target_field
 from sparsedff.scene.types import Scene

@@ -1,4 +1,5 @@
-"""Energy terms: exact signed distances, gradients, zeros at valid poses."""
+"""Energy terms and the grasp energy the optimiser runs (GraspEnergy): exact signed distances,
+naive references, gradients, zeros at valid poses."""
 
 from __future__ import annotations
 
@@ -8,23 +9,27 @@ import numpy as np
 import pytest
 import torch
 
+from sparsedff.field.field import FeatureField
 from sparsedff.hand.energy import (
     EnergyWeights,
-    _near_pairs,
+    GraspEnergy,
     e_feature,
     e_joint_limits,
-    e_penetration,
     e_self_penetration,
-    energy_terms,
+    self_penetration_pairs,
+)
+from sparsedff.hand.model import PRIMITIVE_TYPES, CollisionPrimitives, HandModel, LinkPoints, PosedPrimitives
+from sparsedff.hand.penetration import (
+    _near_pairs,
+    e_penetration,
     sdf_box,
     sdf_capsule,
     sdf_cylinder,
     sdf_ellipsoid,
     sdf_sphere,
-    self_penetration_pairs,
     signed_distance,
 )
-from sparsedff.hand.model import PRIMITIVE_TYPES, CollisionPrimitives, HandModel, PosedPrimitives
+from sparsedff.hand.surface import SurfaceSamplingConfig, sample_query_points
 from sparsedff.transforms import make_transform, quat_to_matrix
 
 F64 = torch.float64
@@ -201,11 +206,15 @@ def test_penetration_gradcheck_through_fk(shadow: HandModel, rng: np.random.Gene
 def test_open_hand_far_from_a_small_cloud_has_zero_energy(shadow: HandModel, rng: np.random.Generator) -> None:
     B = 3
     q = torch.tensor(shadow.default_q()).repeat(B, 1)
-    T = shadow.forward(torch.zeros(B, 3, dtype=F64), torch.eye(3, dtype=F64).repeat(B, 1, 1), q)
+    t, R = torch.zeros(B, 3, dtype=F64), torch.eye(3, dtype=F64).repeat(B, 1, 1)
     cloud = torch.tensor(rng.normal(size=(500, 3)) * 0.02 + [0.0, -0.15, 0.1])
-    terms = energy_terms(shadow, T, q, cloud, torch.zeros(10, 4, dtype=F64), torch.zeros(B, 10, 4, dtype=F64))
+    query = sample_query_points(shadow, SurfaceSamplingConfig(num_points=40))
+    zero_field = lambda x: torch.zeros(*x.shape[:-1], 4, dtype=x.dtype)  # noqa: E731
+    energy = GraspEnergy(shadow, zero_field, torch.zeros(len(query), 4, dtype=F64), query)
+    terms = energy.terms(t, R, q, cloud)
     for value in (terms.penetration, terms.self_penetration, terms.joint_limits, terms.feature, terms.total()):
         assert torch.equal(value, torch.zeros(B, dtype=F64))
+    assert torch.equal(energy(t, R, q, cloud), torch.zeros(B, dtype=F64))
 
 
 # ----------------------------------------------------------------------------- self-penetration
@@ -297,23 +306,29 @@ def test_weights_are_the_papers() -> None:
         EnergyWeights(penetration=-1.0)
 
 
-def test_energy_terms_total_and_dict(shadow: HandModel, rng: np.random.Generator) -> None:
+def test_grasp_energy_total_and_dict(shadow: HandModel) -> None:
     B = 2
     q = torch.tensor(shadow.default_q()).repeat(B, 1)
     q[:, shadow.joint_index("FFJ2")] = -0.5
-    T = shadow.forward(torch.zeros(B, 3, dtype=F64), torch.eye(3, dtype=F64).repeat(B, 1, 1), q)
-    cloud = shadow.keypoints_world(T)[0].detach()
-    f_src = torch.zeros(4, 3, dtype=F64)
-    f_tgt = torch.ones(B, 4, 3, dtype=F64)
-    terms = energy_terms(shadow, T, q, cloud, f_src, f_tgt)
+    t, R = torch.zeros(B, 3, dtype=F64), torch.eye(3, dtype=F64).repeat(B, 1, 1)
+    cloud = shadow.keypoints_world(shadow.forward(t, R, q))[0].detach()
+    query = sample_query_points(shadow, SurfaceSamplingConfig(num_points=40))
+    ones = lambda x: torch.ones(*x.shape[:-1], 3, dtype=x.dtype)  # noqa: E731
     w = EnergyWeights()
+    energy = GraspEnergy(shadow, ones, torch.zeros(len(query), 3, dtype=F64), query, w)
+    terms = energy.terms(t, R, q, cloud)
     expected = terms.feature + 0.1 * terms.penetration + 0.01 * terms.self_penetration + 0.01 * terms.joint_limits
     assert torch.allclose(terms.total(w), expected)
+    assert torch.equal(energy(t, R, q, cloud), terms.total(w))
+    assert energy.term_names == ("feature", "penetration", "self_penetration", "joint_limits")
     record = terms.as_dict(0)
     assert set(record) == {"total", "feature", "penetration", "self_penetration", "joint_limits"}
     assert record["joint_limits"] == pytest.approx(0.5)
     assert record["feature"] == pytest.approx(1.0)
     assert record["penetration"] > 0
+    assert torch.equal(energy.terms(t, R, q, cloud, scale=2.5).penetration, 2.5 * terms.penetration)
+    with pytest.raises(TypeError, match="nearest_distance"):
+        GraspEnergy(shadow, ones, torch.zeros(len(query), 3), query, d_src=torch.zeros(len(query)))
 
 
 def test_near_pairs_hold_every_point_inside_a_primitive(shadow: HandModel, rng: np.random.Generator) -> None:
@@ -362,3 +377,130 @@ def test_joint_prior_is_the_mean_joint_distance_and_differentiable(rng) -> None:
     assert torch.allclose(e_joint_prior(q, prior), (q - prior).abs().mean(-1))
     assert e_joint_prior((prior + 0.05)[None], prior).item() == pytest.approx(0.05)
     assert torch.autograd.gradcheck(lambda x: e_joint_prior(x, prior), (q,))
+
+
+# ----------------------------------------------------------------------------- the grasp energy against naive references
+
+
+def _naive_field(field: FeatureField, x: torch.Tensor) -> tuple[torch.Tensor, torch.Tensor]:
+    """The field's definition by brute force, (…, 3) → features (…, C) and distances to the
+    nearest point (…,): the k nearest of all points, w ∝ 1/(d² + ε), the far blend
+    (1 − s)·f + s·neutral with s = t²/(1 + t²), t = max(d − c, 0)/c."""
+    flat = x.reshape(-1, 3)
+    d2 = ((flat[:, None, :] - field.points.to(x.dtype)[None]) ** 2).sum(-1)
+    d2k, idx = torch.topk(d2, field.k, dim=1, largest=False)
+    w = 1.0 / (d2k + field.eps)
+    f = ((w / w.sum(1, keepdim=True))[:, :, None] * field.features.to(x.dtype)[idx]).sum(1)
+    d = torch.sqrt(d2k[:, 0])
+    if field.cutoff_m is not None:
+        t = torch.clamp(d - field.cutoff_m, min=0.0) / field.cutoff_m
+        s = (t * t / (1.0 + t * t))[:, None]
+        f = (1.0 - s) * f + s * field.neutral.to(x.dtype)
+    return f.reshape(*x.shape[:-1], -1), d.reshape(x.shape[:-1])
+
+
+def _naive_terms(hand: HandModel, field: FeatureField, f_src: torch.Tensor, query: LinkPoints, t: torch.Tensor,
+                 R: torch.Tensor, q: torch.Tensor, cloud: torch.Tensor, w: EnergyWeights, d_src: torch.Tensor,
+                 q_prior: torch.Tensor) -> dict[str, torch.Tensor]:
+    """Every term of GraspEnergy's docstring written out: the field by brute force, the
+    penetration from the dense signed distances, the self-penetration pair by pair."""
+    T = hand.forward(t, R, q)
+    f_tgt, nearest = _naive_field(field, query.points_world(T))
+    depth = torch.relu(-signed_distance(cloud, hand.posed_primitives(T)).min(-1).values)
+    keypoints = hand.keypoints_world(T)
+    spen = torch.zeros(len(t), dtype=t.dtype)
+    for i, j in zip(*self_penetration_pairs(hand.keypoints.links, hand.link_parents), strict=True):
+        spen = spen + 2.0 * torch.relu(w.self_penetration_delta_m - (keypoints[:, i] - keypoints[:, j]).norm(dim=-1))
+    lo, hi = (torch.tensor(hand.joint_limits[:, c]) for c in (0, 1))
+    cap = w.surface_distance_cap_m
+    terms = {
+        "feature": (f_tgt - f_src).abs().mean(dim=(1, 2)),
+        "penetration": depth.sum(-1),
+        "self_penetration": spen,
+        "joint_limits": (torch.clamp(lo - q, min=0) + torch.clamp(q - hi, min=0)).sum(-1),
+        "surface_distance": (nearest.clamp(max=cap) - d_src.clamp(max=cap)).abs().mean(-1),
+        "joint_prior": (hand.reduce(q) - q_prior).abs().mean(-1),
+    }
+    terms["total"] = sum(getattr(w, name) * value for name, value in terms.items())
+    return terms
+
+
+@pytest.fixture
+def grasp_case(shadow: HandModel, rng: np.random.Generator):
+    """Three poses (open, fist, out of range) next to a cloud around the open hand's
+    keypoints, with a field over the cloud (far points blend), demo features, distances, joints."""
+    q = torch.tensor(shadow.default_q()).repeat(3, 1)
+    q[1] = torch.tensor(shadow.joint_limits[:, 1])
+    q[1, shadow.joint_index("THJ0")] = -1.0
+    q[2] = q[2] + torch.tensor(rng.normal(scale=0.4, size=q.shape[1]))
+    t = torch.tensor(rng.normal(scale=0.005, size=(3, 3)))
+    R = quat_to_matrix(torch.tensor(rng.normal(scale=0.05, size=(3, 4)) + [1.0, 0, 0, 0]))
+    keypoints = shadow.keypoints_world(shadow.forward(t[:1], R[:1], q[:1]))[0].detach()
+    cloud = (keypoints[rng.integers(0, len(keypoints), 600)] + torch.tensor(rng.normal(scale=0.01, size=(600, 3))))
+    field = FeatureField(cloud.numpy(), rng.normal(size=(600, 5)), k=4, cutoff_m=0.01, neutral="mean")
+    query = sample_query_points(shadow, SurfaceSamplingConfig(num_points=60))
+    f_src = torch.tensor(rng.normal(size=(len(query), 5)))
+    d_src = torch.tensor(rng.uniform(0.0, 0.06, size=len(query)))
+    q_prior = shadow.reduce(torch.tensor(shadow.default_q())[None])[0] + 0.1
+    return t, R, q, cloud, field, query, f_src, d_src, q_prior
+
+
+class _PlainField:
+    """A field that GraspEnergy calls as it is (not a FeatureField): features and distances."""
+
+    def __init__(self, field: FeatureField) -> None:
+        self.inner = field
+
+    def __call__(self, x: torch.Tensor) -> torch.Tensor:
+        return self.inner.query(x)[0]
+
+    def nearest_distance(self, x: torch.Tensor) -> torch.Tensor:
+        return self.inner.nearest_distance(x)
+
+
+@pytest.mark.parametrize("plain", [False, True])
+def test_grasp_energy_equals_the_naive_terms(shadow: HandModel, grasp_case, plain: bool) -> None:
+    """Every term of the energy the optimiser evaluates — the fused fast field query for a
+    FeatureField, e_feature on any other callable — equals its definition written out."""
+    t, R, q, cloud, field, query, f_src, d_src, q_prior = grasp_case
+    w = EnergyWeights(joint_prior=0.3)
+    energy = GraspEnergy(shadow, _PlainField(field) if plain else field, f_src, query, w, d_src=d_src, q_prior=q_prior)
+    assert energy.term_names == ("feature", "penetration", "self_penetration", "joint_limits", "surface_distance",
+                                 "joint_prior")
+    got = energy.terms(t, R, q, cloud)
+    want = _naive_terms(shadow, field, f_src, query, t, R, q, cloud, w, d_src, q_prior)
+    for name in energy.term_names:
+        assert torch.allclose(getattr(got, name), want[name], rtol=1e-9, atol=1e-12), name
+    assert torch.allclose(energy(t, R, q, cloud), want["total"], rtol=1e-9, atol=1e-12)
+    assert (want["penetration"] > 0).any() and (want["self_penetration"] > 0).any() and (want["joint_limits"] > 0).any()
+    off = GraspEnergy(shadow, field, f_src, query, EnergyWeights(surface_distance=0.0), d_src=d_src, q_prior=q_prior)
+    assert off.term_names == ("feature", "penetration", "self_penetration", "joint_limits")
+    assert off.terms(t, R, q, cloud).surface_distance is None and off.terms(t, R, q, cloud).joint_prior is None
+
+
+def test_grasp_energy_float32_and_exact(shadow: HandModel, grasp_case) -> None:
+    """float32 poses give the float64 energy to float32 rounding; ``exact`` is the same energy
+    in float64 with every neighbour searched (what the optimiser evaluates at the end)."""
+    t, R, q, cloud, field, query, f_src, d_src, q_prior = grasp_case
+    w = EnergyWeights(joint_prior=0.3)
+    f32 = GraspEnergy(shadow, field, f_src.float(), query, w, d_src=d_src.float(), q_prior=q_prior.float(),
+                      knn_candidates=12)
+    want = GraspEnergy(shadow, field, f_src.float().double(), query, w, d_src=d_src.float().double(),
+                       q_prior=q_prior.float().double())(t, R, q, cloud)
+    got = f32(t.float(), R.float(), q.float(), cloud.float())
+    assert got.dtype == torch.float32 and torch.allclose(got.double(), want, rtol=1e-4, atol=1e-6)
+    exact = f32.exact()
+    assert exact.f_src.dtype == torch.float64 and exact.field.candidates is None
+    assert torch.equal(exact(t, R, q, cloud), want)
+
+
+def test_grasp_energy_gradcheck(shadow: HandModel, grasp_case, rng: np.random.Generator) -> None:
+    """The total's gradient in the root position and the joints, at the open hand moved off its
+    joint limits (E_pose's kinks) and at the out-of-range pose, both penetrating the cloud."""
+    t, R, q, cloud, field, query, f_src, d_src, q_prior = grasp_case
+    energy = GraspEnergy(shadow, field, f_src, query, EnergyWeights(joint_prior=0.3), d_src=d_src, q_prior=q_prior)
+    pick = [0, 2]
+    qq = (q[pick] + torch.tensor([1.0, 0.0])[:, None] * torch.tensor(rng.uniform(0.02, 0.05, q.shape[1]))).requires_grad_()
+    tt = t[pick].clone().requires_grad_()
+    assert (energy.terms(tt, R[pick], qq, cloud).penetration > 0).all()
+    assert torch.autograd.gradcheck(lambda a, b: energy(a, R[pick], b, cloud), (tt, qq))

@@ -300,7 +300,7 @@ def test_locked_joint_must_be_above_root(gripper_path: Path) -> None:
 
 
 def test_keypoints_lie_inside_their_primitives(shadow: HandModel, gripper: HandModel) -> None:
-    from sparsedff.hand.energy import signed_distance
+    from sparsedff.hand.penetration import signed_distance
 
     for hand in (shadow, gripper):
         T = hand.forward(torch.zeros(1, 3, dtype=torch.float64), torch.eye(3, dtype=torch.float64)[None],

@@ -11,15 +11,11 @@ import pytest
 import torch
 
 from sparsedff.field.field import FeatureField
-from sparsedff.hand.energy import e_feature
+from sparsedff.hand.energy import GraspEnergy
 from sparsedff.hand.init import InitConfig, InitialPoses, initial_poses
 from sparsedff.hand.model import HandModel
 from sparsedff.hand.optimize import (
-    HALVING,
-    FastFieldQuery,
     OptimizeConfig,
-    _Adam,
-    _BlendL1,
     free_joint_limits,
     optimize_grasp,
     query_points,
@@ -27,8 +23,9 @@ from sparsedff.hand.optimize import (
     subsample_points,
 )
 from sparsedff.hand.pose import HandPose
+from sparsedff.hand.schedule import HALVING
 from sparsedff.hand.surface import SurfaceSamplingConfig
-from sparsedff.transforms import axis_angle_to_matrix_np
+from sparsedff.transforms import axis_angle_to_matrix_np, matrix_to_rotation_6d, rotation_6d_to_matrix
 
 # ----------------------------------------------------------------------------- synthetic task
 
@@ -133,82 +130,6 @@ def transfer(hand: HandModel, task: Task, cfg: OptimizeConfig, init_cfg: InitCon
     return optimize_grasp(hand, target, f_src, query, task.tgt, init.poses, cfg), init
 
 
-# ----------------------------------------------------------------------------- fast field
-
-
-def test_fast_field_query_equals_field(rng: np.random.Generator) -> None:
-    x = rng.uniform(-0.05, 0.05, size=(1500, 3))
-    f = rng.normal(size=(1500, 16)).astype(np.float32)
-    field = FeatureField(x, f, k=8, cutoff_m=0.03)
-    fast = FastFieldQuery(field, candidates=16)
-    q = torch.tensor(rng.uniform(-0.12, 0.12, size=(4, 300, 3)), dtype=torch.float32)
-    for step in range(12):  # a moving batch: small steps reuse neighbours, large ones search
-        scale = 0.0005 if step % 4 else 0.02
-        q = q + torch.tensor(rng.normal(scale=scale, size=q.shape), dtype=torch.float32)
-        qa = q.clone().requires_grad_(True)
-        qb = q.clone().requires_grad_(True)
-        got, want = fast(qa), field(qb)
-        assert torch.allclose(got, want, atol=2e-6, rtol=1e-5)
-        weights = torch.tensor(rng.normal(size=got.shape), dtype=torch.float32)
-        (got * weights).sum().backward()
-        (want * weights).sum().backward()
-        assert torch.allclose(qa.grad, qb.grad, atol=1e-3, rtol=1e-4)
-        assert np.array_equal(np.sort(fast.neighbors(q.reshape(-1, 3)).numpy(), 1),
-                              np.sort(field.neighbors(q.reshape(-1, 3)), 1))
-    assert fast.searched < fast.queried  # neighbours were reused
-    exact = FastFieldQuery(field, candidates=None)
-    assert torch.allclose(exact(q), field(q), atol=2e-6, rtol=1e-5)
-    small = FeatureField(x[:10], f[:10], k=8)  # K' clamps to N: never searched again
-    tiny = FastFieldQuery(small, candidates=16)
-    for _ in range(3):
-        q = q + 0.01
-        assert torch.allclose(tiny(q), small(q), atol=2e-6, rtol=1e-5)
-    assert tiny.searched == q.numel() // 3
-
-
-@pytest.mark.parametrize("cutoff", [0.02, None])
-def test_fused_feature_energy_equals_e_feature(rng: np.random.Generator, cutoff: float | None) -> None:
-    x = rng.uniform(-0.05, 0.05, size=(800, 3))
-    field = FeatureField(x, rng.normal(size=(800, 12)), k=8, cutoff_m=cutoff)
-    q = torch.tensor(rng.uniform(-0.1, 0.1, size=(3, 50, 3)), requires_grad=True)
-    f_src = torch.tensor(rng.normal(size=(50, 12)))
-    fused, nearest = FastFieldQuery(field).feature_energy(f_src, q)
-    reference = e_feature(f_src, field(q))
-    assert torch.allclose(fused, reference, atol=1e-12)
-    assert torch.allclose(nearest, field.nearest_distance(q), atol=1e-12)
-    weights = torch.tensor([1.0, -2.0, 0.5], dtype=torch.float64)
-    (g_fused,) = torch.autograd.grad((fused * weights).sum() + nearest.sum(), q)
-    (g_ref,) = torch.autograd.grad((reference * weights).sum() + field.nearest_distance(q).sum(), q)
-    assert torch.allclose(g_fused, g_ref, atol=1e-10)
-
-
-def test_blend_l1_gradcheck(rng: np.random.Generator) -> None:
-    base = torch.tensor(rng.normal(size=(2, 5, 4)), requires_grad=True)
-    s = torch.tensor(rng.uniform(0.1, 0.9, size=(2, 5, 1)), requires_grad=True)
-    neutral = torch.tensor(rng.normal(size=4))
-    f_src = torch.tensor(rng.normal(size=(5, 4)))
-    assert torch.autograd.gradcheck(lambda b, w: _BlendL1.apply(b, w, neutral, f_src), (base, s))
-    assert torch.autograd.gradcheck(lambda b: _BlendL1.apply(b, None, neutral, f_src), (base,))
-
-
-def test_adam_matches_torch(rng: np.random.Generator) -> None:
-    target = torch.tensor(rng.normal(size=(5, 3)), dtype=torch.float32)
-    a = torch.zeros(5, 3, requires_grad=True)
-    b = torch.zeros(5, 3, requires_grad=True)
-    ours = _Adam((a,), (0.05,))
-    ref = torch.optim.Adam([b], lr=0.05)
-    for _ in range(20):
-        ours.zero_grad()
-        ref.zero_grad()
-        ((a - target) ** 3).abs().sum().backward()
-        ((b - target) ** 3).abs().sum().backward()
-        ours.step()
-        ref.step()
-    assert torch.allclose(a, b, atol=1e-6)
-    ours.keep(torch.tensor([1, 3]))
-    assert ours.params[0].shape == (2, 3) and ours.m[0].shape == (2, 3)
-
-
 # ----------------------------------------------------------------------------- limits
 
 
@@ -237,7 +158,7 @@ def test_subsample_points(rng: np.random.Generator) -> None:
 def small_problem(shadow: HandModel):
     """A target field, demo features and 4 restarts, one with joints far out of range."""
     task = make_task(shadow, 11)
-    cfg = OptimizeConfig(restarts=4, iterations=40, surface=SurfaceSamplingConfig(num_points=200), prune_at=(), threads=1)
+    cfg = OptimizeConfig(restarts=4, iterations=40, surface=SurfaceSamplingConfig(num_points=200), halve_at=(), threads=1)
     query = query_points(shadow, cfg)
     f_src = source_features(shadow, FeatureField(task.src, task.f_src_points), task.demo, query)
     target = FeatureField(task.tgt, task.f_tgt_points)
@@ -302,10 +223,51 @@ def test_energy_decreases_best_selected_and_deterministic(shadow: HandModel, sma
     assert np.isnan(traj.total[-1]) and traj.total[0] == pytest.approx(a.history[0, a.best_index])
 
 
+def test_the_optimiser_evaluates_the_grasp_energy(shadow: HandModel, small_problem) -> None:
+    """The totals and terms the optimiser records are GraspEnergy's, bit for bit: at the start
+    (float32, the penetration subset, rescaled) and at the end (``exact``: float64, every point)."""
+    from sparsedff.field.field import kdtree_threads
+    from sparsedff.field.threads import torch_threads
+    from sparsedff.hand.energy import EnergyWeights
+    from sparsedff.hand.optimize import source_distances
+
+    task, cfg, query, f_src, target, init = small_problem
+    d_src = source_distances(shadow, FeatureField(task.src, task.f_src_points), task.demo, query)
+    prior = task.demo.to_arrays(shadow)[2]
+    cfg = cfg.model_copy(update={"weights": EnergyWeights(joint_prior=0.5), "record_terms": True, "iterations": 3})
+    result = optimize_grasp(shadow, target, f_src, query, task.tgt, init, cfg, d_src=d_src, q_prior=prior)
+    q_prior = shadow.reduce(torch.as_tensor(prior, dtype=torch.float64)[None])[0].to(torch.float32)
+    energy = GraspEnergy(shadow, target, f_src, query, cfg.weights, d_src=d_src, q_prior=q_prior)
+    subset = subsample_points(task.tgt, cfg.max_penetration_points, cfg.seed)
+    t = torch.as_tensor(init.positions, dtype=torch.float32).requires_grad_()
+    r6 = matrix_to_rotation_6d(torch.as_tensor(init.rotations, dtype=torch.float32)).requires_grad_()
+    qf = shadow.reduce(torch.as_tensor(init.q, dtype=torch.float32)).requires_grad_()
+    with torch_threads(result.threads), kdtree_threads(result.threads):
+        start = energy.terms(t, rotation_6d_to_matrix(r6), shadow.expand(qf), torch.as_tensor(subset, dtype=torch.float32),
+                             len(task.tgt) / len(subset))
+        end = energy.exact().terms(*(torch.as_tensor(a) for a in (result.final.positions, result.final.rotations,
+                                                                   result.final.q)), torch.as_tensor(task.tgt))
+    assert set(result.term_history) == set(energy.term_names) and len(energy.term_names) == 6
+    assert np.array_equal(result.history[0], start.total(cfg.weights).detach().double().numpy())
+    for name in energy.term_names:
+        assert np.array_equal(result.term_history[name][0], getattr(start, name).detach().double().numpy()), name
+        assert np.array_equal(result.restart_energies[name], getattr(end, name).numpy()), name
+    assert np.array_equal(result.restart_energies["total"], end.total(cfg.weights).numpy())
+
+
+def test_halve_at_is_also_read_as_prune_at() -> None:
+    """Results written before the rename record ``config.optimize.prune_at``; it still loads."""
+    old = OptimizeConfig.model_validate({"prune_at": [0.25, 0.5], "restarts": 4})
+    assert old.halve_at == (0.25, 0.5) and old == OptimizeConfig(halve_at=(0.25, 0.5), restarts=4)
+    dumped = old.model_dump(mode="json")
+    assert dumped["halve_at"] == [0.25, 0.5] and "prune_at" not in dumped
+    assert OptimizeConfig.model_validate(dumped) == old
+
+
 def test_successive_halving(shadow: HandModel, small_problem) -> None:
     task, cfg, query, f_src, target, init = small_problem
     r = optimize_grasp(shadow, target, f_src, query, task.tgt, init,
-                       cfg.model_copy(update={"prune_at": (0.25, 0.5)}))
+                       cfg.model_copy(update={"halve_at": (0.25, 0.5)}))
     assert sorted(r.restart_iterations.tolist()) == [10, 10, 20, 40]
     running = np.isfinite(r.history).sum(1)
     assert running[0] == 4 and running[10] == 2 and running[20] == 1
@@ -317,7 +279,7 @@ def test_successive_halving(shadow: HandModel, small_problem) -> None:
 def test_default_halves_the_restarts_down_to_one(shadow: HandModel, small_problem) -> None:
     task, _, query, f_src, target, init = small_problem
     cfg = OptimizeConfig(restarts=4, iterations=40, surface=SurfaceSamplingConfig(num_points=200))
-    assert cfg.prune_at == HALVING
+    assert cfg.halve_at == HALVING
     r = optimize_grasp(shadow, target, f_src, query, task.tgt, init, cfg)
     assert sorted(r.restart_iterations.tolist()) == [4, 4, 8, 40]  # 4 → 2 at 10 %, → 1 at 20 %
     assert r.restart_iterations[r.best_index] == 40
@@ -336,7 +298,7 @@ def test_restarts_are_independent_so_halving_keeps_the_survivors_results(shadow:
     assert np.array_equal(alone.final.rotations, full.final.rotations[pick])
     assert np.array_equal(alone.final.q, full.final.q[pick])
     assert np.array_equal(alone.history, full.history[:, pick])
-    halved = optimize_grasp(shadow, target, f_src, query, task.tgt, init, cfg.model_copy(update={"prune_at": (0.25, 0.5)}))
+    halved = optimize_grasp(shadow, target, f_src, query, task.tgt, init, cfg.model_copy(update={"halve_at": (0.25, 0.5)}))
     survivor = int(np.flatnonzero(halved.restart_iterations == cfg.iterations)[0])
     assert np.array_equal(halved.final.positions[survivor], full.final.positions[survivor])
     assert np.array_equal(halved.final.q[survivor], full.final.q[survivor])
@@ -350,7 +312,7 @@ def test_optimize_rejects_bad_inputs(shadow: HandModel, small_problem) -> None:
     with pytest.raises(ValueError, match="f_src"):
         optimize_grasp(shadow, target, f_src[:10], query, task.tgt, init, cfg)
     with pytest.raises(ValueError):
-        OptimizeConfig(prune_at=(1.5,))
+        OptimizeConfig(halve_at=(1.5,))
 
 
 # ----------------------------------------------------------------------------- transfer

@@ -155,7 +155,7 @@ class RunSettings(BaseModel):
         base = benchmark_method(method).optimize_config()
         update: dict[str, Any] = {k: v for k, v in (("restarts", self.restarts), ("iterations", self.iterations)) if v is not None}
         if not self.halving:
-            update["prune_at"] = ()
+            update["halve_at"] = ()
         weights = {k: v for k, v in (("surface_distance", self.surface_distance), ("joint_prior", self.joint_prior)) if v is not None}
         if weights:
             update["weights"] = base.weights.model_copy(update=weights)

@@ -7,7 +7,7 @@ On a fixed built-in scene pair (``box1`` on its canonical source scene, and tria
 * ``optimize_s_300it`` at ``restarts`` × ``query_points``, and ``optimize_variants``: the same
   optimisation with 1 and 2 threads, with and without successive halving;
 * ``field_query_speedup_vs_dense``: the optimiser's field evaluation (the kNN field through
-  :class:`~sparsedff.hand.optimize.FastFieldQuery`, forward and backward) against the paper
+  :class:`~sparsedff.field.fast_query.FastFieldQuery`, forward and backward) against the paper
   configuration's dense inverse-distance weighting over **all** target points
   (:func:`~sparsedff.field.field.dense_reference_query`), on the same B·Q query points (the
   hand's query points at the initial poses), measured side by side;
@@ -67,7 +67,7 @@ def field_speedup(target: Any, queries: torch.Tensor, repeats: int = 5) -> dict[
     IDW on the same (B, Q, 3) queries, and their ratio (medians; the fields must agree where
     no query is far, which is checked on the way)."""
     from sparsedff.field.field import dense_reference_query
-    from sparsedff.hand.optimize import FastFieldQuery
+    from sparsedff.field.fast_query import FastFieldQuery
 
     fast = FastFieldQuery(target)
     points, features = target.points.to(torch.float32), target.features.to(torch.float32)
@@ -176,7 +176,7 @@ def main_perf(out: Path, cache: Path | None = None, quiet: bool = True) -> dict[
     variants = {}
     for threads in (1, 2):
         for halving in (False, True):
-            cfg = opt.model_copy(update={"threads": threads, **({} if halving else {"prune_at": ()})})
+            cfg = opt.model_copy(update={"threads": threads, **({} if halving else {"halve_at": ()})})
             run = transfer_features(model, result.target, hand, cfg).optimization
             variants[f"threads={threads} halving={'on' if halving else 'off'}"] = {
                 "optimize_s": float(run.timing_s["total"]), "best_index": run.best_index, "total": float(run.energy["total"])}

@@ -11,6 +11,8 @@ Public API:
   ``prune`` (import it from the submodule, ``from sparsedff.field.prune import prune``: a
   package-level ``prune`` would shadow the submodule ``sparsedff.field.prune``);
 * :mod:`~sparsedff.field.field` — :class:`FeatureField`, :func:`dense_reference_query`;
+* :mod:`~sparsedff.field.fast_query` — :class:`~sparsedff.field.fast_query.FastFieldQuery`, the
+  field for the optimiser's moving batch of query points (its feature term fused);
 * :mod:`~sparsedff.field.threads` — :func:`torch_threads`.
 """
 

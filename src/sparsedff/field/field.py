@@ -27,6 +27,8 @@ refined features it is at L2 distance 1 from every feature, worse than any featu
 cosine similarity 0.5, so it pulls toward matching regions and never attracts to empty space
 as the mean feature would (the mean is, by construction, close to every feature). ``"mean"`` is
 available for features whose mean is meaningful. The returned ``far`` flag is ``d > c``.
+:func:`far_weight` (``s``) and :func:`blend_far` are the formula's one implementation, which
+the optimiser's :class:`~sparsedff.field.fast_query.FastFieldQuery` shares.
 :meth:`FeatureField.nearest_distance` exposes the differentiable ``d`` for an explicit
 distance energy.
 
@@ -105,6 +107,45 @@ def kdtree_threads(n: int | None) -> Iterator[int | None]:
         yield n
     finally:
         lib.omp_set_num_threads(previous)
+
+
+def far_weight(d2min: torch.Tensor, cutoff_m: float | None) -> torch.Tensor | None:
+    """``s`` of the far blend (module docstring) from the squared distance to the nearest point.
+
+    The one implementation of the formula, for :meth:`FeatureField.query` and
+    :class:`~sparsedff.field.fast_query.FastFieldQuery`: with ``c = cutoff_m`` and ``t = (d −
+    c) / c``, ``s = t² / (1 + t²)`` where ``d > c`` and 0 elsewhere (``d`` clamped to ``c``
+    first, so the gradient is 0 there too).
+
+    Args:
+        d2min: (M,) squared distances ``d²``, metres², differentiable.
+        cutoff_m: ``c``; ``None`` = no blend.
+
+    Returns:
+        (M,) ``s`` in ``d2min``'s dtype, or ``None`` when no blend applies (``cutoff_m`` is
+        ``None`` or no query is farther than ``c``: then ``s = 0`` and ``∂s/∂q = 0`` everywhere).
+    """
+    if cutoff_m is None:
+        return None
+    c = cutoff_m
+    if not bool((d2min > c * c).any()):
+        return None
+    t = (torch.sqrt(torch.clamp(d2min, min=c * c)) - c) / c
+    return t * t / (1.0 + t * t)
+
+
+def blend_far(features: torch.Tensor, s: torch.Tensor, neutral: torch.Tensor) -> torch.Tensor:
+    """``f = (1 − s)·f_IDW + s·f_neutral``, computed as ``f_IDW + s·(f_neutral − f_IDW)``.
+
+    Args:
+        features: (M, C) ``f_IDW``.
+        s: (M,) from :func:`far_weight`.
+        neutral: (C,) the neutral feature in ``features``' dtype.
+
+    Returns:
+        (M, C).
+    """
+    return features + s[:, None] * (neutral - features)
 
 
 def _tensor(a: npt.ArrayLike | torch.Tensor, dtype: torch.dtype) -> torch.Tensor:
@@ -214,13 +255,11 @@ class FeatureField:
         if self.cutoff_m is None:
             far = torch.zeros(flat.shape[0], dtype=torch.bool)
         else:
-            c = self.cutoff_m
             d2min = d2.min(-1).values
-            far = (d2min > c * c).detach()
-            if bool(far.any()):  # else s = 0 and ∂s/∂q = 0 everywhere: the blend is the identity
-                t = (torch.sqrt(torch.clamp(d2min, min=c * c)) - c) / c
-                s = (t * t / (1.0 + t * t))[:, None]
-                out = out + s * (self.neutral.to(flat.dtype) - out)
+            far = (d2min > self.cutoff_m * self.cutoff_m).detach()
+            s = far_weight(d2min, self.cutoff_m)
+            if s is not None:
+                out = blend_far(out, s, self.neutral.to(flat.dtype))
         return out.reshape(*lead, self.dim), far.reshape(lead)
 
     def __call__(self, q: torch.Tensor) -> torch.Tensor:

@@ -4,10 +4,13 @@
   ``(B, L, 4, 4)``, joints, limits, tendon couplings, collision primitives, visual meshes,
   keypoints); :func:`shadow_hand` is the default Shadow Hand rooted at ``palm``.
 * :mod:`~sparsedff.hand.surface` — query points on the hand's surface, denser on the fingers.
-* :mod:`~sparsedff.hand.energy` — the optimisation's energy terms and their paper weights.
+* :mod:`~sparsedff.hand.energy` — :class:`GraspEnergy`, the energy the optimiser minimises,
+  its terms and their paper weights (the penetration term in :mod:`~sparsedff.hand.penetration`).
 * :mod:`~sparsedff.hand.pose` — :class:`HandPose` and the ``sparsedff-hand-pose/1`` JSON file.
 * :mod:`~sparsedff.hand.init` — where the restarts start (:func:`initial_poses`).
-* :mod:`~sparsedff.hand.optimize` — the batched optimisation (:func:`optimize_grasp`).
+* :mod:`~sparsedff.hand.optimize` — the batched optimisation (:func:`optimize_grasp`; its
+  Adam and successive halving in :mod:`~sparsedff.hand.schedule`, its result in
+  :mod:`~sparsedff.hand.result`).
 
 See ``docs/hand.md``.
 """
@@ -15,13 +18,11 @@ See ``docs/hand.md``.
 from sparsedff.hand.energy import (
     EnergyTerms,
     EnergyWeights,
+    GraspEnergy,
     e_feature,
     e_joint_limits,
-    e_penetration,
     e_self_penetration,
     e_surface_distance,
-    energy_terms,
-    signed_distance,
 )
 from sparsedff.hand.init import InitConfig, InitialPoses, initial_poses
 from sparsedff.hand.model import (
@@ -38,13 +39,14 @@ from sparsedff.hand.model import (
 )
 from sparsedff.hand.optimize import (
     OptimizeConfig,
-    OptimizeResult,
     optimize_grasp,
     query_points,
     source_distances,
     source_features,
 )
+from sparsedff.hand.penetration import e_penetration, signed_distance
 from sparsedff.hand.pose import POSE_FORMAT, HandPose, read_pose
+from sparsedff.hand.result import OptimizeResult
 from sparsedff.hand.surface import SurfaceSamplingConfig, sample_query_points
 
 __all__ = [
@@ -54,6 +56,7 @@ __all__ = [
     "Coupling",
     "EnergyTerms",
     "EnergyWeights",
+    "GraspEnergy",
     "HandModel",
     "HandPose",
     "InitConfig",
@@ -70,7 +73,6 @@ __all__ = [
     "e_penetration",
     "e_self_penetration",
     "e_surface_distance",
-    "energy_terms",
     "initial_poses",
     "optimize_grasp",
     "query_points",

@@ -33,7 +33,7 @@ import torch
 from pydantic import BaseModel, ConfigDict, Field
 from scipy.spatial import cKDTree
 
-from sparsedff.hand.energy import SDF_BY_TYPE, signed_distance
+from sparsedff.hand.penetration import SDF_BY_TYPE, signed_distance
 from sparsedff.hand.model import HandModel
 from sparsedff.hand.pose import HandPose
 

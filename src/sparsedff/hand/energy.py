@@ -1,17 +1,19 @@
-"""Energies of the end-effector optimisation (paper §3.3, eq. 4–6; DexGraspNet conventions).
+"""The grasp energy of the end-effector optimisation (paper §3.3, eq. 4–6; DexGraspNet conventions).
 
-``E(β) = E_feat + λpen·E_pen + λspen·E_spen + λpose·E_pose`` with the paper's λ = 0.1, 0.01,
-0.01 (:class:`EnergyWeights`). Every term returns one value per batch element ``(B,)`` and is
-differentiable with respect to its tensor inputs.
+:class:`GraspEnergy` is the energy that :func:`~sparsedff.hand.optimize.optimize_grasp`
+minimises and reports — the optimiser evaluates nothing else; its docstring states every term,
+weight and shape as computed. The terms are the functions below (the penetration term and the
+primitives' signed distances are in :mod:`sparsedff.hand.penetration`); each returns one value
+per batch element ``(B,)`` and is differentiable with respect to its tensor inputs:
 
 * :func:`e_feature` — mean absolute difference of the query points' features, averaged over
   points and channels (the paper's ``|·|``; ``torch.nn.L1Loss`` with its default mean, as in
-  the reference code).
-* :func:`e_penetration` — ``Σ_x∈X 1[x inside the hand] · d(x, ∂hand)``: for every object point
-  the depth inside the hand's collision primitives, summed over points. A point inside several
-  overlapping primitives counts once, with its largest depth (``-min_i sdf_i``, the depth
-  inside their union as the signed distance of a union is the minimum); ``combine="sum"``
-  adds the depths instead.
+  the reference code). :class:`GraspEnergy` evaluates it, for a
+  :class:`~sparsedff.field.field.FeatureField` target, fused with the field's far blend
+  (:meth:`~sparsedff.field.fast_query.FastFieldQuery.feature_energy`).
+* :func:`~sparsedff.hand.penetration.e_penetration` — ``Σ_x∈X 1[x inside the hand] · d(x,
+  ∂hand)``, the depth of every object point inside the hand's collision primitives (a point
+  inside several counts once, with its largest depth), summed over points.
 * :func:`e_self_penetration` — ``Σ_{p≠q} max(δ - ‖p - q‖, 0)`` over keypoints on different
   links, δ = 2 cm, summed over ordered pairs as the paper's double sum (each unordered pair
   counts twice). Pairs on the same link and on *adjacent* links are left out: link ``a`` and
@@ -23,12 +25,6 @@ differentiable with respect to its tensor inputs.
   ``surface_distance=0``; see the function).
 * :func:`e_joint_prior` — beyond the paper, ``λprior · E_prior``: the free joints' mean
   distance to the demonstration's (off with ``joint_prior=0``).
-
-Signed distances of the primitives (metres, negative inside), in the primitive's frame:
-sphere, capsule (axis z), cylinder (axis z) and box are exact. The ellipsoid uses the
-first-order estimate ``f/|∇f|`` with ``f = |p/r| - 1`` (Quilez's ``k0(k0-1)/k1``), exact on the
-principal axes near the surface; inside it is capped at the smallest semi-axis, the largest
-depth any inside point can have.
 """
 
 from __future__ import annotations
@@ -36,17 +32,15 @@ from __future__ import annotations
 import functools
 from collections.abc import Callable
 from dataclasses import dataclass
-from typing import Literal
 
 import numpy as np
 import numpy.typing as npt
 import torch
 from pydantic import BaseModel, ConfigDict, Field
 
-from sparsedff.hand.model import PRIMITIVE_TYPES, HandModel, PosedPrimitives
-
-_EPS2 = 1e-24
-
+from sparsedff.field.fast_query import FastFieldQuery, field_function
+from sparsedff.hand.model import HandModel, LinkPoints
+from sparsedff.hand.penetration import e_penetration
 
 #: Default λdist of the surface-distance term (per metre), chosen on validation placements.
 SURFACE_DISTANCE_WEIGHT = 0.5
@@ -125,93 +119,6 @@ class EnergyTerms:
         return out
 
 
-# ---------------------------------------------------------------------- signed distances
-
-
-def _norm(v: torch.Tensor) -> torch.Tensor:
-    """Euclidean norm over the last axis with a finite gradient at 0."""
-    return torch.sqrt((v * v).sum(-1) + _EPS2)
-
-
-def sdf_sphere(p: torch.Tensor, size: torch.Tensor) -> torch.Tensor:
-    """Points ``(..., 3)`` in the sphere's frame, sizes ``(..., 3)`` (r, -, -) → ``(...)``."""
-    return _norm(p) - size[..., 0]
-
-
-def sdf_capsule(p: torch.Tensor, size: torch.Tensor) -> torch.Tensor:
-    """Capsule along z, sizes (r, half_length, -): distance to the axis segment minus r."""
-    z = torch.minimum(torch.maximum(p[..., 2], -size[..., 1]), size[..., 1])
-    axis_point = torch.stack([torch.zeros_like(z), torch.zeros_like(z), z], -1)
-    return _norm(p - axis_point) - size[..., 0]
-
-
-def sdf_box(p: torch.Tensor, size: torch.Tensor) -> torch.Tensor:
-    """Box with half extents (hx, hy, hz), exact."""
-    q = p.abs() - size
-    return _norm(torch.relu(q)) + torch.clamp(q.max(-1).values, max=0.0)
-
-
-def sdf_cylinder(p: torch.Tensor, size: torch.Tensor) -> torch.Tensor:
-    """Cylinder along z, sizes (r, half_length, -), exact."""
-    d = torch.stack([_norm(p[..., :2]) - size[..., 0], p[..., 2].abs() - size[..., 1]], -1)
-    return _norm(torch.relu(d)) + torch.clamp(d.max(-1).values, max=0.0)
-
-
-def sdf_ellipsoid(p: torch.Tensor, size: torch.Tensor) -> torch.Tensor:
-    """Ellipsoid with semi-axes (a, b, c), approximate (module docstring)."""
-    k0 = _norm(p / size)
-    k1 = _norm(p / (size * size))
-    estimate = k0 * (k0 - 1.0) / k1.clamp_min(1e-12)
-    smallest = size.min(-1).values
-    inside = torch.where(k1 > 1e-9, torch.maximum(estimate, -smallest), -smallest)
-    return torch.where(k0 >= 1.0, estimate, inside)
-
-
-#: Signed-distance function of each primitive type, in :data:`PRIMITIVE_TYPES` order.
-SDF_BY_TYPE: tuple[Callable[[torch.Tensor, torch.Tensor], torch.Tensor], ...] = tuple(
-    {"sphere": sdf_sphere, "capsule": sdf_capsule, "ellipsoid": sdf_ellipsoid,
-     "cylinder": sdf_cylinder, "box": sdf_box}[name]
-    for name in PRIMITIVE_TYPES
-)
-
-
-def _as_batched(points: torch.Tensor, B: int) -> torch.Tensor:
-    if points.ndim == 2:
-        return points.unsqueeze(0).expand(B, -1, -1)
-    if points.ndim != 3 or points.shape[0] != B or points.shape[2] != 3:
-        raise ValueError(f"points must be (N, 3) or ({B}, N, 3), got {tuple(points.shape)}")
-    return points
-
-
-def signed_distance(points: torch.Tensor, posed: PosedPrimitives) -> torch.Tensor:
-    """Signed distance of every point to every primitive, dense.
-
-    Args:
-        points: (N, 3) or (B, N, 3) world points.
-        posed: primitives at B poses.
-
-    Returns:
-        (B, N, P) signed distances, metres, negative inside.
-    """
-    T = posed.T_world_geom
-    B, P = T.shape[:2]
-    x = _as_batched(points, B)
-    if P == 0:
-        return x.new_zeros(B, x.shape[1], 0)
-    local = (x.unsqueeze(1) - T[:, :, None, :3, 3]) @ T[:, :, :3, :3]
-    prims = posed.primitives
-    sizes = torch.as_tensor(prims.sizes, dtype=T.dtype, device=T.device)
-    parts, order = [], []
-    for code, fn in enumerate(SDF_BY_TYPE):
-        sel = np.flatnonzero(prims.types == code)
-        if sel.size:
-            index = torch.as_tensor(sel, device=T.device)
-            parts.append(fn(local[:, index], sizes[index][None, :, None, :]))
-            order.append(sel)
-    inverse = torch.as_tensor(np.argsort(np.concatenate(order)), device=T.device)
-    return torch.cat(parts, dim=1)[:, inverse].transpose(1, 2)
-
-
 # ---------------------------------------------------------------------- energies
 
 
@@ -266,123 +173,6 @@ def e_joint_prior(q_free: torch.Tensor, q_prior: torch.Tensor) -> torch.Tensor:
     """
     return (q_free - q_prior).abs().mean(dim=-1)
 
-
-@torch.no_grad()
-def _near_pairs(
-    x: torch.Tensor,
-    T_world_geom: torch.Tensor,
-    half_extents: npt.NDArray[np.float64],
-    margin: float = 1e-3,
-) -> tuple[torch.Tensor, torch.Tensor, torch.Tensor]:
-    """Point–primitive pairs (b, p, n) with point ``x[b, n]`` inside primitive p's bounding box.
-
-    Args:
-        x: (N, 3) world points shared by the batch, or (B, N, 3).
-        T_world_geom: (B, P, 4, 4) primitive poses.
-        half_extents: (P, 3) bounding-box half extents in the primitives' frames.
-        margin: added to the half extents, metres (an extra pair only costs time).
-
-    Returns:
-        ``(b, p, n)``, each (M,) int64, in increasing ``(b, p, n)`` order.
-
-    Two stages. First the primitives' boxes that can hold a point at all: a box's world
-    axis-aligned bounding box (centre ± ``|R|·half``) must overlap the points' (per batch
-    element); during an optimisation only a few of the B·P boxes do (on the synthetic benchmark
-    2.7 of 288 per iteration). Then, for those, the local coordinates of all points divided by
-    the half extents from one matmul on homogeneous points in a (M', 3, N) layout, and the box
-    test as a few contiguous elementwise passes against the scalar 1 (numpy finds the hits on
-    the CPU, several times faster than ``torch.nonzero``). A pair whose point lies within float
-    rounding of a box face may come out either way; such a point is ``margin`` away from the
-    primitive, so its depth is 0 either way.
-    """
-    B, P = T_world_geom.shape[:2]
-    N = x.shape[-2]
-    empty = torch.zeros(0, dtype=torch.int64, device=x.device)
-    if B * P == 0 or N == 0:
-        return empty, empty, empty
-    half = torch.as_tensor(half_extents, dtype=x.dtype, device=x.device) + margin
-    R = T_world_geom[:, :, :3, :3]
-    centre = T_world_geom[:, :, :3, 3]
-    reach = (R.abs() @ half.unsqueeze(-1)).squeeze(-1)  # (B, P, 3) world half extents of the box
-    lo, hi = x.amin(dim=-2), x.amax(dim=-2)  # (3,) or (B, 3)
-    if x.ndim == 3:
-        lo, hi = lo[:, None], hi[:, None]
-    overlap = ((centre + reach >= lo) & (centre - reach <= hi)).all(-1).view(-1)
-    if overlap.device.type == "cpu":
-        boxes = torch.from_numpy(np.flatnonzero(overlap.numpy()))
-    else:
-        boxes = overlap.nonzero().squeeze(1)
-    if boxes.numel() == 0:
-        return empty, empty, empty
-    kb, kp = boxes // P, boxes % P
-    R_t = R[kb, kp].transpose(-1, -2) / half[kp][:, :, None]
-    offset = R_t @ centre[kb, kp].unsqueeze(-1)
-    rows = torch.cat([R_t, -offset], dim=-1)  # (M', 3, 4)
-    x_h = torch.cat([x, x.new_ones(x.shape[:-1] + (1,))], dim=-1)
-    if x.ndim == 2:
-        scaled = (rows.reshape(-1, 4) @ x_h.T).abs_().view(-1, 3, N)
-    else:
-        scaled = torch.bmm(rows, x_h.index_select(0, kb).transpose(1, 2)).abs_()
-    extent = torch.maximum(scaled[:, 0], scaled[:, 1])
-    extent = torch.maximum(extent, scaled[:, 2], out=extent)
-    if extent.device.type == "cpu":
-        flat = torch.from_numpy(np.flatnonzero(extent.numpy() < 1.0))
-    else:
-        flat = (extent < 1.0).view(-1).nonzero().squeeze(1)
-    box = flat // N
-    return kb.index_select(0, box), kp.index_select(0, box), flat % N
-
-
-def e_penetration(
-    object_points: torch.Tensor, posed: PosedPrimitives, *, combine: Literal["max", "sum"] = "max"
-) -> torch.Tensor:
-    """Hand–object penetration: summed depth of the object points inside the hand.
-
-    Only point–primitive pairs with the point inside the primitive's bounding box are
-    evaluated exactly (the boxes are tested without gradient, :func:`_near_pairs`), so the
-    costly part follows the number of points near the hand, not ``B·N·P``.
-
-    Args:
-        object_points: (N, 3) or (B, N, 3) world points of the object (scene) cloud.
-        posed: the hand's collision primitives at B poses.
-        combine: ``"max"`` counts a point inside several primitives once with its largest
-            depth; ``"sum"`` adds its depths.
-
-    Returns:
-        (B,) metres (summed over points).
-    """
-    T = posed.T_world_geom
-    B, P = T.shape[:2]
-    x = _as_batched(object_points, B)
-    N = x.shape[1]
-    prims = posed.primitives
-    shared = object_points.ndim == 2
-    b, p, n = _near_pairs(object_points if shared else x, T, prims.half_extents)
-    codes = prims.types[p.cpu().numpy()]
-    order = torch.from_numpy(np.argsort(codes, kind="stable")).to(T.device)
-    counts = np.bincount(codes, minlength=len(PRIMITIVE_TYPES))
-    b, p, n = b[order], p[order], n[order]
-    flat = b * N + n
-    G = T.reshape(B * P, 16).index_select(0, b * P + p).view(-1, 4, 4)
-    points = object_points.index_select(0, n) if shared else x.reshape(B * N, 3).index_select(0, flat)
-    local = torch.einsum("mi,mij->mj", points - G[:, :3, 3], G[:, :3, :3])
-    sizes = torch.as_tensor(prims.sizes, dtype=T.dtype, device=T.device).index_select(0, p)
-    bounds = np.concatenate([[0], np.cumsum(counts)])
-    sdf = torch.cat(
-        [local.new_zeros(0)]
-        + [
-            fn(local[bounds[c] : bounds[c + 1]], sizes[bounds[c] : bounds[c + 1]])
-            for c, fn in enumerate(SDF_BY_TYPE)
-            if counts[c]
-        ]
-    )
-    depth = torch.relu(-sdf)
-    base = x.new_zeros(B * N)
-    if combine == "max":
-        per_point = base.scatter_reduce(0, flat, depth, reduce="amax", include_self=True)
-    else:
-        per_point = base.index_add(0, flat, depth)
-    return per_point.view(B, N).sum(1)
 
 
 def _cache_key(link_ids: npt.ArrayLike, link_parents: npt.ArrayLike | None) -> tuple[bytes, bytes | None]:
@@ -477,36 +267,140 @@ def e_joint_limits(q: torch.Tensor, lower: torch.Tensor, upper: torch.Tensor) ->
     return (torch.relu(lower - q) + torch.relu(q - upper)).sum(-1)
 
 
-def energy_terms(
-    hand: HandModel,
-    T_world_link: torch.Tensor,
-    q: torch.Tensor,
-    object_points: torch.Tensor,
-    f_src: torch.Tensor,
-    f_tgt: torch.Tensor,
-    weights: EnergyWeights | None = None,
-) -> EnergyTerms:
-    """All four terms for a batch of hand poses.
+# ---------------------------------------------------------------------- the grasp energy
+
+
+class GraspEnergy:
+    """The energy of B hand poses on a target field: what the optimiser minimises and reports.
+
+    Shapes: B poses (restarts), Q query points on the hand, C feature channels, N object
+    points, K keypoints, J joints (22 for the Shadow Hand), F free joints (18). For a pose
+    with root position ``t`` (B, 3), rotation ``R`` (B, 3, 3) (``R_world_root``) and joints
+    ``q`` (B, J) (couplings applied: :meth:`HandModel.expand`), forward kinematics ``T`` (B,
+    L, 4, 4) places the query points ``x`` (B, Q, 3), the collision primitives and the
+    keypoints in the world, and::
+
+        E = w_feat·E_feat + λpen·E_pen + λspen·E_spen + λpose·E_pose [+ λdist·E_dist] [+ λprior·E_prior]
+
+    (B,), summed left to right in this order (:meth:`EnergyTerms.total`), with
+    :class:`EnergyWeights`' defaults w_feat = 1, λpen = 0.1, λspen = 0.01, λpose = 0.01 (the
+    paper's), λdist = 0.5 and λprior = 0 (beyond the paper; a weight of 0 turns its term off,
+    ``None`` in :class:`EnergyTerms`):
+
+    * ``E_feat = 1/(Q·C) Σ_{q,c} |f(x_q)_c − f_src[q, c]|``, ``f`` the target field. A
+      :class:`~sparsedff.field.field.FeatureField` is evaluated by
+      :class:`~sparsedff.field.fast_query.FastFieldQuery` (the field's kNN IDW and far blend,
+      fused with the L1; ``knn_candidates`` = K' reuses neighbours between calls, exactly),
+      any other callable ``(…, 3) → (…, C)`` as it is, with :func:`e_feature`.
+    * ``E_pen = scale · Σ_{n<N} max_p relu(−sdf_p(X_n))`` over the ``object_points`` X (N, 3),
+      metres (:func:`~sparsedff.hand.penetration.e_penetration`); ``scale`` = N_all / N turns
+      the sum over a subset into an estimate of the sum over the whole cloud.
+    * ``E_spen = Σ_{i≠j} max(δ − ‖k_i − k_j‖, 0)`` over ordered pairs of the K keypoints on
+      different, non-adjacent links, δ = ``self_penetration_delta_m`` (2 cm)
+      (:func:`e_self_penetration`).
+    * ``E_pose = Σ_{j<J} relu(lo_j − q_j) + relu(q_j − hi_j)`` (:func:`e_joint_limits`).
+    * ``E_dist = 1/Q Σ_q |min(d(x_q), cap) − min(d_src[q], cap)|``, ``d`` the distance to the
+      nearest point of the target field (the same neighbour search as ``E_feat``; any other
+      callable needs ``nearest_distance``), cap = ``surface_distance_cap_m`` (5 cm), with
+      ``d_src`` given (:func:`e_surface_distance`).
+    * ``E_prior = 1/F Σ_f |q_free,f − q_prior,f|``, ``q_free`` (B, F) = ``hand.reduce(q)``,
+      with ``q_prior`` given (:func:`e_joint_prior`).
+
+    Computed in the dtype of ``t, R, q`` (the optimiser: float32 during the iterations, on a
+    subset of the cloud; float64 and every point at the end, :meth:`exact`); differentiable in
+    ``t, R, q``.
 
     Args:
         hand: the hand.
-        T_world_link: (B, L, 4, 4) from :meth:`HandModel.forward`.
-        q: (B, J) the joint vector that produced it.
-        object_points: (N, 3) or (B, N, 3) the scene cloud.
-        f_src: (Q, C) or (B, Q, C) demonstration features at the query points.
-        f_tgt: (B, Q, C) target features at the query points.
-        weights: gives δ of the self-penetration term.
+        target_field: the target scene's field.
+        f_src: (Q, C) the demonstration's features at the query points.
+        query: the Q query points (the ones that produced ``f_src``).
+        weights: the weights (default :class:`EnergyWeights`).
+        d_src: (Q,) the demonstration's query points' distances to the source cloud, metres:
+            turns on ``E_dist`` (when its weight is positive).
+        q_prior: (F,) the demonstration's free joints: turns on ``E_prior`` (when its weight is
+            positive).
+        knn_candidates: K' of :class:`~sparsedff.field.fast_query.FastFieldQuery` (``None`` =
+            search every call).
     """
-    w = weights or EnergyWeights()
-    lower, upper = hand.limits(q.dtype, q.device)
-    return EnergyTerms(
-        feature=e_feature(f_src, f_tgt),
-        penetration=e_penetration(object_points, hand.posed_primitives(T_world_link)),
-        self_penetration=e_self_penetration(
-            hand.keypoints_world(T_world_link),
+
+    def __init__(
+        self,
+        hand: HandModel,
+        target_field: Callable[[torch.Tensor], torch.Tensor],
+        f_src: torch.Tensor,
+        query: LinkPoints,
+        weights: EnergyWeights | None = None,
+        *,
+        d_src: torch.Tensor | None = None,
+        q_prior: torch.Tensor | None = None,
+        knn_candidates: int | None = None,
+    ) -> None:
+        self.hand = hand
+        self.weights = weights or EnergyWeights()
+        self.target_field = target_field
+        self.field = field_function(target_field, knn_candidates)
+        self.f_src = f_src
+        self.query = query
+        self.d_src = d_src if self.weights.surface_distance > 0 else None
+        self.q_prior = q_prior if self.weights.joint_prior > 0 else None
+        if self.d_src is not None and not isinstance(self.field, FastFieldQuery) and not hasattr(self.field, "nearest_distance"):
+            raise TypeError("the surface-distance term needs a field with nearest_distance(q)")
+
+    @property
+    def term_names(self) -> tuple[str, ...]:
+        """The terms that are on, in :class:`EnergyTerms` order."""
+        names = ("feature", "penetration", "self_penetration", "joint_limits")
+        return names + ("surface_distance",) * (self.d_src is not None) + ("joint_prior",) * (self.q_prior is not None)
+
+    def exact(self) -> GraspEnergy:
+        """This energy in float64 with every neighbour searched (``knn_candidates=None``): the
+        optimiser's final evaluation (call it with float64 poses and every object point)."""
+        return GraspEnergy(
+            self.hand, self.target_field, self.f_src.double(), self.query, self.weights,
+            d_src=None if self.d_src is None else self.d_src.double(),
+            q_prior=None if self.q_prior is None else self.q_prior.double(),
+        )
+
+    def terms(
+        self, t: torch.Tensor, R: torch.Tensor, q: torch.Tensor, object_points: torch.Tensor, scale: float = 1.0
+    ) -> EnergyTerms:
+        """Every term (each (B,)) at poses ``t`` (B, 3), ``R`` (B, 3, 3), ``q`` (B, J), for
+        ``object_points`` (N, 3) with ``E_pen`` multiplied by ``scale``."""
+        hand = self.hand
+        T = hand.forward(t, R, q)
+        points = self.query.points_world(T)
+        feature, nearest = self._feature(points)
+        distance = None
+        if self.d_src is not None:
+            distance = e_surface_distance(self.d_src.to(points.dtype), nearest, self.weights.surface_distance_cap_m)
+        pen = e_penetration(object_points, hand.posed_primitives(T))
+        spen = e_self_penetration(
+            hand.keypoints_world(T),
             hand.keypoints.links,
-            w.self_penetration_delta_m,
+            self.weights.self_penetration_delta_m,
             link_parents=hand.link_parents,
-        ),
-        joint_limits=e_joint_limits(q, lower, upper),
-    )
+        )
+        return EnergyTerms(
+            feature=feature,
+            penetration=pen * scale if scale != 1.0 else pen,
+            self_penetration=spen,
+            joint_limits=e_joint_limits(q, *hand.limits(q.dtype, q.device)),
+            surface_distance=distance,
+            joint_prior=None if self.q_prior is None else e_joint_prior(hand.reduce(q), self.q_prior.to(q.dtype)),
+        )
+
+    def __call__(
+        self, t: torch.Tensor, R: torch.Tensor, q: torch.Tensor, object_points: torch.Tensor, scale: float = 1.0
+    ) -> torch.Tensor:
+        """(B,) the weighted total ``E`` (:meth:`terms`, then :meth:`EnergyTerms.total`)."""
+        return self.terms(t, R, q, object_points, scale).total(self.weights)
+
+    def _feature(self, points: torch.Tensor) -> tuple[torch.Tensor, torch.Tensor | None]:
+        """``E_feat`` (B,) at (B, Q, 3) query points, and their distances to the target cloud
+        (B, Q) when ``E_dist`` is on (always, for a FeatureField: the same search gives it)."""
+        if isinstance(self.field, FastFieldQuery):
+            return self.field.feature_energy(self.f_src, points)
+        feature = e_feature(self.f_src, self.field(points))
+        nearest = self.field.nearest_distance(points) if self.d_src is not None else None  # type: ignore[attr-defined]
+        return feature, nearest
