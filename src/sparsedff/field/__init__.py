@@ -12,6 +12,8 @@ Public API:
   package-level ``prune`` would shadow the submodule ``sparsedff.field.prune``);
 * :mod:`~sparsedff.field.field` — :class:`FeatureField`, :func:`dense_reference_query`;
 * :mod:`~sparsedff.field.nearest` — ``nearest_feature`` (nearest neighbour in feature space);
+* :mod:`~sparsedff.field.fast_query` — :class:`~sparsedff.field.fast_query.FastFieldQuery`, the
+  field for the optimiser's moving batch of query points (its feature term fused);
 * :mod:`~sparsedff.field.threads` — :func:`torch_threads`.
 """
 
