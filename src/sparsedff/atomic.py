@@ -10,6 +10,7 @@ failure the previous output, if any, is left as it was.
 
 from __future__ import annotations
 
+import json
 import os
 import shutil
 import tempfile
@@ -173,3 +174,11 @@ def write_bytes(target: Path, data: bytes) -> None:
     """Write ``data`` to ``target`` atomically (:func:`atomic_file`)."""
     with atomic_file(target) as tmp:
         tmp.write_bytes(data)
+
+
+def write_json(target: Path, document: object) -> None:
+    """Write ``document`` as JSON (indent 1, no NaN or infinity, a final newline) to ``target``
+    atomically (:func:`atomic_file`): the outcome files of the simulation's tests."""
+    text = json.dumps(document, indent=1, allow_nan=False) + "\n"
+    with atomic_file(Path(target)) as tmp:
+        tmp.write_text(text, encoding="utf-8")

@@ -27,7 +27,6 @@ The mounted hand and its simulation are :mod:`sparsedff.sim.handsim`; the protoc
 
 from __future__ import annotations
 
-import json
 import time
 from collections.abc import Callable, Sequence
 from pathlib import Path
@@ -39,7 +38,7 @@ import numpy.typing as npt
 from pydantic import BaseModel, ConfigDict, Field
 
 from sparsedff._version import __version__
-from sparsedff.atomic import atomic_file
+from sparsedff.atomic import write_json
 from sparsedff.hand.model import HandModel, shadow_hand
 from sparsedff.hand.pose import HandPose
 from sparsedff.sim import builder
@@ -114,9 +113,7 @@ class GraspOutcome(BaseModel):
 
     def write(self, path: str | Path) -> None:
         """Write ``OUTCOME.json`` atomically (a temporary sibling, then a rename)."""
-        text = json.dumps(self.model_dump(mode="json"), indent=1, allow_nan=False)
-        with atomic_file(Path(path)) as tmp:
-            tmp.write_text(text + "\n", encoding="utf-8")
+        write_json(Path(path), self.model_dump(mode="json"))
 
 
 #: :class:`GraspConfig` fields that :func:`mount_hand` compiles into the model.

@@ -26,7 +26,6 @@ world positions; a region's ball is in the frame of its ``frame`` body (the root
 
 from __future__ import annotations
 
-import json
 import time
 from collections.abc import Callable, Sequence
 from pathlib import Path
@@ -38,7 +37,7 @@ import numpy.typing as npt
 from pydantic import BaseModel, ConfigDict, Field
 
 from sparsedff._version import __version__
-from sparsedff.atomic import atomic_file
+from sparsedff.atomic import write_json
 from sparsedff.errors import InputError
 from sparsedff.hand.model import HandModel, shadow_hand
 from sparsedff.hand.pose import HandPose
@@ -128,9 +127,7 @@ class TouchOutcome(BaseModel):
 
     def write(self, path: str | Path) -> None:
         """Write the outcome atomically (a temporary sibling, then a rename)."""
-        text = json.dumps(self.model_dump(mode="json"), indent=1, allow_nan=False)
-        with atomic_file(Path(path)) as tmp:
-            tmp.write_text(text + "\n", encoding="utf-8")
+        write_json(Path(path), self.model_dump(mode="json"))
 
 
 def finger_bases(hand: HandModel) -> dict[str, str]:
