@@ -26,7 +26,7 @@ from sparsedff.hand.optimize import OptimizeConfig, optimize_grasp, query_points
 from sparsedff.model import FitConfig
 from sparsedff.pipeline import fit, scene_features, source_field, target_field
 from sparsedff.scene.io import read_scene
-from sparsedff.sim.demo import stored_demo
+from sparsedff.sim.demo_store import stored_demo
 
 
 def main() -> None:

@@ -14,7 +14,7 @@ import numpy as np
 import pytest
 
 from sparsedff.cli import main
-from sparsedff.sim.demo import demo_path
+from sparsedff.sim.demo_store import demo_path
 
 W, H = 96, 72
 

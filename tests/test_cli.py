@@ -122,7 +122,7 @@ def test_sim_grasp_reports_a_far_hand_as_a_failure(tmp_path, capsys):
 
 
 def test_sim_touch_judges_the_stored_touch_and_refuses_an_unknown_part(tmp_path, capsys):
-    from sparsedff.sim.demo import demo_path
+    from sparsedff.sim.demo_store import demo_path
 
     code, _, err = run_cli(["sim", "scene", "--object", "monkey", "--articulation", "0", "--out", str(tmp_path / "s"),
                             "--width", "64", "--height", "48", "--quiet"], capsys)

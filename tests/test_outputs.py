@@ -34,7 +34,7 @@ from sparsedff.errors import InputError, environment_fault
 from sparsedff.model import MODEL_OUTPUT, load_model
 from sparsedff.outputs import MANIFEST, claim_directory, foreign_entry
 from sparsedff.scene.io import SCENE_OUTPUT, read_scene
-from sparsedff.sim.demo import demo_path
+from sparsedff.sim.demo_store import demo_path
 
 W, H = 96, 72
 REFUSAL = "written by sparsedff (its content is left as it is; choose another --out, or empty it)"

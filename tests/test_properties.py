@@ -21,7 +21,7 @@ from sparsedff.hand import shadow_hand
 from sparsedff.hand.pose import read_pose
 from sparsedff.scene import RGBDView, Scene
 from sparsedff.scene.io import read_scene, write_scene
-from sparsedff.sim.demo import demo_path
+from sparsedff.sim.demo_store import demo_path
 
 FAST = settings(max_examples=40, deadline=None, suppress_health_check=[HealthCheck.too_slow, HealthCheck.function_scoped_fixture])
 HAND = shadow_hand()

@@ -7,7 +7,7 @@ import math
 import shutil
 
 from sparsedff.cli import main
-from sparsedff.sim.demo import demo_path
+from sparsedff.sim.demo_store import demo_path
 
 VOLATILE = {"timing_s", "inputs", "transfer_s", "grasp_s", "render_s", "wall_s", "search_s", "fit_s", "prepared",
             "median_transfer_s"}

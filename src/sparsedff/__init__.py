@@ -48,8 +48,8 @@ _EXPORTS: dict[str, str] = {
     # the simulated tabletop
     "SceneRequest": "sparsedff.sim.tabletop",
     "render_scene": "sparsedff.sim.tabletop",
-    "stored_demo": "sparsedff.sim.demo",
-    "canonical_source_request": "sparsedff.sim.demo",
+    "stored_demo": "sparsedff.sim.demo_store",
+    "canonical_source_request": "sparsedff.sim.demo_store",
     "execute_grasp": "sparsedff.sim.grasp",
     "GraspOutcome": "sparsedff.sim.grasp",
     "execute_touch": "sparsedff.sim.touch",
@@ -95,7 +95,7 @@ if TYPE_CHECKING:  # for type checkers and IDEs; at run time the names load lazi
     from sparsedff.pipeline import fit
     from sparsedff.scene.io import read_scene
     from sparsedff.scene.types import Scene
-    from sparsedff.sim.demo import canonical_source_request, stored_demo
+    from sparsedff.sim.demo_store import canonical_source_request, stored_demo
     from sparsedff.sim.grasp import GraspOutcome, execute_grasp
     from sparsedff.sim.tabletop import SceneRequest, render_scene
     from sparsedff.sim.touch import TouchOutcome, execute_touch

@@ -186,7 +186,8 @@ def sim_demo(
     quiet: Annotated[bool, typer.Option("--quiet", help="Print nothing.")] = False,
 ) -> None:
     """Search a demonstration grasp (or, with --touch, a touch of a body part) that passes its test robustly."""
-    from sparsedff.sim.demo import synthesize_demo, synthesize_touch_demo
+    from sparsedff.sim.demo_search import synthesize_demo
+    from sparsedff.sim.touch_demo import synthesize_touch_demo
 
     _file_out(out)
     demo = synthesize_demo(scene, seed=seed) if touch is None else synthesize_touch_demo(scene, touch, seed=seed)

@@ -85,7 +85,7 @@ def run_demo(out: Path, settings: DemoSettings | None = None, log: Callable[[str
     from sparsedff.model import save_model
     from sparsedff.pipeline import fit
     from sparsedff.scene.io import read_scene
-    from sparsedff.sim.demo import stored_demo
+    from sparsedff.sim.demo_store import stored_demo
     from sparsedff.sim.grasp import execute_grasp
     from sparsedff.sim.tabletop import render_scene
     from sparsedff.grasp_transfer import transfer

@@ -156,7 +156,7 @@ def test_worker_processes_return_every_result_and_raise_the_first_error():
 def test_pose_error_measures_offsets_and_forgives_only_the_symmetry(rng):
     from sparsedff.hand import shadow_hand
     from sparsedff.hand.pose import HandPose
-    from sparsedff.sim.demo import stored_demo
+    from sparsedff.sim.demo_store import stored_demo
     from sparsedff.transforms import matrix_to_quat_np
 
     hand = shadow_hand()

@@ -48,7 +48,7 @@ def test_target_placements_are_seeded_per_trial_and_inside_the_ranges():
 
 
 def test_source_request_of_a_library_object_is_its_canonical_demo_scene():
-    from sparsedff.sim.demo import canonical_source_request
+    from sparsedff.sim.demo_store import canonical_source_request
 
     suite = S.load_suite("paper")
     for task in suite.tasks:

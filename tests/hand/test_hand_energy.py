@@ -24,7 +24,8 @@ from sparsedff.hand.energy import (
     self_penetration_pairs,
     signed_distance,
 )
-from sparsedff.hand.model import PRIMITIVE_TYPES, CollisionPrimitives, HandModel, PosedPrimitives
+from sparsedff.hand.geometry import PRIMITIVE_TYPES, CollisionPrimitives, PosedPrimitives
+from sparsedff.hand.model import HandModel
 from sparsedff.transforms import make_transform, quat_to_matrix
 
 F64 = torch.float64

@@ -11,7 +11,9 @@ import pytest
 import torch
 
 from sparsedff.errors import InputError
-from sparsedff.hand.model import PRIMITIVE_TYPES, HandModel, shadow_hand_mjcf
+from sparsedff.hand.geometry import PRIMITIVE_TYPES
+from sparsedff.hand.mjcf import shadow_hand_mjcf
+from sparsedff.hand.model import HandModel
 
 TOL = 1e-6
 

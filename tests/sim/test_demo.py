@@ -8,17 +8,14 @@ import pytest
 from sparsedff.errors import InputError
 from sparsedff.hand.model import shadow_hand
 from sparsedff.hand.pose import HandPose
-from sparsedff.sim.demo import (
+from sparsedff.sim.demo_config import DemoConfig, region_prior
+from sparsedff.sim.demo_search import close_until_contact, perturb, synthesize_demo
+from sparsedff.sim.demo_store import (
     DEMO_OBJECTS,
-    DemoConfig,
     canonical_source_request,
-    close_until_contact,
-    perturb,
-    region_prior,
     replace_demo,
     replacement_trials,
     stored_demo,
-    synthesize_demo,
 )
 from sparsedff.sim.grasp import build_grasp_sim, run_trial, settled_gt
 from sparsedff.sim.objects import make_object
@@ -126,7 +123,7 @@ def test_perturb_adds_joint_noise_to_the_free_joints_only_and_recentre_averages_
     """The demo search's joint errors (issue 14): Gaussian of σ ``joint_rad`` on every free
     joint, none on the coupled J0s (the execution drives them from J1); re-centring takes the
     mean pose and joints of the passing perturbations."""
-    from sparsedff.sim.demo import recentre
+    from sparsedff.sim.demo_search import recentre
 
     hand = shadow_hand()
     demo = stored_demo("drill")

@@ -13,7 +13,7 @@ from sparsedff.errors import InputError
 from sparsedff.hand.model import shadow_hand
 from sparsedff.hand.pose import HandPose
 from sparsedff.sim import builder
-from sparsedff.sim.demo import canonical_source_request, stored_demo
+from sparsedff.sim.demo_store import canonical_source_request, stored_demo
 from sparsedff.sim.grasp import (
     HAND_PREFIX,
     OUTCOME_FORMAT,

@@ -13,7 +13,8 @@ from sparsedff.hand.model import shadow_hand
 from sparsedff.hand.pose import HandPose
 from sparsedff.sim import builder
 from sparsedff.sim.assets import BodyRegion, ObjectAsset
-from sparsedff.sim.demo import TOUCH_DEMOS, _palm_face_y, canonical_source_request, demo_path, stored_demo
+from sparsedff.sim.demo_search import palm_face_y
+from sparsedff.sim.demo_store import TOUCH_DEMOS, canonical_source_request, demo_path, stored_demo
 from sparsedff.sim.grasp import build_grasp_sim, settled_gt
 from sparsedff.sim.objects import make_object
 from sparsedff.sim.touch import (
@@ -138,7 +139,7 @@ def test_a_palm_on_the_table_touches_elsewhere(monkey):
     hand = shadow_hand()
     R = np.array([[1.0, 0.0, 0.0], [0.0, 0.0, -1.0], [0.0, 1.0, 0.0]]).T  # palm normal (−y) down
     assert np.allclose(R @ R.T, np.eye(3)) and np.isclose(np.linalg.det(R), 1.0)
-    face = _palm_face_y(hand)
+    face = palm_face_y(hand)
     pose = HandPose(position=np.array([0.0, 0.25, -0.002 - face]), quaternion_wxyz=matrix_to_quat_np(R),
                     joints=dict(zip(hand.joint_names, hand.default_q().tolist(), strict=True)))
     outcome = run_touch(sim, pose, "head")
@@ -170,7 +171,8 @@ def test_render_touch_pictures_the_phases(monkey):
 
 
 def test_a_touch_demo_that_cannot_be_found_is_a_clear_error(monkey):
-    from sparsedff.sim.demo import TouchDemoConfig, synthesize_touch_demo
+    from sparsedff.sim.demo_config import TouchDemoConfig
+    from sparsedff.sim.touch_demo import synthesize_touch_demo
 
     gt, _ = monkey
     with pytest.raises(InputError, match="no robust touch of its rear found after 2 candidates"):

@@ -16,7 +16,7 @@ import pytest
 from PIL import Image
 
 from sparsedff.cli import main
-from sparsedff.sim.demo import demo_path
+from sparsedff.sim.demo_store import demo_path
 
 CHROMIUM = shutil.which("chromium") or shutil.which("chromium-browser")
 if CHROMIUM is None and os.environ.get("CI"):

@@ -9,7 +9,7 @@ import pytest
 from PIL import Image
 
 from sparsedff.cli import main
-from sparsedff.sim.demo import demo_path
+from sparsedff.sim.demo_store import demo_path
 from sparsedff.viz import cloud_image, grid, pca_colors, similarity_colors
 
 

@@ -196,14 +196,9 @@ def _demo_pose(suite: Suite, task: TaskSpec, gt: dict[str, Any], request: Any, l
     ``searched``); a searched demo is kept in the work directory."""
     from sparsedff.hand import shadow_hand
     from sparsedff.hand.pose import read_pose
-    from sparsedff.sim.demo import (
-        DEMO_OBJECTS,
-        TOUCH_DEMOS,
-        canonical_source_request,
-        stored_demo,
-        synthesize_demo,
-        synthesize_touch_demo,
-    )
+    from sparsedff.sim.demo_search import synthesize_demo
+    from sparsedff.sim.demo_store import DEMO_OBJECTS, TOUCH_DEMOS, canonical_source_request, stored_demo
+    from sparsedff.sim.touch_demo import synthesize_touch_demo
 
     hand = shadow_hand()
     if task.demo.pose is not None:
@@ -333,7 +328,7 @@ def pose_error(hand: Any, pose: Any, truth: Any, axis: tuple[np.ndarray, np.ndar
 def _truth_pose(task: TaskSpec, demo: Any, source_gt: Mapping[str, Any], target_gt: Mapping[str, Any]) -> tuple[Any, Any] | None:
     """The demo moved rigidly with the object, for same-object rigid tasks (else ``None``), and
     the target's symmetry axis for axisymmetric objects."""
-    from sparsedff.sim.demo import replace_demo
+    from sparsedff.sim.demo_store import replace_demo
 
     src_obj, tgt_obj = source_gt["object"], target_gt["object"]
     if task.demo.object != task.target.object or len(tgt_obj.get("bodies", [])) > 1 or task.demo.scale != task.target.scale:

@@ -51,7 +51,7 @@ def applies(method: str, task: Any) -> bool:
 
 def oracle_pose(demo: Any, source_gt: Mapping[str, Any], target_gt: Mapping[str, Any]) -> Any:
     """The demo moved rigidly with the object's root body from the source to the target scene."""
-    from sparsedff.sim.demo import replace_demo
+    from sparsedff.sim.demo_store import replace_demo
 
     T_src = np.asarray(source_gt["object"]["world_from_object"], dtype=np.float64)
     T_tgt = np.asarray(target_gt["object"]["world_from_object"], dtype=np.float64)

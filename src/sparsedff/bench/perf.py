@@ -148,7 +148,7 @@ def main_perf(out: Path, cache: Path | None = None, quiet: bool = True) -> dict[
     from sparsedff.model import FitConfig
     from sparsedff.pipeline import apply_features, fit, fit_features, raw_features, target_field
     from sparsedff.scene.io import read_scene
-    from sparsedff.sim.demo import stored_demo
+    from sparsedff.sim.demo_store import stored_demo
     from sparsedff.grasp_transfer import transfer, transfer_features
 
     suite = load_suite(PERF_SUITE)

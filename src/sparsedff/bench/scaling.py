@@ -98,7 +98,7 @@ def _fit_job(scene: str, out: str, voxel_m: float | None, iterations: int | None
     from sparsedff.model import FitConfig, save_model
     from sparsedff.pipeline import fit
     from sparsedff.scene.io import read_scene
-    from sparsedff.sim.demo import stored_demo
+    from sparsedff.sim.demo_store import stored_demo
 
     config = FitConfig()
     if voxel_m is not None:

@@ -19,7 +19,7 @@ them). ``rigid-reposing`` moves box1, mug, bowl1
 and drill to random poses, for the pose-accuracy figures. A user's suite names its own mesh
 paths (relative to the YAML file) the same way. The demo grasp of a task is, in this order,
 ``demo.pose`` (a pose file, relative to the YAML file), the stored demo of a library object
-on its canonical source scene, or one searched in simulation (:func:`sparsedff.sim.demo.synthesize_demo`).
+on its canonical source scene, or one searched in simulation (:func:`sparsedff.sim.demo_search.synthesize_demo`).
 
 Each trial draws the target's placement from ``placement`` with the seed
 ``(task.seed, trial)``: x and y offsets and a yaw, a fresh articulation for the toys (unless
@@ -215,7 +215,7 @@ def source_request(suite: Suite, task: TaskSpec, width: int = 640, height: int =
     """The task's source scene: the demo object at its given pose (toys at articulation 0).
 
     For a library object at the default pose this is
-    :func:`sparsedff.sim.demo.canonical_source_request`, the scene its stored demo was made on.
+    :func:`sparsedff.sim.demo_store.canonical_source_request`, the scene its stored demo was made on.
     """
     d = task.demo
     articulation = d.articulation if d.articulation is not None else (0 if _articulated(d.object) else None)

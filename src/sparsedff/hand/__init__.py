@@ -3,6 +3,10 @@
 * :mod:`~sparsedff.hand.model` — :class:`HandModel` (batched torch FK ``T_world_link``
   ``(B, L, 4, 4)``, joints, limits, tendon couplings, collision primitives, visual meshes,
   keypoints); :func:`shadow_hand` is the default Shadow Hand rooted at ``palm``.
+* :mod:`~sparsedff.hand.mjcf` — reading a hand from a MuJoCo-compiled MJCF (links, joints,
+  couplings, geometry).
+* :mod:`~sparsedff.hand.geometry` — geometry in link frames: collision primitives, meshes,
+  points, keypoints.
 * :mod:`~sparsedff.hand.surface` — query points on the hand's surface, denser on the fingers.
 * :mod:`~sparsedff.hand.energy` — the optimisation's energy terms and their paper weights.
 * :mod:`~sparsedff.hand.pose` — :class:`HandPose` and the ``sparsedff-hand-pose/1`` JSON file.
@@ -23,19 +27,10 @@ from sparsedff.hand.energy import (
     energy_terms,
     signed_distance,
 )
+from sparsedff.hand.geometry import PRIMITIVE_TYPES, CollisionPrimitives, LinkMesh, LinkPoints, PosedPrimitives
 from sparsedff.hand.init import InitConfig, InitialPoses, initial_poses
-from sparsedff.hand.model import (
-    PRIMITIVE_TYPES,
-    CollisionPrimitives,
-    Coupling,
-    HandModel,
-    JointInfo,
-    LinkMesh,
-    LinkPoints,
-    PosedPrimitives,
-    shadow_hand,
-    shadow_hand_mjcf,
-)
+from sparsedff.hand.mjcf import Coupling, JointInfo, shadow_hand_mjcf
+from sparsedff.hand.model import HandModel, shadow_hand
 from sparsedff.hand.optimize import (
     OptimizeConfig,
     OptimizeResult,

@@ -11,7 +11,8 @@ import math
 
 import numpy as np
 
-from sparsedff.hand.model import PRIMITIVE_TYPES, HandModel
+from sparsedff.hand.geometry import PRIMITIVE_TYPES
+from sparsedff.hand.model import HandModel
 
 
 def _num(v: float) -> str:

@@ -43,7 +43,8 @@ import numpy.typing as npt
 import torch
 from pydantic import BaseModel, ConfigDict, Field
 
-from sparsedff.hand.model import PRIMITIVE_TYPES, HandModel, PosedPrimitives
+from sparsedff.hand.geometry import PRIMITIVE_TYPES, PosedPrimitives
+from sparsedff.hand.model import HandModel
 
 _EPS2 = 1e-24
 

@@ -76,7 +76,8 @@ from sparsedff.hand.energy import (
     e_surface_distance,
 )
 from sparsedff.hand.init import InitialPoses, restarts_around_cloud
-from sparsedff.hand.model import HandModel, LinkPoints, shadow_hand
+from sparsedff.hand.geometry import LinkPoints
+from sparsedff.hand.model import HandModel, shadow_hand
 from sparsedff.hand.pose import HandPose
 from sparsedff.hand.surface import SurfaceSamplingConfig, sample_query_points
 from sparsedff.transforms import matrix_to_rotation_6d, rotation_6d_to_matrix

@@ -27,7 +27,8 @@ import numpy as np
 import numpy.typing as npt
 from pydantic import BaseModel, ConfigDict, Field
 
-from sparsedff.hand.model import FloatArray, HandModel, IntArray, LinkMesh, LinkPoints
+from sparsedff.hand.geometry import FloatArray, IntArray, LinkMesh, LinkPoints
+from sparsedff.hand.model import HandModel
 
 
 class SurfaceSamplingConfig(BaseModel):

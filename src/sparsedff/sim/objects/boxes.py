@@ -10,16 +10,16 @@ from __future__ import annotations
 
 import numpy as np
 
-from sparsedff.sim import textures as tx
 from sparsedff.sim.assets import BodySpec, ObjectAsset
+from sparsedff.sim.box_print import BoxPrint, cracker_box_faces
 from sparsedff.sim.objects.geometry import Mesh, atlas_uv, box_shape, cuboid_faces, visual
 
 
 def make_cracker_box(name: str, size_m: tuple[float, float, float], mass: float,
-                     style: tx.BoxPrint) -> ObjectAsset:
+                     style: BoxPrint) -> ObjectAsset:
     """A printed cracker box of outer ``size_m`` (x, y, z) metres and ``mass`` kg."""
     faces = cuboid_faces((0.0, 0.0, 0.5 * size_m[2]), size_m, cuts=4)
-    prints = tx.cracker_box_faces(style, size_m)
+    prints = cracker_box_faces(style, size_m)
     large = Mesh.concat([atlas_uv(faces["-y"], 0, 2), atlas_uv(faces["+y"], 1, 2)])
     narrow = Mesh.concat([atlas_uv(faces["+x"], 0, 2), atlas_uv(faces["-x"], 1, 2)])
     visuals = (
@@ -34,13 +34,13 @@ def make_cracker_box(name: str, size_m: tuple[float, float, float], mass: float,
 
 def make_box1() -> ObjectAsset:
     """Red "CRUNCHOS" box of square crackers, 16 × 6 × 21 cm, 0.4 kg."""
-    style = tx.BoxPrint("CRUNCHOS", (196, 34, 30), (250, 198, 38), (60, 20, 10), (224, 158, 68),
-                        round_crackers=False, seed=11)
+    style = BoxPrint("CRUNCHOS", (196, 34, 30), (250, 198, 38), (60, 20, 10), (224, 158, 68),
+                     round_crackers=False, seed=11)
     return make_cracker_box("box1", (0.16, 0.06, 0.21), 0.4, style)
 
 
 def make_box2() -> ObjectAsset:
     """Blue "WHEATLY" box of round crackers, 19 × 7 × 25 cm, 0.45 kg."""
-    style = tx.BoxPrint("WHEATLY", (34, 78, 160), (245, 130, 32), (15, 25, 60), (214, 170, 96),
-                        round_crackers=True, seed=22)
+    style = BoxPrint("WHEATLY", (34, 78, 160), (245, 130, 32), (15, 25, 60), (214, 170, 96),
+                     round_crackers=True, seed=22)
     return make_cracker_box("box2", (0.19, 0.07, 0.25), 0.45, style)

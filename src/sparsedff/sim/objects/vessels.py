@@ -24,6 +24,7 @@ from sparsedff.sim.assets import (
     ObjectAsset,
     VisualPart,
 )
+from sparsedff.sim.lathe_textures import GlazeStyle, LatheBands, ceramic_texture, glaze_texture, wood_texture
 from sparsedff.sim.objects.geometry import (
     Lathe,
     Mesh,
@@ -86,7 +87,7 @@ class VesselGeometry:
     segment_labels: tuple[str, ...]
     outer: FloatArray
     inner: FloatArray
-    bands: tx.LatheBands
+    bands: LatheBands
     collisions: tuple[CollisionShape, ...]
 
     def radius_at(self, z: float) -> float:
@@ -200,9 +201,9 @@ def vessel_geometry(shape: VesselShape, sectors: int = 20, wall_bands: int = 2,
     ])
     lathe = Lathe(profile)
     v = lathe.profile_v()
-    bands = tx.LatheBands(foot=float(v[labels.index("outer_wall")]),
-                          rim=float(v[labels.index("rim") + _RIM_STEPS // 2]),
-                          floor=float(v[len(labels) - _DISC_STEPS]))
+    bands = LatheBands(foot=float(v[labels.index("outer_wall")]),
+                       rim=float(v[labels.index("rim") + _RIM_STEPS // 2]),
+                       floor=float(v[len(labels) - _DISC_STEPS]))
     collisions = _vessel_collisions(shape, outer, inner, rim, floor_r, sectors, wall_bands)
     return VesselGeometry(lathe, labels, outer, inner, bands, collisions)
 
@@ -275,11 +276,11 @@ _MUG = VesselShape(0.095, 0.0425, 0.040, 0.005, 0.007, "mug")
 _BARREL = VesselShape(0.10, 0.038, 0.038, 0.006, 0.008, "barrel", bulge=0.008, bevel=0.003)
 
 
-def _glazed(geometry: VesselGeometry, style: tx.GlazeStyle, stripes: tuple[float, ...] = ()
+def _glazed(geometry: VesselGeometry, style: GlazeStyle, stripes: tuple[float, ...] = ()
             ) -> np.ndarray:
-    bands = tx.LatheBands(geometry.bands.foot, geometry.bands.rim, geometry.bands.floor,
-                          tuple(geometry.v_at_outer(z) for z in stripes))
-    return tx.glaze_texture(style, bands, texture_shape(geometry))
+    bands = LatheBands(geometry.bands.foot, geometry.bands.rim, geometry.bands.floor,
+                       tuple(geometry.v_at_outer(z) for z in stripes))
+    return glaze_texture(style, bands, texture_shape(geometry))
 
 
 def _outer_decal(geometry: VesselGeometry, image: np.ndarray, decal: np.ndarray, angle: float,
@@ -300,9 +301,9 @@ def _outer_decal(geometry: VesselGeometry, image: np.ndarray, decal: np.ndarray,
 def make_bowl1() -> ObjectAsset:
     """Cream stoneware bowl, 16 cm across and 6 cm deep, brown dipped rim, flower motifs."""
     geometry = vessel_geometry(_BOWL1, sectors=20, wall_bands=3)
-    style = tx.GlazeStyle((236, 226, 200), (244, 238, 222), (125, 62, 30), (80, 55, 40),
-                          ((40, 80, 160), (200, 60, 60), (240, 190, 60)), "flowers",
-                          (182, 150, 118), seed=101)
+    style = GlazeStyle((236, 226, 200), (244, 238, 222), (125, 62, 30), (80, 55, 40),
+                       ((40, 80, 160), (200, 60, 60), (240, 190, 60)), "flowers",
+                       (182, 150, 118), seed=101)
     texture = tx.to_uint8(_glazed(geometry, style, (0.022,)))
     return _asset("bowl1", "bowl", 0.32, vessel_visuals(geometry, texture), geometry.collisions)
 
@@ -310,9 +311,9 @@ def make_bowl1() -> ObjectAsset:
 def make_bowl2() -> ObjectAsset:
     """Blue glazed bowl, 13 cm across and 5 cm deep, white rim, leaf motifs."""
     geometry = vessel_geometry(_BOWL2, sectors=20, wall_bands=3)
-    style = tx.GlazeStyle((48, 92, 168), (190, 214, 236), (240, 240, 235), (20, 30, 60),
-                          ((250, 250, 245), (120, 190, 90), (250, 200, 80)), "leaves",
-                          (170, 140, 110), seed=202)
+    style = GlazeStyle((48, 92, 168), (190, 214, 236), (240, 240, 235), (20, 30, 60),
+                       ((250, 250, 245), (120, 190, 90), (250, 200, 80)), "leaves",
+                       (170, 140, 110), seed=202)
     texture = tx.to_uint8(_glazed(geometry, style, (0.018, 0.03)))
     return _asset("bowl2", "bowl", 0.22, vessel_visuals(geometry, texture), geometry.collisions)
 
@@ -334,9 +335,9 @@ def make_catbowl() -> ObjectAsset:
     """White cat bowl, 15 cm across: two ears on the rim and a painted face on the outer wall
     at −x (the face region is labelled ``face``, the ears ``ears``)."""
     geometry = vessel_geometry(_CATBOWL, sectors=20, wall_bands=3)
-    style = tx.GlazeStyle((246, 244, 238), (250, 236, 236), (235, 150, 165), (90, 80, 80),
-                          ((235, 150, 165), (120, 120, 130), (250, 210, 120)), "dots",
-                          (200, 180, 160), seed=303)
+    style = GlazeStyle((246, 244, 238), (250, 236, 236), (235, 150, 165), (90, 80, 80),
+                       ((235, 150, 165), (120, 120, 130), (250, 210, 120)), "dots",
+                       (200, 180, 160), seed=303)
     image = _glazed(geometry, style)
     z_face = 0.55 * _CATBOWL.height
     size = 0.85 * _CATBOWL.height
@@ -355,7 +356,7 @@ def make_catbowl() -> ObjectAsset:
     face_mask = on_outer & (centroids[:, 0] < 0.0) & inside
     visuals = vessel_visuals(geometry, texture, segments, face_mask)
     ear_meshes, ear_shapes = [], []
-    ear_tex = tx.to_uint8(tx.ceramic_texture(style, (64, 128)))
+    ear_tex = tx.to_uint8(ceramic_texture(style, (64, 128)))
     for angle in (np.pi - 0.42, np.pi + 0.42):
         mesh_e, shape_e = _ear(geometry, _CATBOWL, angle)
         ear_meshes.append(mesh_e)
@@ -364,9 +365,9 @@ def make_catbowl() -> ObjectAsset:
     return _asset("catbowl", "bowl", 0.3, visuals, [*geometry.collisions, *ear_shapes])
 
 
-_MUG_STYLE = tx.GlazeStyle((200, 40, 45), (240, 236, 228), (250, 246, 238), (60, 20, 20),
-                           ((250, 246, 238), (30, 30, 35), (250, 200, 60)), "dots",
-                           (190, 160, 130), seed=404)
+_MUG_STYLE = GlazeStyle((200, 40, 45), (240, 236, 228), (250, 246, 238), (60, 20, 20),
+                        ((250, 246, 238), (30, 30, 35), (250, 200, 60)), "dots",
+                        (190, 160, 130), seed=404)
 _MUG_HANDLE = HandleSpec(0.022, 0.078, 0.03, (0.0065, 0.0085))
 
 
@@ -377,7 +378,7 @@ def _mug_parts() -> tuple[list[VisualPart], list[CollisionShape]]:
                           subtitle=tx.random_words(np.random.default_rng(405), 2))
     image = _outer_decal(geometry, image, logo, 0.5 * np.pi, 0.05, (0.05, 0.025))
     texture = tx.to_uint8(image)
-    handle_tex = tx.to_uint8(tx.ceramic_texture(_MUG_STYLE, (64, 256)))
+    handle_tex = tx.to_uint8(ceramic_texture(_MUG_STYLE, (64, 256)))
     handle, handle_shapes = handle_part(geometry, _MUG_HANDLE, _MUG.wall, handle_tex)
     return [*vessel_visuals(geometry, texture, 48), handle], [*geometry.collisions, *handle_shapes]
 
@@ -418,14 +419,14 @@ def make_beer_barrel() -> ObjectAsset:
     wooden handle on +x and a branded oval on −x."""
     geometry = vessel_geometry(_BARREL, sectors=16, wall_bands=3)
     shape = texture_shape(geometry)
-    bands = tx.LatheBands(geometry.bands.foot, geometry.bands.rim, geometry.bands.floor,
-                          (geometry.v_at_outer(0.02), geometry.v_at_outer(0.08)))
-    image = tx.wood_texture(505, bands, shape)
+    bands = LatheBands(geometry.bands.foot, geometry.bands.rim, geometry.bands.floor,
+                       (geometry.v_at_outer(0.02), geometry.v_at_outer(0.08)))
+    image = wood_texture(505, bands, shape)
     brand = tx.label_decal("BIER", (256, 160), (225, 200, 150), (90, 40, 20), "ellipse",
                            subtitle="EST. 1516")
     image = _outer_decal(geometry, image, brand, np.pi, 0.05, (0.045, 0.03))
     texture = tx.to_uint8(image)
-    handle_tex = tx.to_uint8(tx.wood_texture(506, tx.LatheBands(-1.0, 2.0, 2.0), (64, 256), 5))
+    handle_tex = tx.to_uint8(wood_texture(506, LatheBands(-1.0, 2.0, 2.0), (64, 256), 5))
     handle, handle_shapes = handle_part(geometry, HandleSpec(0.02, 0.08, 0.032, (0.008, 0.011)),
                                         _BARREL.wall, handle_tex)
     visuals = [*vessel_visuals(geometry, texture, 48), handle]

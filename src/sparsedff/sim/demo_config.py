@@ -1,0 +1,176 @@
+"""Settings of the demo searches: where on an object a demo should be, the fingers' synergies,
+and the search settings of grasps (:class:`DemoConfig`) and touches (:class:`TouchDemoConfig`).
+"""
+
+from __future__ import annotations
+
+from pydantic import BaseModel, ConfigDict, Field
+
+from sparsedff.sim.grasp import GraspConfig
+from sparsedff.sim.touch import TouchConfig
+
+#: Finger shapes of a touch (a caress, a pat): the range of each joint's target, as
+#: :data:`SHADOW_SYNERGY`: slightly curled fingers, the thumb along the palm.
+TOUCH_SYNERGY: dict[str, tuple[float, float]] = {
+    "J3": (-0.2, 0.2),
+    "J2": (0.0, 0.8),
+    "J1": (0.0, 0.8),
+    "LFJ4": (0.0, 0.3),
+    "THJ4": (0.0, 0.8),
+    "THJ3": (0.0, 0.6),
+    "THJ2": (-0.2, 0.2),
+    "THJ1": (-0.3, 0.3),
+    "THJ0": (-0.5, 0.0),
+}
+
+#: Closing synergy of the Shadow Hand: the range each joint's closed target is drawn from,
+#: radians, keyed by full joint name or by the finger joint suffix (``J3``: spread, ``J2``
+#: proximal, ``J1`` middle flexion; J0 follows J1 through the coupling). The thumb rotates
+#: into opposition (THJ4, THJ3) and curls (THJ1, THJ0 toward −).
+SHADOW_SYNERGY: dict[str, tuple[float, float]] = {
+    "J3": (-0.2, 0.2),
+    "J2": (0.9, 1.5),
+    "J1": (0.6, 1.4),
+    "LFJ4": (0.0, 0.5),
+    "THJ4": (0.6, 1.047),
+    "THJ3": (0.6, 1.3),
+    "THJ2": (-0.26, 0.26),
+    "THJ1": (-0.5, 0.5),
+    "THJ0": (-1.0, 0.0),
+}
+
+
+class RegionPrior(BaseModel):
+    """Where on an object a demo grasp should be.
+
+    Attributes:
+        target_parts: part labels the aim point is sampled on.
+        allowed_parts: part labels the fingers (every link but the root) may touch.
+        min_allowed_fraction: share of the fingers' normal force on the object that must be
+            on ``allowed_parts``.
+    """
+
+    model_config = ConfigDict(extra="forbid", frozen=True)
+
+    target_parts: tuple[str, ...]
+    allowed_parts: tuple[str, ...]
+    min_allowed_fraction: float = Field(0.7, ge=0.0, le=1.0)
+
+
+#: Region priors by object name, then by category (:mod:`sparsedff.sim.objects`).
+REGION_PRIORS: dict[str, RegionPrior] = {
+    "box": RegionPrior(target_parts=("large_face", "narrow_side"), allowed_parts=("large_face", "narrow_side")),
+    "bowl": RegionPrior(target_parts=("rim",), allowed_parts=("rim", "inner_wall", "outer_wall")),
+    "mug": RegionPrior(target_parts=("outer_wall", "rim"), allowed_parts=("outer_wall", "rim", "inner_wall")),
+    "drill": RegionPrior(target_parts=("handle",), allowed_parts=("handle",), min_allowed_fraction=0.6),
+    "toy": RegionPrior(target_parts=("body", "head"), allowed_parts=("body", "head", "ears", "nose", "arms")),
+    "big_bear": RegionPrior(target_parts=("head", "nose"), allowed_parts=("head", "nose", "ears")),
+    "mesh": RegionPrior(target_parts=("object",), allowed_parts=("object",)),
+}
+
+
+class DemoConfig(BaseModel):
+    """Settings of the demo search (one setting for every object)."""
+
+    model_config = ConfigDict(extra="forbid", frozen=True)
+
+    max_candidates: int = Field(4000, ge=1)
+    """Palm poses sampled before giving up."""
+    keep: int = Field(3, ge=1)
+    """Robust candidates to find before choosing the best."""
+    perturbations: int = Field(8, ge=0)
+    """Pose perturbations each candidate that lifts is re-tested under."""
+    allowed_failures: int = Field(1, ge=0)
+    """Perturbed trials that may fail in a robust candidate (each perturbation is the full
+    5 mm and 5°, so one of eight failing still leaves a wide basin)."""
+    perturb_translation_m: float = Field(0.005, ge=0.0)
+    """Size of each perturbation's translation (random direction), metres."""
+    perturb_rotation_deg: float = Field(5.0, ge=0.0)
+    """Size of each perturbation's rotation (random axis through the palm origin), degrees."""
+    perturb_joint_rad: float = Field(0.05, ge=0.0)
+    """σ of the Gaussian error added to each free joint in every perturbation, radians: the
+    size of the joint errors transfers make (0.03–0.07 rad rms on the drill, docs/benchmark.md).
+    A demo that holds only at its own joints fails transfers that land within millimetres."""
+    refine_steps: int = Field(2, ge=0)
+    """Times a candidate that fails some perturbations is re-centred on the ones it passed
+    (the mean palm pose) and re-tested with fresh perturbations."""
+    refine_min_passes: int = Field(4, ge=0)
+    """Perturbation passes a candidate needs to be re-centred rather than dropped."""
+    approach_tilt_deg: float = Field(25.0, ge=0.0)
+    """Spread of the palm normal around the inward surface normal, degrees (Gaussian σ)."""
+    max_approach_up: float = Field(0.2, ge=-1.0, le=1.0)
+    """Largest world-z component of the approach direction (the palm normal): no grasps from
+    below."""
+    offset_x_m: tuple[float, float] = (-0.01, 0.04)
+    """Range of the aim point's palm-frame x (across the palm, + toward the thumb), metres."""
+    standoff_m: tuple[float, float] = (0.0, 0.04)
+    """Range of the gap between the palm face and the aim point, metres."""
+    along_m: tuple[float, float] = (0.04, 0.12)
+    """Range of the aim point's palm-frame z (along the fingers), metres."""
+    clearance_m: float = Field(0.002, ge=0.0)
+    """Deepest penetration the open hand may have at the grasp pose and the pre-grasp, metres."""
+    sweep_s: float = Field(0.8, gt=0.0)
+    """Duration of the closing sweep, seconds."""
+    min_fingers: int = Field(3, ge=1)
+    """Fingers (thumb included) that must touch the object after the sweep."""
+    require_thumb: bool = True
+    """Whether the thumb must be one of them (an opposing grasp)."""
+    grasp: GraspConfig = GraspConfig()
+    """The execution protocol the candidates are judged by (the benchmark's)."""
+
+
+class TouchDemoConfig(BaseModel):
+    """Settings of the touch demo search (:func:`~sparsedff.sim.touch_demo.synthesize_touch_demo`;
+    one setting for every toy).
+
+    The palm is aimed as in :class:`DemoConfig` (the aim point in front of it), then the flat
+    hand is lowered along the palm normal from the pre-touch until it first touches the object
+    and pressed ``press_m`` further (a palm laid on the part, not sunk into a bulge beside it);
+    the fingers curl from the flat hand toward a random :data:`TOUCH_SYNERGY` shape until they
+    touch, and the pose must pass the touch test (:func:`~sparsedff.sim.touch.run_touch`) and
+    ``perturbations`` perturbed copies of it with at most ``allowed_failures`` failures.
+    """
+
+    model_config = ConfigDict(extra="forbid", frozen=True)
+
+    max_candidates: int = Field(3000, ge=1)
+    """Palm poses sampled before giving up."""
+    keep: int = Field(3, ge=1)
+    """Robust candidates to find before choosing the best."""
+    perturbations: int = Field(8, ge=0)
+    """Pose perturbations each touching candidate is re-tested under."""
+    allowed_failures: int = Field(2, ge=0)
+    """Perturbed trials that may fail in a robust candidate."""
+    perturb_translation_m: float = Field(0.003, ge=0.0)
+    """Size of each perturbation's translation (random direction), metres (smaller than a
+    grasp's: a touch has no closing to absorb a pose error along the palm normal)."""
+    perturb_rotation_deg: float = Field(3.0, ge=0.0)
+    """Size of each perturbation's rotation (random axis through the palm origin), degrees."""
+    approach_tilt_deg: float = Field(15.0, ge=0.0)
+    """Spread of the palm normal around the inward surface normal, degrees (Gaussian σ)."""
+    max_approach_up: float = Field(-0.3, ge=-1.0, le=1.0)
+    """Largest world-z component of the approach direction (the palm normal): a touch comes
+    from above (a pat on a toy's rear, a caress of its head)."""
+    offset_x_m: tuple[float, float] = (-0.01, 0.03)
+    """Range of the aim point's palm-frame x (across the palm), metres."""
+    standoff_m: tuple[float, float] = (0.0, 0.0)
+    """Gap between the palm face and the aim point before the landing (which then sets the
+    depth), metres."""
+    along_m: tuple[float, float] = (0.01, 0.07)
+    """Range of the aim point's palm-frame z (along the fingers; the palm is about 0–9 cm), metres."""
+    press_m: tuple[float, float] = (0.002, 0.006)
+    """Range of how far the palm is pressed in beyond its first contact, metres."""
+    landing_step_m: float = Field(0.002, gt=0.0)
+    """Step of the palm's landing search, metres."""
+    clearance_m: float = Field(0.002, ge=0.0)
+    """Deepest penetration the hand may have at the pre-touch, metres."""
+    sweep_s: float = Field(0.8, gt=0.0)
+    """Duration of the fingers' curling sweep, seconds."""
+    touch: TouchConfig = TouchConfig()
+    """The protocol and criterion the candidates are judged by (the benchmark's)."""
+
+
+
+def region_prior(name: str, category: str) -> RegionPrior:
+    """The region prior of an object (by library name, else by category)."""
+    return REGION_PRIORS.get(name) or REGION_PRIORS.get(category) or REGION_PRIORS["mesh"]

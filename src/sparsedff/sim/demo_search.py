@@ -1,0 +1,503 @@
+"""Demo synthesis: the simulator makes the demonstration grasp on a source scene.
+
+In the paper a person placed each demo on the source point cloud. Here a search does it, on the
+simulator side (it reads ``gt.json``; the method never does):
+
+1. sample an aim point on the object's preferred region (:data:`REGION_PRIORS`: a bowl by its
+   rim, the drill by its handle, a box by its sides, ...) and a palm pose facing it: the palm
+   normal (−y) within ``approach_tilt_deg`` of the inward surface normal, a random roll, and
+   the aim point at a random spot in front of the palm (``offset_x_m``, ``standoff_m``,
+   ``along_m`` in the palm frame);
+2. reject poses where the open hand at the grasp pose or at the pre-grasp penetrates the
+   object or the table;
+3. close the fingers in simulation, the hand held still, from the open hand toward a random
+   closing synergy (:data:`SHADOW_SYNERGY`); when a link touches anything, the joints from the
+   finger's base to that link stop where they are (the rest of the finger goes on curling), so
+   the recorded joints are the angles at contact;
+4. run the lift test (:func:`~sparsedff.sim.grasp.run_trial`, the protocol every method is
+   judged by, whose squeeze adds the grip force) and check that the fingers touch the
+   preferred region;
+5. re-run it under ``perturbations`` random pose errors of ``perturb_translation_m`` and
+   ``perturb_rotation_deg`` of the palm and ``perturb_joint_rad`` of every free joint (the
+   errors a transfer makes); a candidate that fails at most ``allowed_failures`` of them is
+   robust. One that passes at least ``refine_min_passes`` is re-centred on the perturbed
+   poses it passed (their mean palm pose) and tested again with fresh perturbations, up to
+   ``refine_steps`` times.
+
+The best robust candidate (most perturbation passes, then least slip, then most lift) among
+the first ``keep`` found is the demo. None within ``max_candidates`` is an :class:`InputError`.
+
+Frames as in :mod:`sparsedff.sim.grasp`: the demo pose is ``T_world_palm`` in the source scene.
+
+The search's pieces (aim points, palm poses, the closing sweep, perturbations) serve the touch
+search too (:mod:`sparsedff.sim.touch_demo`); the settings and region priors are in
+:mod:`sparsedff.sim.demo_config`, the stored demos in :mod:`sparsedff.sim.demo_store`.
+"""
+
+from __future__ import annotations
+
+import time
+from collections.abc import Callable, Iterable, Sequence
+from dataclasses import dataclass
+from pathlib import Path
+from typing import Any
+
+import mujoco
+import numpy as np
+import numpy.typing as npt
+import torch
+
+from sparsedff.errors import InputError
+from sparsedff.hand.model import HandModel, shadow_hand
+from sparsedff.hand.pose import HandPose
+from sparsedff.sim.assets import VisualPart
+from sparsedff.sim.demo_config import SHADOW_SYNERGY, DemoConfig, RegionPrior, TouchDemoConfig, region_prior
+from sparsedff.sim.grasp import (
+    HAND_PREFIX,
+    Contact,
+    GraspOutcome,
+    GraspSim,
+    build_grasp_sim,
+    couple_joints,
+    load_gt,
+    open_joints,
+    run_trial,
+    sample_triangles,
+)
+from sparsedff.transforms import matrix_to_quat_np, mean_rotation_np, rotvec_to_matrix_np
+
+FloatArray = npt.NDArray[np.float64]
+
+
+@dataclass(frozen=True)
+class HandChains:
+    """The hand's fingers: for each joint and collision geom, its finger and link.
+
+    ``finger`` indexes the root's child links (the Shadow Hand's knuckles, ``lfmetacarpal`` and
+    ``thbase``); ``stop[l]`` lists the joints to freeze when link ``l`` touches something (the
+    joints from the finger's base down to ``l``). The thumb is the finger whose base lies
+    farthest toward the root frame's +x (the thumb side of the Shadow Hand's palm).
+    """
+
+    fingers: tuple[str, ...]
+    joint_finger: npt.NDArray[np.int64]
+    geom_link: dict[int, int]
+    stop: dict[int, npt.NDArray[np.int64]]
+    thumb: int
+
+
+def hand_chains(sim: GraspSim) -> HandChains:
+    hand, m = sim.hand, sim.model
+    parents = hand.link_parents
+    base = np.zeros(hand.num_links, dtype=np.int64)
+    for link in range(1, hand.num_links):
+        a = link
+        while parents[a] != 0:
+            a = int(parents[a])
+        base[link] = a
+    fingers = tuple(hand.link_names[b] for b in sorted(set(base[1:].tolist())))
+    joint_link = np.asarray([j.link for j in hand.joints], dtype=np.int64)
+    joint_finger = np.asarray([fingers.index(hand.link_names[base[lk]]) for lk in joint_link], dtype=np.int64)
+    stop: dict[int, npt.NDArray[np.int64]] = {}
+    for link in range(1, hand.num_links):
+        path = set()
+        a = link
+        while a != 0:
+            path.add(a)
+            a = int(parents[a])
+        stop[link] = np.flatnonzero(np.isin(joint_link, list(path)))
+    names = {n: i for i, n in enumerate(hand.link_names)}
+    geom_link = {int(g): names[m.body(m.geom_bodyid[g]).name.removeprefix(HAND_PREFIX)] for g in sim.hand_geoms}
+    identity = torch.eye(3, dtype=torch.float64)[None]
+    T = hand.forward(torch.zeros(1, 3, dtype=torch.float64), identity, torch.as_tensor(hand.default_q())[None])[0]
+    thumb = max(range(len(fingers)), key=lambda f: float(T[names[fingers[f]], 0, 3]))
+    return HandChains(fingers, joint_finger, geom_link, stop, thumb)
+
+
+def synergy_ranges(hand: HandModel, synergy: dict[str, tuple[float, float]] = SHADOW_SYNERGY) -> FloatArray:
+    """(J, 2) range of each joint's closed target (:data:`SHADOW_SYNERGY` or another synergy)."""
+    out = np.zeros((hand.num_joints, 2))
+    coupled = {c.joint for c in hand.couplings}
+    for i, name in enumerate(hand.joint_names):
+        key = name if name in synergy else name[-2:]
+        if key in synergy:
+            out[i] = synergy[key]
+        elif name not in coupled:
+            raise InputError(name, "demo synthesis knows the closing synergy of the Shadow Hand only")
+    return out
+
+
+
+# ---------------------------------------------------------------------- search pieces
+
+
+def world_triangles(sim: GraspSim, keep: Callable[[str, VisualPart], bool]) -> list[tuple[str, FloatArray]]:
+    """(body name, (F, 3, 3) world-frame triangles) of every object visual ``keep(body, visual)``
+    accepts, in the current state, bodies in asset order."""
+    out = []
+    for body in sim.asset.bodies:
+        bid = mujoco.mj_name2id(sim.model, mujoco.mjtObj.mjOBJ_BODY, f"object/{body.name}")
+        R, p = sim.data.xmat[bid].reshape(3, 3), sim.data.xpos[bid]
+        out += [(body.name, part.vertices[part.faces] @ R.T + p) for part in body.visuals if keep(body.name, part)]
+    return out
+
+
+def oriented(tri: FloatArray) -> tuple[FloatArray, FloatArray, FloatArray]:
+    """(F, 3, 3) triangles → the non-degenerate ones (F', 3, 3), their outward unit normals
+    (F', 3) and areas (F',)."""
+    cross = np.cross(tri[:, 1] - tri[:, 0], tri[:, 2] - tri[:, 0])
+    area = 0.5 * np.linalg.norm(cross, axis=1)
+    keep = area > 1e-12
+    return tri[keep], cross[keep] / (2 * area[keep, None]), area[keep]
+
+
+def _aim_points(sim: GraspSim, parts: Sequence[str], rng: np.random.Generator, n: int = 4000) -> tuple[FloatArray, FloatArray]:
+    """Samples (N, 3) on the object's visual parts ``parts`` with outward normals (N, 3), world
+    frame, in the current (settled) state: each part label equally likely, area-uniform within
+    it (so a small nose is aimed at as often as a large head)."""
+    tris, nrms, weights = [], [], []
+    for label in parts:
+        found = [t for _, t in world_triangles(sim, lambda body, part: part.label == label)]
+        if not found:
+            continue
+        tri, nrm, area = oriented(np.concatenate(found))
+        tris.append(tri)
+        nrms.append(nrm)
+        weights.append(area / area.sum())
+    if not tris:
+        raise InputError(sim.asset.name, f"the object has no part labelled {', '.join(parts)}")
+    tri, nrm = np.concatenate(tris), np.concatenate(nrms)
+    points, face = sample_triangles(tri, n, rng, np.concatenate(weights))
+    return points, nrm[face]
+
+
+def sample_palm(
+    point: FloatArray, normal: FloatArray, rng: np.random.Generator, config: DemoConfig | TouchDemoConfig,
+    palm_face_y: float,
+) -> tuple[FloatArray, FloatArray] | None:
+    """A palm pose ``(position, R_world_palm)`` aiming at ``point`` on a surface of ``normal``."""
+    tilt = np.deg2rad(config.approach_tilt_deg)
+    a = -normal + rng.normal(size=3) * tilt
+    a /= np.linalg.norm(a)
+    if a[2] > config.max_approach_up:
+        return None
+    y = -a
+    z = rng.normal(size=3)
+    z -= z.dot(y) * y
+    z /= np.linalg.norm(z)
+    R = np.stack([np.cross(y, z), y, z], axis=1)
+    aim = np.array(
+        [rng.uniform(*config.offset_x_m), palm_face_y - rng.uniform(*config.standoff_m), rng.uniform(*config.along_m)]
+    )
+    return point - R @ aim, R
+
+
+def palm_face_y(hand: HandModel) -> float:
+    """Palm-frame y of the root link's collision face on the palm side (its most negative y)."""
+    prims = hand.primitives
+    lows = [
+        prims.T_link_geom[i, 1, 3] - float(np.abs(prims.T_link_geom[i, 1, :3]) @ prims.half_extents[i])
+        for i in range(len(prims)) if prims.links[i] == 0
+    ]
+    return float(min(lows)) if lows else 0.0
+
+
+def hand_fits(sim: GraspSim, positions: Iterable[FloatArray], R: FloatArray, q: FloatArray, clearance_m: float) -> bool:
+    """Whether the hand (joints ``q``, rotation ``R``) penetrates neither the object nor the
+    table by more than ``clearance_m`` at any of the palm ``positions``, checked in order."""
+    for p in positions:
+        sim.reset()
+        sim.place_hand(p, R, q)
+        if max(sim.penetration()) > clearance_m:
+            return False
+    return True
+
+
+def _open_hand_clear(sim: GraspSim, position: FloatArray, R: FloatArray, config: DemoConfig) -> bool:
+    """Whether the open hand fits at the grasp pose and at its pre-grasp."""
+    pre = position + config.grasp.backoff_m * R[:, 1]
+    return hand_fits(sim, (position, 0.5 * (position + pre), pre), R, open_joints(sim.hand), config.clearance_m)
+
+
+def close_until_contact(
+    sim: GraspSim,
+    position: FloatArray,
+    R: FloatArray,
+    q_closed: FloatArray,
+    sweep_s: float,
+    chains: HandChains | None = None,
+) -> tuple[FloatArray, set[int]]:
+    """Close the hand held at ``T_world_palm`` from open toward ``q_closed``, link by link.
+
+    Each servo target moves linearly from the open hand to ``q_closed`` over ``sweep_s``; when a
+    link touches anything but the hand, the joints from its finger's base to it keep the angles
+    they have. Returns the joint angles at the end (J,) and the fingers that touched the object
+    (indices into the root's child links). ``chains`` caches :func:`hand_chains` of ``sim``.
+    """
+    chains = chains or hand_chains(sim)
+    m, d = sim.model, sim.data
+    q_open = open_joints(sim.hand)
+    sim.reset()
+    sim.place_hand(position, R, q_open)
+    frozen = np.zeros(sim.hand.num_joints, dtype=bool)
+    target = q_open.copy()
+    objects = set(sim.object_geoms.tolist())
+    touched: set[int] = set()
+    n = max(1, int(round(sweep_s / m.opt.timestep)))
+    for k in range(n):
+        s = (k + 1) / n
+        target = np.where(frozen, target, q_open + s * (q_closed - q_open))
+        sim.set_targets(target)
+        mujoco.mj_step(m, d)
+        for c in d.contact[: d.ncon]:
+            g1, g2 = int(c.geom1), int(c.geom2)
+            for hg, og in ((g1, g2), (g2, g1)):
+                link = chains.geom_link.get(hg)
+                if link is None or og in chains.geom_link or link == 0:
+                    continue
+                stop = chains.stop[link]
+                newly = stop[~frozen[stop]]
+                if newly.size:
+                    target[newly] = d.qpos[sim.joint_qpos[newly]]
+                    frozen[newly] = True
+                if og in objects:
+                    touched.add(int(chains.joint_finger[stop[-1]]) if stop.size else -1)
+    return sim.hand_joints(), touched
+
+
+def _finger_fraction(contacts: Iterable[Contact], prior: RegionPrior, root: str) -> tuple[float, float]:
+    """(share of the fingers' normal force on the object that is on allowed parts, total force)."""
+    total, good = 0.0, 0.0
+    for c in contacts:
+        if c.other != "object" or c.hand_link == root:
+            continue
+        total += c.normal_force_n
+        if c.part in prior.allowed_parts:
+            good += c.normal_force_n
+    return (good / total if total > 0 else 0.0), total
+
+
+def perturb(pose: HandPose, rng: np.random.Generator, translation_m: float, rotation_deg: float,
+            joint_rad: float = 0.0, hand: HandModel | None = None) -> HandPose:
+    """The pose with its palm moved by ``translation_m`` in a random direction and turned by
+    ``rotation_deg`` about a random axis through the palm origin; with ``joint_rad``, each of
+    ``hand``'s free joints moved by a Gaussian error of that σ (the coupled joints follow in
+    the execution, which drives them from the joints they follow)."""
+    d = rng.normal(size=3)
+    w = rng.normal(size=3)
+    dR = rotvec_to_matrix_np(np.deg2rad(rotation_deg) * w / np.linalg.norm(w))
+    joints = dict(pose.joints)
+    if joint_rad > 0:
+        hand = hand or shadow_hand()
+        for name in hand.free_joint_names:
+            joints[name] = joints[name] + float(rng.normal(0.0, joint_rad))
+    return HandPose(
+        position=pose.position + translation_m * d / np.linalg.norm(d),
+        quaternion_wxyz=matrix_to_quat_np(pose.rotation @ dR),
+        joints=joints,
+        hand=pose.hand,
+    )
+
+
+@dataclass(frozen=True)
+class _Candidate:
+    pose: HandPose
+    outcome: GraspOutcome
+    passes: int
+    slip_m: float
+    lift_m: float
+    region_fraction: float
+
+    @property
+    def score(self) -> tuple[int, float, float]:
+        return (self.passes, -self.slip_m, self.lift_m)
+
+
+def recentre(pose: HandPose, passing: Sequence[HandPose]) -> HandPose:
+    """The mean palm pose and mean joints of ``pose`` and the perturbed poses that passed."""
+    group = [pose, *passing]
+    rotation = mean_rotation_np(np.stack([p.rotation for p in group]))
+    return HandPose(
+        position=np.mean([p.position for p in group], axis=0),
+        quaternion_wxyz=matrix_to_quat_np(rotation),
+        joints={name: pose.joints[name] if all(p.joints[name] == pose.joints[name] for p in group)
+                else float(np.mean([p.joints[name] for p in group])) for name in pose.joints},
+        hand=pose.hand,
+    )
+
+
+def _robustness(
+    sim: GraspSim, pose: HandPose, outcome: GraspOutcome, rng: np.random.Generator, config: DemoConfig, need: int
+) -> tuple[HandPose, GraspOutcome, int, float, float] | None:
+    """Test a lifting candidate under perturbations, re-centring it on the passing ones up to
+    ``refine_steps`` times. Returns (pose, outcome, passes, mean slip, least lift) once it is
+    robust, else ``None``."""
+    for step in range(config.refine_steps + 1):
+        perturbed = [
+            perturb(pose, rng, config.perturb_translation_m, config.perturb_rotation_deg, config.perturb_joint_rad,
+                    sim.hand)
+            for _ in range(config.perturbations)
+        ]
+        trials = [run_trial(sim, p, config.grasp) for p in perturbed]
+        passes = sum(t.success for t in trials)
+        if passes >= need:
+            good = [t for t in (outcome, *trials) if t.success]
+            slips = [t.slip_m for t in good if t.slip_m is not None]
+            return pose, outcome, passes, float(np.mean(slips)), min(t.lift_m for t in good)
+        if step == config.refine_steps or passes < config.refine_min_passes:
+            return None
+        pose = recentre(pose, [p for p, t in zip(perturbed, trials, strict=True) if t.success])
+        outcome = run_trial(sim, pose, config.grasp)
+        if not outcome.success:
+            return None
+    return None
+
+
+def synthesize_demo(
+    scene: str | Path | dict[str, Any],
+    seed: int = 0,
+    config: DemoConfig | None = None,
+    hand: HandModel | None = None,
+    progress: Callable[[dict[str, int]], None] | None = None,
+) -> HandPose:
+    """Search a demonstration grasp on a simulated scene's object that passes the lift test robustly.
+
+    Args:
+        scene: the scene directory (its ``gt.json`` is read), or the parsed ``gt.json``.
+        seed: seed of the search.
+        config: search settings.
+        hand: the hand (default: the Shadow Hand; the closing synergy is the Shadow Hand's).
+        progress: called after every candidate with the running counts (``candidates``,
+            ``clear``, ``swept``, ``lifted``, ``in_region``, ``robust``).
+
+    Returns:
+        The demo pose (``T_world_palm`` and joints at contact); ``extra["demo"]`` records the
+        search (seed, counts, the chosen candidate's outcome figures and contact parts).
+
+    Raises:
+        InputError: no robust grasp within ``config.max_candidates`` candidates.
+    """
+    config = config or DemoConfig()
+    hand = hand or shadow_hand()
+    t0 = time.perf_counter()
+    gt = load_gt(scene)
+    sim = build_grasp_sim(gt, config.grasp, hand)
+    prior = region_prior(sim.request.object if not sim.request.is_mesh else "", sim.asset.category)
+    rng = np.random.default_rng(seed)
+    sim.reset()
+    mujoco.mj_forward(sim.model, sim.data)
+    aims = _aim_points(sim, prior.target_parts, rng)
+    counts = {"candidates": 0, "clear": 0, "swept": 0, "lifted": 0, "in_region": 0, "robust": 0}
+    found = _search_grasps(sim, hand, prior, aims, rng, config, counts, progress)
+    if not found:
+        raise InputError(
+            gt.get("request", {}).get("object", "scene"),
+            f"no stable grasp found after {counts['candidates']} candidates "
+            f"({counts['lifted']} lifted, {counts['in_region']} in the {'/'.join(prior.target_parts)} region, "
+            f"none robust to {config.perturbations} perturbations)",
+        )
+    best = max(found, key=lambda c: c.score)
+    return _grasp_demo(best, sim, seed, counts, config, t0)
+
+
+def _search_grasps(
+    sim: GraspSim,
+    hand: HandModel,
+    prior: RegionPrior,
+    aims: tuple[FloatArray, FloatArray],
+    rng: np.random.Generator,
+    config: DemoConfig,
+    counts: dict[str, int],
+    progress: Callable[[dict[str, int]], None] | None,
+) -> list[_Candidate]:
+    """The candidates of :func:`synthesize_demo` at the aim points and normals ``aims``, until
+    ``keep`` robust ones are found or ``max_candidates`` are tried: the robust ones, in the order
+    found; ``counts`` is updated in place."""
+    points, normals = aims
+    ranges = synergy_ranges(hand)
+    chains = hand_chains(sim)
+    face_y = palm_face_y(hand)
+    need = max(0, config.perturbations - config.allowed_failures)
+    found: list[_Candidate] = []
+    for _ in range(config.max_candidates):
+        if progress is not None and counts["candidates"]:
+            progress(dict(counts))
+        counts["candidates"] += 1
+        i = int(rng.integers(len(points)))
+        sampled = sample_palm(points[i], normals[i], rng, config, face_y)
+        q_closed = couple_joints(hand, rng.uniform(ranges[:, 0], ranges[:, 1]))
+        if sampled is None or not _open_hand_clear(sim, *sampled, config):
+            continue
+        counts["clear"] += 1
+        candidate = _judge_grasp(sim, sampled, q_closed, chains, prior, rng, config, need, counts)
+        if candidate is None:
+            continue
+        found.append(candidate)
+        if len(found) >= config.keep:
+            break
+    return found
+
+
+def _judge_grasp(
+    sim: GraspSim,
+    palm: tuple[FloatArray, FloatArray],
+    q_closed: FloatArray,
+    chains: HandChains,
+    prior: RegionPrior,
+    rng: np.random.Generator,
+    config: DemoConfig,
+    need: int,
+    counts: dict[str, int],
+) -> _Candidate | None:
+    """One clear palm pose ``(position, R)`` of :func:`synthesize_demo`: the fingers closed toward
+    ``q_closed``, the lift test, the region check and the robustness test; the robust candidate,
+    else ``None``. ``counts`` is updated in place."""
+    hand = sim.hand
+    position, R = palm
+    q, touched = close_until_contact(sim, position, R, q_closed, config.sweep_s, chains)
+    if len(touched) < config.min_fingers or (config.require_thumb and chains.thumb not in touched):
+        return None
+    counts["swept"] += 1
+    pose = HandPose(position=position, quaternion_wxyz=matrix_to_quat_np(R),
+                    joints={n: float(v) for n, v in zip(hand.joint_names, q, strict=True)}, hand=hand.name)
+    outcome = run_trial(sim, pose, config.grasp)
+    if not outcome.success:
+        return None
+    counts["lifted"] += 1
+    fraction, _ = _finger_fraction(outcome.contacts_grasped, prior, hand.root_body)
+    if fraction < prior.min_allowed_fraction:
+        return None
+    counts["in_region"] += 1
+    robust = _robustness(sim, pose, outcome, rng, config, need)
+    if robust is None:
+        return None
+    pose, outcome, passes, slip, lift = robust
+    fraction, _ = _finger_fraction(outcome.contacts_grasped, prior, hand.root_body)
+    if fraction < prior.min_allowed_fraction:
+        return None
+    counts["robust"] += 1
+    return _Candidate(pose, outcome, passes, slip, lift, fraction)
+
+
+def _grasp_demo(
+    best: _Candidate, sim: GraspSim, seed: int, counts: dict[str, int], config: DemoConfig, t0: float
+) -> HandPose:
+    """The chosen candidate of :func:`synthesize_demo` as the demo, its ``extra["demo"]`` the
+    search record (``t0``: the search's start, ``time.perf_counter``)."""
+    parts = sorted({c.part for c in best.outcome.contacts_grasped if c.other == "object" and c.part})
+    record = {
+        "seed": seed,
+        "object": sim.asset.name,
+        "request": sim.request.model_dump(mode="json"),
+        "counts": counts,
+        "perturbation_passes": f"{best.passes}/{config.perturbations}",
+        "perturbation": {"translation_m": config.perturb_translation_m, "rotation_deg": config.perturb_rotation_deg,
+                         "joint_rad": config.perturb_joint_rad},
+        "lift_m": best.outcome.lift_m,
+        "slip_m": best.outcome.slip_m,
+        "region_fraction": best.region_fraction,
+        "contact_parts": parts,
+        "search_s": time.perf_counter() - t0,
+    }
+    return HandPose(position=best.pose.position, quaternion_wxyz=best.pose.quaternion_wxyz, joints=best.pose.joints,
+                    hand=sim.hand.name, extra={"demo": record})

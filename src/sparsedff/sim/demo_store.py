@@ -1,0 +1,95 @@
+"""The stored demos: the benchmark's source objects whose demos ship as package data, the
+canonical source scene each was made on, and a demo moved with its re-placed object.
+
+The stored files are made by ``python -m sparsedff.sim.demo`` (:mod:`sparsedff.sim.demo`).
+"""
+
+from __future__ import annotations
+
+import importlib.resources
+from pathlib import Path
+from typing import Any
+
+import numpy as np
+import numpy.typing as npt
+
+from sparsedff.errors import InputError
+from sparsedff.hand.model import HandModel, shadow_hand
+from sparsedff.hand.pose import HandPose, read_pose
+from sparsedff.sim.grasp import GraspConfig, GraspOutcome, build_grasp_sim, run_trial, settled_gt
+from sparsedff.sim.objects import LIBRARY_NAMES, make_object
+from sparsedff.sim.tabletop import SceneRequest
+from sparsedff.sim.touch import TouchOutcome, run_touch
+from sparsedff.transforms import matrix_to_quat_np
+
+FloatArray = npt.NDArray[np.float64]
+
+#: The objects whose demos ship as package data (the benchmark's source objects).
+DEMO_OBJECTS: tuple[str, ...] = ("box1", "drill", "bowl1", "mug", "monkey", "small_bear", "big_bear")
+#: The stored touch demos (paper §4.2), as (object, body part): the monkey's head and rear.
+TOUCH_DEMOS: tuple[tuple[str, str], ...] = (("monkey", "head"), ("monkey", "rear"))
+
+
+def canonical_source_request(name: str) -> SceneRequest:
+    """The benchmark's source scene of a library object: at the table centre, yaw 0, seed 0,
+    articulation seed 0 for the toys, default image size and depth noise."""
+    if name not in LIBRARY_NAMES:
+        raise InputError(name, f"not a library object ({', '.join(LIBRARY_NAMES)})")
+    return SceneRequest(object=name, articulation=0 if make_object(name).articulated else None)
+
+
+def demo_path(name: str, part: str | None = None) -> Path:
+    """Where the stored demo of library object ``name`` lives (package data): its grasp, or
+    with ``part`` its touch of that body part (``<name>.touch-<part>.json``)."""
+    stem = name if part is None else f"{name}.touch-{part}"
+    return Path(str(importlib.resources.files("sparsedff").joinpath("data", "demos", f"{stem}.json")))
+
+
+def stored_demo(name: str, hand: HandModel | None = None, part: str | None = None) -> HandPose:
+    """The stored demo of a library object (its grasp, or its touch of ``part``), on its
+    :func:`canonical_source_request` scene."""
+    path = demo_path(name, part)
+    if not path.is_file():
+        known = ", ".join(DEMO_OBJECTS) if part is None else ", ".join(f"{o} {p}" for o, p in TOUCH_DEMOS)
+        raise InputError(name, f"no stored {'demo' if part is None else f'touch demo of the {part}'} (they exist for {known})")
+    return read_pose(path, hand or shadow_hand())[0]
+
+
+def replace_demo(demo: HandPose, T_world_old: FloatArray, T_world_new: FloatArray) -> HandPose:
+    """Move a demo rigidly with its object: ``T_world_palm' = T_world_new · T_world_old⁻¹ · T_world_palm``."""
+    T = T_world_new @ np.linalg.inv(T_world_old)
+    return HandPose(
+        position=T[:3, :3] @ demo.position + T[:3, 3],
+        quaternion_wxyz=matrix_to_quat_np(T[:3, :3] @ demo.rotation),
+        joints=dict(demo.joints),
+        hand=demo.hand,
+    )
+
+
+def replacement_trials(
+    request: SceneRequest,
+    demo: HandPose,
+    trials: int = 10,
+    seed: int = 0,
+    xy_m: float = 0.08,
+    config: GraspConfig | None = None,
+    part: str | None = None,
+) -> list[GraspOutcome] | list[TouchOutcome]:
+    """Execute a demo after re-placing its source object: random x/y in ±``xy_m`` and yaw.
+
+    Each trial settles the object at the new placement (same articulation), moves the demo
+    with the object's settled pose, and runs the lift test (or, with ``part``, the touch test
+    of that body part).
+    """
+    config = config or GraspConfig()
+    T_old = np.asarray(settled_gt(request)["object"]["world_from_object"])
+    rng = np.random.default_rng(seed)
+    out: list[Any] = []
+    for _ in range(trials):
+        x, y = rng.uniform(-xy_m, xy_m, size=2)
+        moved = request.model_copy(update={"position": (float(x), float(y), 0.0), "yaw_deg": float(rng.uniform(0, 360))})
+        gt = settled_gt(moved)
+        pose = replace_demo(demo, T_old, np.asarray(gt["object"]["world_from_object"]))
+        sim = build_grasp_sim(gt, config)
+        out.append(run_trial(sim, pose, config) if part is None else run_touch(sim, pose, part))
+    return out

@@ -1,0 +1,227 @@
+"""The touch demo search (paper §4.2): a flat hand laid on a body part, the fingers curled
+until they touch, judged by the touch test (:func:`~sparsedff.sim.touch.run_touch`).
+
+The pieces it shares with the grasp search (aim, palm sampling, the closing sweep,
+perturbations) are in :mod:`sparsedff.sim.demo_search`; its settings are
+:class:`~sparsedff.sim.demo_config.TouchDemoConfig`.
+"""
+
+from __future__ import annotations
+
+import time
+from collections.abc import Callable
+from pathlib import Path
+from typing import Any
+
+import mujoco
+import numpy as np
+import numpy.typing as npt
+
+from sparsedff.errors import InputError
+from sparsedff.hand.model import HandModel, shadow_hand
+from sparsedff.hand.pose import HandPose
+from sparsedff.sim.demo_config import TOUCH_SYNERGY, TouchDemoConfig
+from sparsedff.sim.demo_search import (
+    HandChains,
+    close_until_contact,
+    hand_chains,
+    hand_fits,
+    oriented,
+    palm_face_y,
+    perturb,
+    sample_palm,
+    synergy_ranges,
+    world_triangles,
+)
+from sparsedff.sim.grasp import (
+    GraspConfig,
+    GraspSim,
+    build_grasp_sim,
+    couple_joints,
+    load_gt,
+    open_joints,
+    pregrasp_position,
+    sample_triangles,
+)
+from sparsedff.sim.touch import TouchOutcome, on_region, region_of, run_touch
+from sparsedff.transforms import matrix_to_quat_np
+
+FloatArray = npt.NDArray[np.float64]
+
+
+def _region_aim_points(sim: GraspSim, part: str, rng: np.random.Generator, n: int = 4000) -> tuple[FloatArray, FloatArray]:
+    """Samples (N, 3) on body part ``part``'s visual surface with outward normals (N, 3), world
+    frame, current state, area-uniform."""
+    region = region_of(sim, part)
+    tris, nrms, owner = [], [], []
+    for body, found in world_triangles(sim, lambda body, visual: region.bodies is None or body in region.bodies):
+        tri, nrm, _ = oriented(found)
+        tris.append(tri)
+        nrms.append(nrm)
+        owner += [body] * len(tri)
+    if not tris:
+        raise InputError(sim.asset.name, f"body part {part!r} has no surface")
+    tri, nrm = np.concatenate(tris), np.concatenate(nrms)
+    points, face = sample_triangles(tri, 4 * n, rng)
+    inside = np.asarray([on_region(sim, region, owner[f], x) for f, x in zip(face, points, strict=True)])
+    if not inside.any():
+        raise InputError(sim.asset.name, f"body part {part!r} has no surface in its ball")
+    return points[inside][:n], nrm[face[inside]][:n]
+
+
+def _pretouch_clear(sim: GraspSim, pose: HandPose, config: TouchDemoConfig) -> bool:
+    """Whether the hand, shaped as the pose, fits at the pre-touch and half-way in."""
+    q = np.asarray([pose.joints[n] for n in sim.hand.joint_names])
+    backs = (config.touch.backoff_m, 0.5 * config.touch.backoff_m)
+    return hand_fits(sim, (pregrasp_position(pose, b) for b in backs), pose.rotation, q, config.clearance_m)
+
+
+def _land_palm(sim: GraspSim, position: FloatArray, R: FloatArray, config: TouchDemoConfig) -> FloatArray | None:
+    """Lower the flat hand along the palm normal (−y) from the pre-touch until it first touches
+    the object; the palm position there, or ``None`` if the table or nothing comes first."""
+    q_open = open_joints(sim.hand)
+    back = config.touch.backoff_m
+    for k in range(int(2 * back / config.landing_step_m) + 1):
+        p = position + (back - k * config.landing_step_m) * R[:, 1]
+        sim.reset()
+        sim.place_hand(p, R, q_open)
+        obj, table = sim.penetration()
+        if table > 0:
+            return None
+        if obj > 0:
+            return p
+    return None
+
+
+def synthesize_touch_demo(
+    scene: str | Path | dict[str, Any],
+    part: str,
+    seed: int = 0,
+    config: TouchDemoConfig | None = None,
+    hand: HandModel | None = None,
+    progress: Callable[[dict[str, int]], None] | None = None,
+) -> HandPose:
+    """Search a demonstration touch of body part ``part`` that passes the touch test robustly.
+
+    The palm is aimed at a random point of the part (:func:`sample_palm`, pressed in by
+    ``standoff_m``), the fingers curl toward a random :data:`TOUCH_SYNERGY` shape until they
+    touch something (:func:`close_until_contact`), and the pose must pass
+    :func:`~sparsedff.sim.touch.run_touch` and its perturbed copies. The best robust candidate
+    (most perturbation passes, then most fingers on the part, then the shallowest contact) among
+    the first ``keep`` is the demo; ``extra["demo"]`` records the search.
+
+    Raises:
+        InputError: the object has no such part, or no robust touch within ``max_candidates``.
+    """
+    config = config or TouchDemoConfig()
+    hand = hand or shadow_hand()
+    t0 = time.perf_counter()
+    gt = load_gt(scene)
+    sim = build_grasp_sim(gt, GraspConfig(), hand)
+    rng = np.random.default_rng(seed)
+    sim.reset()
+    mujoco.mj_forward(sim.model, sim.data)
+    aims = _region_aim_points(sim, part, rng)
+    counts = {"candidates": 0, "clear": 0, "touched": 0, "robust": 0}
+    found = _search_touches(sim, hand, part, aims, rng, config, counts, progress)
+    if not found:
+        raise InputError(
+            gt.get("request", {}).get("object", "scene"),
+            f"no robust touch of its {part} found after {counts['candidates']} candidates "
+            f"({counts['touched']} touched it alone, none robust to {config.perturbations} perturbations)",
+        )
+    _, best, outcome, passes = max(found, key=lambda c: c[0])
+    record = {
+        "seed": seed,
+        "object": sim.asset.name,
+        "action": "touch",
+        "part": part,
+        "request": sim.request.model_dump(mode="json"),
+        "counts": counts,
+        "perturbation_passes": f"{passes}/{config.perturbations}",
+        "fingers_on_part": outcome.fingers_on_part,
+        "max_depth_m": outcome.max_depth_m,
+        "search_s": time.perf_counter() - t0,
+    }
+    return HandPose(position=best.position, quaternion_wxyz=best.quaternion_wxyz, joints=best.joints,
+                    hand=hand.name, extra={"demo": record})
+
+
+#: A robust touch candidate: (score, pose, outcome, perturbation passes).
+_Touch = tuple[tuple[int, int, float], HandPose, TouchOutcome, int]
+
+
+def _search_touches(
+    sim: GraspSim,
+    hand: HandModel,
+    part: str,
+    aims: tuple[FloatArray, FloatArray],
+    rng: np.random.Generator,
+    config: TouchDemoConfig,
+    counts: dict[str, int],
+    progress: Callable[[dict[str, int]], None] | None,
+) -> list[_Touch]:
+    """The candidates of :func:`synthesize_touch_demo` at the aim points and normals ``aims``,
+    until ``keep`` robust ones are found or ``max_candidates`` are tried: the robust ones, in the
+    order found; ``counts`` is updated in place."""
+    points, normals = aims
+    ranges = synergy_ranges(hand, TOUCH_SYNERGY)
+    chains = hand_chains(sim)
+    face_y = palm_face_y(hand)
+    need = max(0, config.perturbations - config.allowed_failures)
+    found: list[_Touch] = []
+    for _ in range(config.max_candidates):
+        if progress is not None and counts["candidates"]:
+            progress(dict(counts))
+        counts["candidates"] += 1
+        i = int(rng.integers(len(points)))
+        sampled = sample_palm(points[i], normals[i], rng, config, face_y)
+        q_shape = couple_joints(hand, rng.uniform(ranges[:, 0], ranges[:, 1]))
+        if sampled is None:
+            continue
+        candidate = _judge_touch(sim, sampled, q_shape, chains, part, rng, config, need, counts)
+        if candidate is None:
+            continue
+        found.append(candidate)
+        if len(found) >= config.keep:
+            break
+    return found
+
+
+def _judge_touch(
+    sim: GraspSim,
+    palm: tuple[FloatArray, FloatArray],
+    q_shape: FloatArray,
+    chains: HandChains,
+    part: str,
+    rng: np.random.Generator,
+    config: TouchDemoConfig,
+    need: int,
+    counts: dict[str, int],
+) -> _Touch | None:
+    """One aimed palm pose ``(position, R)`` of :func:`synthesize_touch_demo`: the landing, the
+    press, the fingers curled toward ``q_shape``, the pre-touch check, the touch test and the
+    robustness test; the robust candidate, else ``None``. ``counts`` is updated in place."""
+    hand = sim.hand
+    position, R = palm
+    landed = _land_palm(sim, position, R, config)
+    if landed is None:
+        return None
+    position = landed - rng.uniform(*config.press_m) * R[:, 1]
+    q, _ = close_until_contact(sim, position, R, q_shape, config.sweep_s, chains)
+    pose = HandPose(position=position, quaternion_wxyz=matrix_to_quat_np(R),
+                    joints={n: float(v) for n, v in zip(hand.joint_names, q, strict=True)}, hand=hand.name)
+    if not _pretouch_clear(sim, pose, config):
+        return None
+    counts["clear"] += 1
+    outcome = run_touch(sim, pose, part, config.touch)
+    if not outcome.success:
+        return None
+    counts["touched"] += 1
+    trials = [run_touch(sim, perturb(pose, rng, config.perturb_translation_m, config.perturb_rotation_deg), part,
+                        config.touch) for _ in range(config.perturbations)]
+    passes = sum(t.success for t in trials)
+    if passes < need:
+        return None
+    counts["robust"] += 1
+    return (passes, len(outcome.fingers_on_part), -float(outcome.max_depth_m or 0.0)), pose, outcome, passes
