@@ -18,7 +18,8 @@ from sparsedff.hand.energy import (
     e_self_penetration,
     self_penetration_pairs,
 )
-from sparsedff.hand.model import PRIMITIVE_TYPES, CollisionPrimitives, HandModel, LinkPoints, PosedPrimitives
+from sparsedff.hand.geometry import CollisionPrimitives, LinkPoints, PRIMITIVE_TYPES, PosedPrimitives
+from sparsedff.hand.model import HandModel
 from sparsedff.hand.penetration import (
     _near_pairs,
     e_penetration,

@@ -13,7 +13,7 @@ from sparsedff.errors import InputError
 from sparsedff.hand.model import shadow_hand
 from sparsedff.hand.pose import HandPose
 from sparsedff.sim import builder
-from sparsedff.sim.demo import canonical_source_request, stored_demo
+from sparsedff.sim.demo_store import canonical_source_request, stored_demo
 from sparsedff.sim.grasp import OUTCOME_FORMAT, execute_grasp, render_trial, run_trial, squeezed_joints
 from sparsedff.sim.grasp_config import GraspConfig
 from sparsedff.sim.handsim import HAND_PREFIX, build_grasp_sim, min_jerk, settled_gt

@@ -62,14 +62,9 @@ def _demo_pose(suite: Suite, task: TaskSpec, gt: dict[str, Any], request: Any, l
     ``searched``); a searched demo is kept in the work directory."""
     from sparsedff.hand import shadow_hand
     from sparsedff.hand.pose import read_pose
-    from sparsedff.sim.demo import (
-        DEMO_OBJECTS,
-        TOUCH_DEMOS,
-        canonical_source_request,
-        stored_demo,
-        synthesize_demo,
-        synthesize_touch_demo,
-    )
+    from sparsedff.sim.demo_search import synthesize_demo
+    from sparsedff.sim.demo_store import DEMO_OBJECTS, TOUCH_DEMOS, canonical_source_request, stored_demo
+    from sparsedff.sim.touch_demo import synthesize_touch_demo
 
     hand = shadow_hand()
     if task.demo.pose is not None:

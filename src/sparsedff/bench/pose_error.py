@@ -86,7 +86,7 @@ def pose_error(hand: Any, pose: Any, truth: Any, axis: tuple[np.ndarray, np.ndar
 def truth_pose(task: TaskSpec, demo: Any, source_gt: Mapping[str, Any], target_gt: Mapping[str, Any]) -> tuple[Any, Any] | None:
     """The demo moved rigidly with the object, for same-object rigid tasks (else ``None``), and
     the target's symmetry axis for axisymmetric objects."""
-    from sparsedff.sim.demo import replace_demo
+    from sparsedff.sim.demo_store import replace_demo
 
     src_obj, tgt_obj = source_gt["object"], target_gt["object"]
     if task.demo.object != task.target.object or len(tgt_obj.get("bodies", [])) > 1 or task.demo.scale != task.target.scale:

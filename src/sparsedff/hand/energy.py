@@ -39,7 +39,8 @@ import torch
 from pydantic import BaseModel, ConfigDict, Field
 
 from sparsedff.field.fast_query import FastFieldQuery, field_function
-from sparsedff.hand.model import HandModel, LinkPoints
+from sparsedff.hand.geometry import LinkPoints
+from sparsedff.hand.model import HandModel
 from sparsedff.hand.penetration import e_penetration
 
 #: Default λdist of the surface-distance term (per metre), chosen on validation placements.

@@ -62,7 +62,8 @@ from sparsedff.field.field import FeatureField, kdtree_threads
 from sparsedff.field.threads import torch_threads
 from sparsedff.hand.energy import EnergyTerms, EnergyWeights, GraspEnergy
 from sparsedff.hand.init import InitialPoses
-from sparsedff.hand.model import HandModel, LinkPoints
+from sparsedff.hand.geometry import LinkPoints
+from sparsedff.hand.model import HandModel
 from sparsedff.hand.pose import HandPose
 from sparsedff.hand.result import OptimizeResult, Snapshot, best_trajectory
 from sparsedff.hand.schedule import HALVING, Adam, better_half, halving_steps, lr_factor

@@ -23,7 +23,7 @@ import numpy as np
 import numpy.typing as npt
 import torch
 
-from sparsedff.hand.model import PRIMITIVE_TYPES, PosedPrimitives
+from sparsedff.hand.geometry import PRIMITIVE_TYPES, PosedPrimitives
 
 _EPS2 = 1e-24
 
