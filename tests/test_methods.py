@@ -57,7 +57,7 @@ def test_legacy_variant_names_map_onto_the_registry():
 
 
 def test_bench_corr_variants_is_a_deprecated_spelling(capsys):
-    from sparsedff.cli import _corr_methods
+    from sparsedff.cli.bench import _corr_methods
 
     assert _corr_methods("sparsedff,dff", None) == ["sparsedff", "dff"]
     assert _corr_methods(None, "full,neither") == ["sparsedff", "dff"]

@@ -9,7 +9,8 @@ from pydantic import BaseModel, ConfigDict, Field, ValidationError
 
 from sparsedff.bench.run_config import RunSettings
 from sparsedff.bench.perturb import SensorPerturbation
-from sparsedff.cli import RUN_FLAGS, app
+from sparsedff.cli import app
+from sparsedff.cli.bench import RUN_FLAGS
 from sparsedff.validation import file_error, option_error, option_flag
 
 

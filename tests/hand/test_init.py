@@ -9,17 +9,15 @@ import torch
 from sparsedff.hand.init import (
     InitConfig,
     InitialPoses,
-    _distinct_triples,
     demo_region,
     feature_guided_guess,
     initial_poses,
-    kabsch,
     mutual_nearest_neighbours,
-    ransac_rigid,
     restarts_around_cloud,
 )
 from sparsedff.hand.model import HandModel
 from sparsedff.hand.pose import HandPose
+from sparsedff.hand.rigid_fit import _distinct_triples, kabsch, ransac_rigid
 from sparsedff.transforms import axis_angle_to_matrix_np
 
 

@@ -136,20 +136,12 @@ def correspondence_error_cm(model: Any, target: Any, src_gt: dict[str, Any], tgt
     return float(100 * np.median(np.linalg.norm(matched - truth, axis=1)))
 
 
-def main_perf(out: Path, cache: Path | None = None, quiet: bool = True) -> dict[str, Any]:
-    """Everything ``sparsedff bench perf`` does; writes ``out`` (JSON, atomically) and returns it."""
-    from sparsedff.atomic import atomic_file
+def _perf_scenes(cache: Path | None) -> tuple[Any, Any, Any, dict[str, Any], dict[str, Any]]:
+    """The perf bench's task, its source and target scenes and their ground truths (rendered
+    into ``cache``, default a temporary directory)."""
     from sparsedff.bench.cache import SceneCache
     from sparsedff.bench.suite import load_suite, source_request, target_request
-    from sparsedff.field.refine import RefineConfig
-    from sparsedff.hand import shadow_hand
-    from sparsedff.hand.init import initial_poses
-    from sparsedff.hand.optimize import OptimizeConfig, query_points
-    from sparsedff.model import FitConfig
-    from sparsedff.pipeline import apply_features, fit, fit_features, raw_features, target_field
     from sparsedff.scene.io import read_scene
-    from sparsedff.sim.demo import stored_demo
-    from sparsedff.grasp_transfer import transfer, transfer_features
 
     suite = load_suite(PERF_SUITE)
     task = next(t for t in suite.tasks if t.name == PERF_TASK)
@@ -160,6 +152,82 @@ def main_perf(out: Path, cache: Path | None = None, quiet: bool = True) -> dict[
         src_gt = src.ground_truth()
         tgt_gt = tgt.ground_truth()
         source, target_scene = read_scene(src.scene_dir), read_scene(tgt.scene_dir)
+    return task, source, target_scene, src_gt, tgt_gt
+
+
+def _optimize_variants(model: Any, result: Any, hand: Any, opt: Any) -> dict[str, dict[str, Any]]:
+    """The optimiser with one and two threads, with and without successive halving, same inputs."""
+    from sparsedff.grasp_transfer import transfer_features
+
+    variants = {}
+    for threads in (1, 2):
+        for halving in (False, True):
+            cfg = opt.model_copy(update={"threads": threads, **({} if halving else {"halve_at": ()})})
+            run = transfer_features(model, result.target, hand, cfg).optimization
+            variants[f"threads={threads} halving={'on' if halving else 'off'}"] = {
+                "optimize_s": float(run.timing_s["total"]), "best_index": run.best_index, "total": float(run.energy["total"])}
+    return variants
+
+
+def _field_figures(model: Any, result: Any, hand: Any, opt: Any) -> tuple[dict[str, float], Any]:
+    """:func:`field_speedup` on the hand's query points at the initial poses of the transfer's
+    target, and the query points."""
+    from sparsedff.hand.init import initial_poses
+    from sparsedff.hand.optimize import query_points
+    from sparsedff.pipeline import target_field
+
+    tgt_features = result.target
+    field = target_field(model, tgt_features)
+    query = query_points(hand, opt)
+    starts = initial_poses(hand, model.demo, opt.restarts, src_points=model.source.points, tgt_points=tgt_features.cloud.points,
+                           src_features=model.source.features, tgt_features=tgt_features.features)
+    p = torch.as_tensor(starts.poses.positions, dtype=torch.float32)
+    R = torch.as_tensor(starts.poses.rotations, dtype=torch.float32)
+    q = torch.as_tensor(starts.poses.q, dtype=torch.float32)
+    with torch.no_grad():
+        queries = query.points_world(hand.forward(p, R, q))
+    return field_speedup(field, queries), query
+
+
+def _paper_config_quality(source: Any, target_scene: Any, config: Any, demo: Any, model: Any, result: Any,
+                          paper_step_s: float, src_gt: dict[str, Any], tgt_gt: dict[str, Any]) -> dict[str, Any]:
+    """The correspondence quality of the paper's φ configuration trained for the same wall time
+    as ours, on our features (and of no refinement)."""
+    from sparsedff.field.refine import RefineConfig
+    from sparsedff.pipeline import apply_features, fit_features, raw_features
+
+    cloud, raw, opts, _ = raw_features(source, config)
+    ours_train_s = float(model.info["timing_s"]["refine"])
+    paper_step = paper_step_s * (raw.shape[1] / 768.0)  # first layer scales with C
+    paper_cfg = RefineConfig.paper_reference(out_dim=None, iterations=max(1, int(ours_train_s / max(paper_step, 1e-6))))
+    t = time.perf_counter()
+    paper_model = fit_features(cloud, raw, config.model_copy(update={"refine": paper_cfg}), demo, opts, label="perf-source")
+    paper_train_s = time.perf_counter() - t
+    raw_model = fit_features(cloud, raw, config.model_copy(update={"refine": None}), demo, opts, label="perf-source")
+    tcloud, traw, _, _ = raw_features(target_scene, config)
+    return {
+        "metric": "median correspondence error, grasp-region queries, cm",
+        "ours": correspondence_error_cm(model, result.target, src_gt, tgt_gt),
+        "ours_iterations": config.refine.iterations if config.refine else 0,
+        "ours_train_s": ours_train_s,
+        "paper_config": correspondence_error_cm(paper_model, apply_features(paper_model, tcloud, traw), src_gt, tgt_gt),
+        "paper_config_iterations": paper_cfg.iterations,
+        "paper_config_train_s": paper_train_s,
+        "no_refinement": correspondence_error_cm(raw_model, apply_features(raw_model, tcloud, traw), src_gt, tgt_gt),
+    }
+
+
+def main_perf(out: Path, cache: Path | None = None, quiet: bool = True) -> dict[str, Any]:
+    """Everything ``sparsedff bench perf`` does; writes ``out`` (JSON, atomically) and returns it."""
+    from sparsedff.atomic import atomic_file
+    from sparsedff.hand import shadow_hand
+    from sparsedff.hand.optimize import OptimizeConfig
+    from sparsedff.model import FitConfig
+    from sparsedff.pipeline import fit
+    from sparsedff.sim.demo import stored_demo
+    from sparsedff.grasp_transfer import transfer
+
+    task, source, target_scene, src_gt, tgt_gt = _perf_scenes(cache)
     hand = shadow_hand()
     demo = stored_demo(task.demo.object, hand)
     config = FitConfig()
@@ -171,50 +239,11 @@ def main_perf(out: Path, cache: Path | None = None, quiet: bool = True) -> dict[
     result = transfer(model, target_scene, hand, opt)
     timing = result.pose.timing_s or {}
     breakdown = {k: float(timing.get(k, 0.0)) for k in ("features", "refine", "prune", "field", "init", "optimize")}
-
-    # the optimiser with one and two threads, with and without successive halving, same inputs
-    variants = {}
-    for threads in (1, 2):
-        for halving in (False, True):
-            cfg = opt.model_copy(update={"threads": threads, **({} if halving else {"halve_at": ()})})
-            run = transfer_features(model, result.target, hand, cfg).optimization
-            variants[f"threads={threads} halving={'on' if halving else 'off'}"] = {
-                "optimize_s": float(run.timing_s["total"]), "best_index": run.best_index, "total": float(run.energy["total"])}
-
-    # the optimiser's field evaluation against the dense all-points IDW, on the initial poses' queries
-    tgt_features = result.target
-    field = target_field(model, tgt_features)
-    query = query_points(hand, opt)
-    starts = initial_poses(hand, model.demo, opt.restarts, src_points=model.source.points, tgt_points=tgt_features.cloud.points,
-                           src_features=model.source.features, tgt_features=tgt_features.features)
-    p = torch.as_tensor(starts.poses.positions, dtype=torch.float32)
-    R = torch.as_tensor(starts.poses.rotations, dtype=torch.float32)
-    q = torch.as_tensor(starts.poses.q, dtype=torch.float32)
-    with torch.no_grad():
-        queries = query.points_world(hand.forward(p, R, q))
-    field_figures = field_speedup(field, queries)
+    variants = _optimize_variants(model, result, hand, opt)
+    field_figures, query = _field_figures(model, result, hand, opt)
     step_figures = train_step_speedup()
-
-    # quality: the paper's φ configuration trained for the same wall time as ours, on our features
-    cloud, raw, opts, _ = raw_features(source, config)
-    ours_train_s = float(model.info["timing_s"]["refine"])
-    paper_step = step_figures["paper_step_s"] * (raw.shape[1] / 768.0)  # first layer scales with C
-    paper_cfg = RefineConfig.paper_reference(out_dim=None, iterations=max(1, int(ours_train_s / max(paper_step, 1e-6))))
-    t = time.perf_counter()
-    paper_model = fit_features(cloud, raw, config.model_copy(update={"refine": paper_cfg}), demo, opts, label="perf-source")
-    paper_train_s = time.perf_counter() - t
-    raw_model = fit_features(cloud, raw, config.model_copy(update={"refine": None}), demo, opts, label="perf-source")
-    tcloud, traw, _, _ = raw_features(target_scene, config)
-    quality = {
-        "metric": "median correspondence error, grasp-region queries, cm",
-        "ours": correspondence_error_cm(model, result.target, src_gt, tgt_gt),
-        "ours_iterations": config.refine.iterations if config.refine else 0,
-        "ours_train_s": ours_train_s,
-        "paper_config": correspondence_error_cm(paper_model, apply_features(paper_model, tcloud, traw), src_gt, tgt_gt),
-        "paper_config_iterations": paper_cfg.iterations,
-        "paper_config_train_s": paper_train_s,
-        "no_refinement": correspondence_error_cm(raw_model, apply_features(raw_model, tcloud, traw), src_gt, tgt_gt),
-    }
+    quality = _paper_config_quality(source, target_scene, config, demo, model, result, step_figures["paper_step_s"],
+                                    src_gt, tgt_gt)
 
     figures = {
         "fit_s": fit_s,
@@ -227,7 +256,7 @@ def main_perf(out: Path, cache: Path | None = None, quiet: bool = True) -> dict[
         "optimize_variants": variants,
         "restarts": opt.restarts,
         "query_points": len(query),
-        "target_points": len(tgt_features.cloud),
+        "target_points": len(result.target.cloud),
         "field_query_speedup_vs_dense": field_figures["speedup"],
         "field_query": field_figures,
         "train_step_speedup_vs_paper_config": step_figures["speedup"],

@@ -38,7 +38,8 @@ from pydantic import BaseModel, ConfigDict, ValidationError
 from sparsedff.atomic import atomic_directory
 from sparsedff.errors import InputError
 from sparsedff.outputs import OutputKind, format_is
-from sparsedff.scene.types import FloatArray, RGBDView, Scene, Workspace
+from sparsedff.scene.checks import _shape, check_intrinsics, check_rigid
+from sparsedff.scene.types import RGBDView, Scene, Workspace
 from sparsedff.validation import file_error
 
 SCENE_FORMAT = "sparsedff-scene/1"
@@ -49,12 +50,6 @@ SCENE_FILE = "scene.json"
 SCENE_OUTPUT = OutputKind("scene", "scene directory", SCENE_FILE, format_is(SCENE_FORMAT))
 """A scene directory as an output (``sim scene``, ``scene import-reference``): replaced only when
 it was written by sparsedff (its manifest lists every file in it), never a user's own capture."""
-
-ROTATION_TOLERANCE = 1e-4
-"""Largest allowed ``max |RᵀR − I|`` and ``|det R − 1|`` of a camera pose."""
-
-EXACT_TOLERANCE = 1e-9
-"""Tolerance for entries that must be exactly 0 or 1 (last rows of K and of a pose)."""
 
 MAX_DEPTH_UNITS = 65535
 
@@ -94,109 +89,7 @@ class _SceneModel(_Strict):
 
 
 # --------------------------------------------------------------------------- shared checks
-
-
-def _fmt(values: npt.ArrayLike) -> str:
-    return "[" + ", ".join(f"{x:.6g}" for x in np.asarray(values, dtype=np.float64).ravel()) + "]"
-
-
-def check_intrinsics(K: Any, source: str | os.PathLike[str], field: str = "K") -> FloatArray:
-    """Validate a pinhole intrinsic matrix and return it as (3, 3) float64.
-
-    Accepts ``[[fx, s, cx], [0, fy, cy], [0, 0, 1]]`` (OpenCV; a skew ``s`` is allowed) with
-    finite entries and positive focal lengths.
-
-    Raises:
-        InputError: naming ``source``, with the problem prefixed by ``field``.
-    """
-    try:
-        arr = np.asarray(K, dtype=np.float64)
-    except (ValueError, TypeError):
-        raise InputError(
-            source, f"{field}: must be a 3×3 matrix of numbers (ragged rows)"
-        ) from None
-    if arr.shape != (3, 3):
-        raise InputError(source, f"{field}: must be 3×3, got shape {_shape(arr.shape)}")
-    if not np.all(np.isfinite(arr)):
-        raise InputError(source, f"{field}: contains NaN or infinity")
-    if not np.allclose(arr[2], [0.0, 0.0, 1.0], rtol=0.0, atol=EXACT_TOLERANCE):
-        raise InputError(source, f"{field}: last row must be [0, 0, 1], got {_fmt(arr[2])}")
-    if abs(arr[1, 0]) > EXACT_TOLERANCE:
-        raise InputError(source, f"{field}: K[1][0] must be 0, got {arr[1, 0]:g}")
-    if arr[0, 0] <= 0.0 or arr[1, 1] <= 0.0:
-        raise InputError(
-            source,
-            f"{field}: focal lengths must be positive, got fx={arr[0, 0]:g}, fy={arr[1, 1]:g}",
-        )
-    return arr
-
-
-def check_rotation(R: Any, source: str | os.PathLike[str], field: str) -> FloatArray:
-    """Validate a rotation matrix (orthonormal and det +1 within :data:`ROTATION_TOLERANCE`).
-
-    Returns it as (3, 3) float64, unchanged (not re-orthonormalised).
-
-    Raises:
-        InputError: naming ``source``, with the problem prefixed by ``field``.
-    """
-    try:
-        arr = np.asarray(R, dtype=np.float64)
-    except (ValueError, TypeError):
-        raise InputError(
-            source, f"{field}: must be a 3×3 matrix of numbers (ragged rows)"
-        ) from None
-    if arr.shape != (3, 3):
-        raise InputError(source, f"{field}: must be 3×3, got shape {_shape(arr.shape)}")
-    if not np.all(np.isfinite(arr)):
-        raise InputError(source, f"{field}: contains NaN or infinity")
-    _check_orthonormal(arr, source, field)
-    return arr
-
-
-def _check_orthonormal(R: FloatArray, source: str | os.PathLike[str], field: str) -> None:
-    err = float(np.max(np.abs(R.T @ R - np.eye(3))))
-    if err > ROTATION_TOLERANCE:
-        raise InputError(
-            source,
-            f"{field}: not rigid: rotation part is not orthonormal (max |RᵀR − I| = {err:.3g}, "
-            f"tolerance {ROTATION_TOLERANCE:g})",
-        )
-    det = float(np.linalg.det(R))
-    if abs(det - 1.0) > ROTATION_TOLERANCE:
-        raise InputError(
-            source,
-            f"{field}: not rigid: det(R) = {det:.6g}, expected +1"
-            + (" (a reflection)" if det < 0 else ""),
-        )
-
-
-def check_rigid(T: Any, source: str | os.PathLike[str], field: str = "cam_to_world") -> FloatArray:
-    """Validate a rigid transform and return it as (4, 4) float64, unchanged.
-
-    Requires finite entries, last row ``[0, 0, 0, 1]`` (within 1e-9) and a rotation block with
-    ``max |RᵀR − I| ≤ 1e-4`` and ``|det R − 1| ≤ 1e-4``.
-
-    Raises:
-        InputError: naming ``source``, with the problem prefixed by ``field``.
-    """
-    try:
-        arr = np.asarray(T, dtype=np.float64)
-    except (ValueError, TypeError):
-        raise InputError(
-            source, f"{field}: must be a 4×4 matrix of numbers (ragged rows)"
-        ) from None
-    if arr.shape != (4, 4):
-        raise InputError(source, f"{field}: must be 4×4, got shape {_shape(arr.shape)}")
-    if not np.all(np.isfinite(arr)):
-        raise InputError(source, f"{field}: contains NaN or infinity")
-    if not np.allclose(arr[3], [0.0, 0.0, 0.0, 1.0], rtol=0.0, atol=EXACT_TOLERANCE):
-        raise InputError(source, f"{field}: last row must be [0, 0, 0, 1], got {_fmt(arr[3])}")
-    _check_orthonormal(arr[:3, :3], source, field)
-    return arr
-
-
-def _shape(shape: tuple[int, ...]) -> str:
-    return "×".join(str(n) for n in shape) if shape else "scalar"
+# (the calibration's: sparsedff.scene.checks)
 
 
 def _check_depth_unit(unit: Any, source: str | os.PathLike[str]) -> float:
@@ -331,6 +224,22 @@ def read_scene(path: Path | str) -> Scene:
         InputError: naming ``SCENE/scene.json`` or the offending image file.
     """
     path = Path(path)
+    root, scene_json, model = _read_scene_json(path)
+    unit = _check_depth_unit(model.depth_unit_m, scene_json)
+    workspace = (
+        _check_workspace(model.workspace.min, model.workspace.max, scene_json)
+        if model.workspace is not None
+        else None
+    )
+    # All of scene.json is checked before any image is opened.
+    checked = _check_views(model, root, path, scene_json)
+    views = [_read_view(*view, unit=unit) for view in checked]
+    return Scene(views=tuple(views), workspace=workspace, depth_unit_m=unit, path=path)
+
+
+def _read_scene_json(path: Path) -> tuple[Path, Path, _SceneModel]:
+    """The scene directory's resolved root, its scene.json and the parsed document (its types
+    checked, its values not yet)."""
     if not path.exists():
         raise InputError(path, "scene directory does not exist")
     if not path.is_dir():
@@ -365,13 +274,12 @@ def read_scene(path: Path | str) -> Scene:
         model = _SceneModel.model_validate(raw)
     except ValidationError as exc:
         raise file_error(scene_json, exc) from None
+    return root, scene_json, model
 
-    unit = _check_depth_unit(model.depth_unit_m, scene_json)
-    workspace = (
-        _check_workspace(model.workspace.min, model.workspace.max, scene_json)
-        if model.workspace is not None
-        else None
-    )
+
+def _check_views(model: _SceneModel, root: Path, path: Path, scene_json: Path) -> list[tuple[Any, ...]]:
+    """scene.json's views checked (names, calibration, image paths inside the scene directory):
+    ``(name, K, T, colour path, depth path, mask path or None, index)`` each."""
     if not model.views:
         raise InputError(scene_json, "views: no views (at least one is required)")
     seen: set[str] = set()
@@ -382,7 +290,6 @@ def read_scene(path: Path | str) -> Scene:
             raise InputError(scene_json, f"views[{i}].name: duplicate view name {view.name!r}")
         seen.add(view.name)
 
-    # All of scene.json is checked before any image is opened.
     checked = []
     for i, view in enumerate(model.views):
         K = check_intrinsics(view.K, scene_json, f"views[{i}].K")
@@ -393,49 +300,51 @@ def read_scene(path: Path | str) -> Scene:
             _check_inside(root, view.mask, scene_json, f"views[{i}].mask")
         mask_path = path / view.mask if view.mask is not None else None
         checked.append((view.name, K, T, path / view.color, path / view.depth, mask_path, i))
+    return checked
 
-    views = []
-    for name, K, T, color_path, depth_path, mask_path, i in checked:
-        color = _read_png(
-            color_path, kind="colour image", bit_depth=8, colour_type=2,
-            referenced_by=f"views[{i}].color",
+
+def _read_view(
+    name: str, K: Any, T: Any, color_path: Path, depth_path: Path, mask_path: Path | None, i: int,
+    *, unit: float,
+) -> RGBDView:
+    """One view's images read and checked against each other; depth in metres."""
+    color = _read_png(
+        color_path, kind="colour image", bit_depth=8, colour_type=2,
+        referenced_by=f"views[{i}].color",
+    )
+    depth = _read_png(
+        depth_path, kind="depth image", bit_depth=16, colour_type=0,
+        referenced_by=f"views[{i}].depth",
+    )
+    if depth.shape != color.shape[:2]:
+        raise InputError(
+            depth_path,
+            f"depth image is {depth.shape[1]}×{depth.shape[0]} but colour image "
+            f"{color_path.name} is {color.shape[1]}×{color.shape[0]} (width×height)",
         )
-        depth = _read_png(
-            depth_path, kind="depth image", bit_depth=16, colour_type=0,
-            referenced_by=f"views[{i}].depth",
+    if not np.any(depth):
+        raise InputError(depth_path, "depth image has no valid pixels (all zero)")
+    mask = None
+    if mask_path is not None:
+        mask_u8 = _read_png(
+            mask_path, kind="mask", bit_depth=8, colour_type=0,
+            referenced_by=f"views[{i}].mask",
         )
-        if depth.shape != color.shape[:2]:
+        if mask_u8.shape != color.shape[:2]:
             raise InputError(
-                depth_path,
-                f"depth image is {depth.shape[1]}×{depth.shape[0]} but colour image "
+                mask_path,
+                f"mask is {mask_u8.shape[1]}×{mask_u8.shape[0]} but colour image "
                 f"{color_path.name} is {color.shape[1]}×{color.shape[0]} (width×height)",
             )
-        if not np.any(depth):
-            raise InputError(depth_path, "depth image has no valid pixels (all zero)")
-        mask = None
-        if mask_path is not None:
-            mask_u8 = _read_png(
-                mask_path, kind="mask", bit_depth=8, colour_type=0,
-                referenced_by=f"views[{i}].mask",
-            )
-            if mask_u8.shape != color.shape[:2]:
-                raise InputError(
-                    mask_path,
-                    f"mask is {mask_u8.shape[1]}×{mask_u8.shape[0]} but colour image "
-                    f"{color_path.name} is {color.shape[1]}×{color.shape[0]} (width×height)",
-                )
-            mask = mask_u8 != 0
-        views.append(
-            RGBDView(
-                name=name,
-                color=color.astype(np.uint8, copy=False),
-                depth_m=depth.astype(np.float64) * unit,
-                K=K,
-                cam_to_world=T,
-                mask=mask,
-            )
-        )
-    return Scene(views=tuple(views), workspace=workspace, depth_unit_m=unit, path=path)
+        mask = mask_u8 != 0
+    return RGBDView(
+        name=name,
+        color=color.astype(np.uint8, copy=False),
+        depth_m=depth.astype(np.float64) * unit,
+        K=K,
+        cam_to_world=T,
+        mask=mask,
+    )
 
 
 # --------------------------------------------------------------------------- writing

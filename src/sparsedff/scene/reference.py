@@ -55,7 +55,8 @@ from pydantic import BaseModel, ConfigDict, ValidationError
 
 from sparsedff.errors import InputError
 from sparsedff.outputs import claim_directory
-from sparsedff.scene.io import SCENE_OUTPUT, check_intrinsics, check_rotation, write_scene
+from sparsedff.scene.checks import check_intrinsics, check_rotation
+from sparsedff.scene.io import SCENE_OUTPUT, write_scene
 from sparsedff.validation import file_error
 from sparsedff.scene.types import FloatArray, RGBDView, Scene, Workspace
 from sparsedff.transforms import inverse_transform_np, quat_to_matrix_np

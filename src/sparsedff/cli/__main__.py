@@ -1,0 +1,5 @@
+"""``python -m sparsedff.cli``: the command line."""
+
+from sparsedff.cli import run
+
+run()

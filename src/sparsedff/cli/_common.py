@@ -1,0 +1,104 @@
+"""What the command modules share: the console, the output checks, list options, the progress
+bar, the hand and the closing."""
+
+from __future__ import annotations
+
+import sys
+from pathlib import Path
+from typing import Annotated
+
+import typer
+from rich.console import Console
+
+from sparsedff.errors import InputError
+from sparsedff.methods import METHODS
+from sparsedff.overrides import parse_overrides
+from sparsedff.validation import option_error
+
+METHOD_NAMES = tuple(METHODS)
+
+_out = Console(highlight=False, soft_wrap=True)
+
+
+def _file_out(*paths: Path | None) -> None:
+    """Refuse file outputs that cannot be written before any work is done."""
+    from sparsedff.outputs import claim_file
+
+    for path in paths:
+        if path is not None:
+            claim_file(path)
+
+
+def _say(quiet: bool, message: str) -> None:
+    if not quiet:
+        _out.print(message)
+
+
+HandOption = Annotated[Path | None, typer.Option("--hand", help="Another hand's MJCF (default: the Shadow Hand).")]
+HandRootOption = Annotated[str | None, typer.Option("--hand-root", help="Root body of --hand (its wrist frame).")]
+
+
+def _hand(path: Path | None, root: str | None):
+    """The Shadow Hand, or the MJCF hand given by ``--hand`` rooted at ``--hand-root``."""
+    from sparsedff.hand import shadow_hand
+    from sparsedff.hand.model import HandModel
+
+    if path is None:
+        if root is not None:
+            raise InputError("--hand-root", "needs --hand")
+        return shadow_hand()
+    if root is None:
+        raise InputError("--hand", "needs --hand-root, the name of the hand's root body")
+    return HandModel.from_mjcf(path, root_body=root)
+
+
+def _closing_config(off: bool, overrides: list[str] | None):
+    """The :class:`~sparsedff.hand.closing.ClosingConfig` of ``--no-closing`` and ``--closing KEY=VALUE``."""
+    from pydantic import ValidationError
+
+    from sparsedff.hand.closing import ClosingConfig
+
+    fields = parse_overrides(overrides or [], "--closing")
+    if off:
+        fields["enabled"] = False
+    try:
+        return ClosingConfig(**fields)
+    except ValidationError as exc:
+        raise option_error(exc, override="--closing") from None
+
+
+def _csv(value: str | None, option: str, kind: type = str) -> list | None:
+    """``"a,b"`` → ``["a", "b"]`` (converted by ``kind``); ``None`` stays ``None``."""
+    if value is None:
+        return None
+    items = [v.strip() for v in value.split(",") if v.strip()]
+    try:
+        return [kind(v) for v in items]
+    except ValueError:
+        raise InputError(option, f"expected a comma-separated list of {kind.__name__}, got {value!r}") from None
+
+
+class _progress:
+    """A rich progress bar on a TTY (unless quiet); yields an ``advance(step, loss)`` callback."""
+
+    def __init__(self, quiet: bool, label: str, total: int) -> None:
+        self._enabled = not quiet and total > 0 and sys.stderr.isatty()
+        self._label, self._total = label, total
+
+    def __enter__(self):
+        if not self._enabled:
+            return None
+        from rich.progress import Progress
+
+        self._bar = Progress(console=Console(stderr=True), transient=True)
+        self._bar.__enter__()
+        task = self._bar.add_task(self._label, total=self._total)
+
+        def advance(step: int, loss: float) -> None:
+            self._bar.update(task, completed=step, description=f"{self._label} (loss {loss:.3f})")
+
+        return advance
+
+    def __exit__(self, *exc: object) -> None:
+        if self._enabled:
+            self._bar.__exit__(*exc)

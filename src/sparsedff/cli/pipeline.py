@@ -1,0 +1,224 @@
+"""The pipeline's commands: ``demo`` (all of it), ``fit``, ``corr`` and ``transfer``.
+
+:mod:`sparsedff.cli` registers them on the ``sparsedff`` app.
+"""
+
+from __future__ import annotations
+
+import sys
+from dataclasses import replace
+from pathlib import Path
+from typing import Annotated
+
+import typer
+
+from sparsedff.cli._common import (
+    METHOD_NAMES,
+    HandOption,
+    HandRootOption,
+    _closing_config,
+    _file_out,
+    _hand,
+    _progress,
+    _say,
+)
+from sparsedff.errors import InputError
+from sparsedff.methods import DEFAULT_METHOD
+
+
+def demo_command(
+    out: Annotated[Path, typer.Option("--out", help="Directory for the scenes, model, result and outcome.")] = Path("out/demo"),
+    quick: Annotated[bool, typer.Option("--quick", help="Small version (320×240, short training and optimisation).")] = False,
+    trial: Annotated[int, typer.Option(help="Which target placement of the bowl1_to_mug task.", min=0)] = 0,
+    method: Annotated[str, typer.Option(help=f"Named method: {', '.join(METHOD_NAMES)}.")] = DEFAULT_METHOD,
+    quiet: Annotated[bool, typer.Option("--quiet", help="Print nothing.")] = False,
+) -> None:
+    """The whole pipeline on Bowl1 → Mug: render, demo, fit, transfer, execute; print success."""
+    from sparsedff.end_to_end import DemoSettings, run_demo
+    from sparsedff.methods import get_method
+
+    get_method(method)  # an unknown name is one line naming --method
+    settings = DemoSettings.quick(trial, method) if quick else DemoSettings(trial=trial, method=method)
+    summary = run_demo(out, settings, log=lambda m: _say(quiet, m))
+    p = summary["paths"]
+    verdict = "success" if summary["success"] else "failure"
+    _say(quiet, f"{summary['task']}: {verdict} ({summary['reason']}, lift {100 * summary['lift_m']:.1f} cm) "
+               f"in {sum(summary['timing_s'].values()):.0f} s")
+    for key in ("source", "target", "model", "result", "outcome", "summary"):
+        _say(quiet, f"  {key:8s} {p[key]}")
+
+
+def fit_command(
+    scene: Annotated[Path, typer.Option("--scene", help="Source scene directory.")],
+    demo: Annotated[Path, typer.Option("--demo", help="Demo hand pose JSON on the source scene.")],
+    out: Annotated[Path, typer.Option("--out", help="Model directory to write.")],
+    backbone: Annotated[str | None, typer.Option(help="2D backbone name or a local DINOv2 directory.")] = None,
+    iterations: Annotated[int | None, typer.Option(help="Refinement training iterations.", min=1)] = None,
+    seed: Annotated[int | None, typer.Option(help="Training seed.")] = None,
+    method: Annotated[
+        str, typer.Option(help=f"Named method (sparsedff.methods): {', '.join(METHOD_NAMES)}.")
+    ] = DEFAULT_METHOD,
+    no_refine: Annotated[bool, typer.Option("--no-refine", help="Skip the refinement network φ.")] = False,
+    no_prune: Annotated[bool, typer.Option("--no-prune", help="Skip feature-voting pruning.")] = False,
+    clamp: Annotated[bool, typer.Option("--clamp", help="Clamp demo joints outside their limits (with a warning).")] = False,
+    align_views: Annotated[
+        bool, typer.Option("--align-views", help="Refine the views' calibration by multi-view ICP (source and targets).")
+    ] = False,
+    hand: HandOption = None,
+    hand_root: HandRootOption = None,
+    quiet: Annotated[bool, typer.Option("--quiet", help="Print nothing.")] = False,
+) -> None:
+    """Build the source feature field and train the refinement network; write the model directory."""
+    from sparsedff.hand.pose import read_pose
+    from sparsedff.methods import get_method, method_from_switches
+    from sparsedff.model import MODEL_OUTPUT, save_model
+    from sparsedff.outputs import claim_directory
+    from sparsedff.pipeline import fit
+    from sparsedff.scene.io import read_scene
+
+    chosen = get_method(method)
+    config = method_from_switches(chosen.refine and not no_refine, chosen.prune and not no_prune).fit_config()
+    updates: dict[str, object] = {}
+    if backbone is not None:
+        updates["backbone"] = backbone
+    if config.refine is not None and (iterations is not None or seed is not None):
+        refine_updates = {k: v for k, v in (("iterations", iterations), ("seed", seed)) if v is not None}
+        updates["refine"] = config.refine.model_copy(update=refine_updates)
+    if align_views:
+        updates["cloud"] = config.cloud.model_copy(update={"align_views": True})
+    config = config.model_copy(update=updates)
+
+    pose, warnings = read_pose(demo, _hand(hand, hand_root), clamp=clamp)
+    for w in warnings:
+        print(f"sparsedff: warning: {demo}: {w}", file=sys.stderr)
+    source = read_scene(scene)
+    claim_directory(out, MODEL_OUTPUT)  # a foreign --out is refused before the fit, not after it
+    with _progress(quiet, "training φ", config.refine.iterations if config.refine else 0) as advance:
+        model = fit(source, pose, config, progress=advance)
+    save_model(model, out)
+    t = model.info["timing_s"]
+    _say(
+        quiet,
+        f"wrote {out}: {model.info['points']} points, features {t['features']:.1f} s, "
+        f"refine {t['refine']:.1f} s, prune {t['prune']:.1f} s",
+    )
+
+
+def corr_command(
+    model: Annotated[Path, typer.Option("--model", help="Model directory from `fit`.")],
+    scene: Annotated[Path, typer.Option("--scene", help="Target scene directory.")],
+    points: Annotated[Path, typer.Option("--points", help="(N, 3) float .npy of source-scene world points.")],
+    out: Annotated[Path, typer.Option("--out", help="(N, 3) .npy of matched target points.")],
+    quiet: Annotated[bool, typer.Option("--quiet", help="Print nothing.")] = False,
+) -> None:
+    """For each source point, the target-cloud point whose feature is nearest to the source field's."""
+    import numpy as np
+
+    from sparsedff.atomic import atomic_file
+    from sparsedff.model import load_model
+    from sparsedff.pipeline import correspond, scene_features
+    from sparsedff.scene.io import read_scene
+
+    _file_out(out)
+    queries = _read_points(points)
+    fitted = load_model(model)
+    target = scene_features(fitted, read_scene(scene))
+    matched = correspond(fitted, target, queries)
+    with atomic_file(out) as tmp:
+        np.save(tmp, matched)
+    _say(quiet, f"wrote {out}: {len(matched)} correspondences")
+
+
+def transfer_command(
+    model: Annotated[Path, typer.Option("--model", help="Model directory from `fit`.")],
+    scene: Annotated[Path, typer.Option("--scene", help="Target scene directory.")],
+    out: Annotated[Path, typer.Option("--out", help="Result hand pose JSON to write.")],
+    restarts: Annotated[int | None, typer.Option(help="Restarts optimised as one batch.", min=1)] = None,
+    iterations: Annotated[int | None, typer.Option(help="Adam iterations (paper: 300).", min=0)] = None,
+    seed: Annotated[int | None, typer.Option(help="Seed of the initialisation and sampling.")] = None,
+    no_feature_init: Annotated[
+        bool, typer.Option("--no-feature-init", help="Skip the feature-guided rigid initial guess.")
+    ] = False,
+    surface_distance_weight: Annotated[
+        float | None,
+        typer.Option(help="λdist of the surface-distance term, per metre (0 = the paper's energy).", min=0.0),
+    ] = None,
+    joint_prior_weight: Annotated[
+        float | None, typer.Option(help="λprior of the joint-prior term, per radian (0 = off).", min=0.0)
+    ] = None,
+    record: Annotated[bool, typer.Option("--record", help="Keep the optimisation's history in the result (for viz).")] = False,
+    threads: Annotated[
+        int | None, typer.Option(help="Threads of the optimiser (default: torch's, one per core).", min=1)
+    ] = None,
+    no_halving: Annotated[
+        bool, typer.Option("--no-halving", help="Run every restart to the end (no successive halving; 3-4× slower).")
+    ] = False,
+    no_closing: Annotated[
+        bool, typer.Option("--no-closing", help="Return the optimum as it is (no palm advance and finger closing onto the target).")
+    ] = False,
+    hand: HandOption = None,
+    hand_root: HandRootOption = None,
+    quiet: Annotated[bool, typer.Option("--quiet", help="Print nothing.")] = False,
+) -> None:
+    """Transfer the model's demo grasp to a new scene by optimising the hand on the feature field."""
+    from sparsedff.hand.init import InitConfig
+    from sparsedff.hand.optimize import OptimizeConfig
+    from sparsedff.model import load_model
+    from sparsedff.scene.io import read_scene
+    from sparsedff.grasp_transfer import transfer
+
+    _file_out(out)
+    fitted = load_model(model)
+    hand_model = _hand(hand, hand_root)
+    fitted_demo, _ = fitted.demo.validate(hand_model, model / "demo.json")
+    fitted = replace(fitted, demo=fitted_demo)
+    target = read_scene(scene)
+    opt_updates: dict[str, object] = {
+        k: v for k, v in (("restarts", restarts), ("iterations", iterations), ("seed", seed), ("threads", threads))
+        if v is not None
+    }
+    weights = {k: v for k, v in (("surface_distance", surface_distance_weight), ("joint_prior", joint_prior_weight))
+               if v is not None}
+    if weights:
+        opt_updates["weights"] = OptimizeConfig().weights.model_copy(update=weights)
+    if record:
+        opt_updates["record_terms"] = True
+    if no_halving:
+        opt_updates["halve_at"] = ()
+    init_updates: dict[str, object] = {"feature_guided": not no_feature_init}
+    if seed is not None:
+        init_updates["seed"] = seed
+    result = transfer(
+        fitted,
+        target,
+        hand_model,
+        OptimizeConfig().model_copy(update=opt_updates),
+        InitConfig().model_copy(update=init_updates),
+        inputs={"model": str(model), "scene": str(scene)},
+        closing=_closing_config(no_closing, None),
+    )
+    result.pose.write(out)
+    e = result.pose.energy or {}
+    t = result.pose.timing_s or {}
+    _say(
+        quiet,
+        f"wrote {out}: energy {e.get('total', float('nan')):.4f} (feature {e.get('feature', float('nan')):.4f}), "
+        f"optimise {t.get('optimize', float('nan')):.1f} s, total {t.get('total', float('nan')):.1f} s",
+    )
+
+
+def _read_points(path: Path):
+    """(N, 3) finite float points from a .npy file, never unpickling."""
+    import numpy as np
+
+    try:
+        array = np.load(path, allow_pickle=False)
+    except FileNotFoundError:
+        raise InputError(path, "file not found") from None
+    except (ValueError, OSError) as exc:
+        raise InputError(path, f"not a readable .npy array ({exc})") from None
+    if array.ndim != 2 or array.shape[1] != 3 or len(array) == 0 or not np.issubdtype(array.dtype, np.number):
+        raise InputError(path, f"expected a non-empty (N, 3) numeric array, got {array.dtype} {array.shape}")
+    if not np.isfinite(array).all():
+        raise InputError(path, "non-finite values")
+    return array.astype(np.float64)
