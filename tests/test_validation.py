@@ -80,3 +80,10 @@ def test_every_run_setting_maps_to_a_real_bench_run_flag():
     flags = _bench_run_flags()
     for loc in _fields(RunSettings):
         assert option_flag(loc, RUN_FLAGS) in flags, loc
+
+
+def test_overrides_of_two_kinds_name_the_flag_of_their_kind():
+    with pytest.raises(ValidationError) as info:
+        _Outer(sensor={"drop_views": -1})
+    err = option_error(info.value, override={"sensor": "--sensor", "width": "--width"})
+    assert err.source == "--sensor" and err.problem.startswith("invalid override drop_views: ")

@@ -84,7 +84,8 @@ def option_flag(loc: Sequence[int | str], flags: Mapping[str, str] | None = None
     return "--" + (names[-1] if names else "options").replace("_", "-")
 
 
-def option_error(error: ValidationError, flags: Mapping[str, str] | None = None, *, override: str | None = None) -> InputError:
+def option_error(error: ValidationError, flags: Mapping[str, str] | None = None, *,
+                 override: str | Mapping[str, str] | None = None) -> InputError:
     """A command's options failed their model: the :class:`InputError` naming the flag.
 
     Args:
@@ -93,10 +94,15 @@ def option_error(error: ValidationError, flags: Mapping[str, str] | None = None,
             (:func:`option_flag`).
         override: the model was built from ``KEY=VALUE`` overrides given with this flag
             (``--refine``): the error names the flag and the key
-            (``--refine: invalid override temperature: …``).
+            (``--refine: invalid override temperature: …``). A mapping picks the flag by the
+            location's first component, which the key then leaves out (``{"refine": "--refine",
+            "prune": "--prune"}`` for a model with both kinds of overrides).
     """
     first = error.errors()[0]
     msg = first["msg"].lower()
-    if override is not None:
-        return InputError(override, f"invalid override {'.'.join(str(p) for p in first['loc'])}: {msg}")
+    loc = [str(p) for p in first["loc"]]
+    if isinstance(override, Mapping) and loc and loc[0] in override:
+        return InputError(override[loc[0]], f"invalid override {'.'.join(loc[1:])}: {msg}")
+    if isinstance(override, str):
+        return InputError(override, f"invalid override {'.'.join(loc)}: {msg}")
     return InputError(option_flag(first["loc"], flags), msg)

@@ -76,6 +76,7 @@ from sparsedff.model import FieldModel, FitConfig
 from sparsedff.outputs import OutputKind, claim_directory
 from sparsedff.pipeline import apply_features, fit_features
 from sparsedff.scene.geometry import PointCloud
+from sparsedff.validation import option_error
 from sparsedff.versions import software_versions
 
 FloatArray = npt.NDArray[np.float64]
@@ -436,9 +437,7 @@ def _base_config(quick: bool, iterations: int | None, refine: Mapping[str, Any] 
             "prune": {**base.prune.model_dump(), **dict(prune or {})},
         })
     except ValidationError as exc:
-        first = exc.errors()[0]
-        where = ".".join(str(p) for p in first["loc"])
-        raise InputError("--refine/--prune", f"invalid override {where}: {first['msg']}") from None
+        raise option_error(exc, override={"refine": "--refine", "prune": "--prune"}) from None
 
 
 def _run_with_progress(task_list: Sequence[CorrTask], configs: Mapping[str, FitConfig], noise: Sequence[float],
