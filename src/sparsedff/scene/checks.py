@@ -26,6 +26,21 @@ def _fmt(values: npt.ArrayLike) -> str:
     return "[" + ", ".join(f"{x:.6g}" for x in np.asarray(values, dtype=np.float64).ravel()) + "]"
 
 
+def _finite_3x3(value: Any, source: str | os.PathLike[str], field: str) -> FloatArray:
+    """``value`` as a (3, 3) float64 array of finite numbers, else the :class:`InputError`."""
+    try:
+        arr = np.asarray(value, dtype=np.float64)
+    except (ValueError, TypeError):
+        raise InputError(
+            source, f"{field}: must be a 3×3 matrix of numbers (ragged rows)"
+        ) from None
+    if arr.shape != (3, 3):
+        raise InputError(source, f"{field}: must be 3×3, got shape {_shape(arr.shape)}")
+    if not np.all(np.isfinite(arr)):
+        raise InputError(source, f"{field}: contains NaN or infinity")
+    return arr
+
+
 def check_intrinsics(K: Any, source: str | os.PathLike[str], field: str = "K") -> FloatArray:
     """Validate a pinhole intrinsic matrix and return it as (3, 3) float64.
 
@@ -35,16 +50,7 @@ def check_intrinsics(K: Any, source: str | os.PathLike[str], field: str = "K") -
     Raises:
         InputError: naming ``source``, with the problem prefixed by ``field``.
     """
-    try:
-        arr = np.asarray(K, dtype=np.float64)
-    except (ValueError, TypeError):
-        raise InputError(
-            source, f"{field}: must be a 3×3 matrix of numbers (ragged rows)"
-        ) from None
-    if arr.shape != (3, 3):
-        raise InputError(source, f"{field}: must be 3×3, got shape {_shape(arr.shape)}")
-    if not np.all(np.isfinite(arr)):
-        raise InputError(source, f"{field}: contains NaN or infinity")
+    arr = _finite_3x3(K, source, field)
     if not np.allclose(arr[2], [0.0, 0.0, 1.0], rtol=0.0, atol=EXACT_TOLERANCE):
         raise InputError(source, f"{field}: last row must be [0, 0, 1], got {_fmt(arr[2])}")
     if abs(arr[1, 0]) > EXACT_TOLERANCE:
@@ -65,16 +71,7 @@ def check_rotation(R: Any, source: str | os.PathLike[str], field: str) -> FloatA
     Raises:
         InputError: naming ``source``, with the problem prefixed by ``field``.
     """
-    try:
-        arr = np.asarray(R, dtype=np.float64)
-    except (ValueError, TypeError):
-        raise InputError(
-            source, f"{field}: must be a 3×3 matrix of numbers (ragged rows)"
-        ) from None
-    if arr.shape != (3, 3):
-        raise InputError(source, f"{field}: must be 3×3, got shape {_shape(arr.shape)}")
-    if not np.all(np.isfinite(arr)):
-        raise InputError(source, f"{field}: contains NaN or infinity")
+    arr = _finite_3x3(R, source, field)
     _check_orthonormal(arr, source, field)
     return arr
 
