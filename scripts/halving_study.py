@@ -1,4 +1,4 @@
-"""What successive halving of the restarts (``OptimizeConfig.prune_at``) would change in a
+"""What successive halving of the restarts (``OptimizeConfig.halve_at``) would change in a
 finished grasp benchmark, measured exactly.
 
 For every (task, trial) of a finished ``sparsedff bench run`` (its cached scenes and fitted
@@ -62,13 +62,15 @@ def _job(args: tuple) -> dict[str, Any]:
     run, task_name, trial, verify = args
     import torch
 
-    from sparsedff.bench.corr import SceneCache
-    from sparsedff.bench.grasp import Layout, RunSettings, _model, _truth_pose, pose_error
+    from sparsedff.bench.cache import SceneCache
+    from sparsedff.bench.grasp import _model
+    from sparsedff.bench.pose_error import pose_error, truth_pose
+    from sparsedff.bench.run_config import Layout, RunSettings
     from sparsedff.bench.suite import has_clutter, load_suite, source_request, target_request
     from sparsedff.hand import HandPose, shadow_hand
     from sparsedff.pipeline import apply_features
     from sparsedff.sim.grasp import execute_grasp
-    from sparsedff.transfer import transfer_features
+    from sparsedff.grasp_transfer import transfer_features
 
     torch.set_num_threads(1)
     layout = Layout(Path(run) / "work")
@@ -78,15 +80,15 @@ def _job(args: tuple) -> dict[str, Any]:
     cache = SceneCache(layout.cache)
     request = target_request(suite, task, trial, settings.width, settings.height, settings.depth_noise_m)
     entry = cache.scene(request, masks=not has_clutter(request), perturbation=settings.sensor)
-    gt = json.loads((entry.eval_dir / "gt.json").read_text())
+    gt = entry.ground_truth()
     src_request = source_request(suite, task, settings.width, settings.height)
-    source_gt = json.loads((cache.scene(src_request, masks=not has_clutter(src_request)).eval_dir / "gt.json").read_text())
+    source_gt = cache.scene(src_request, masks=not has_clutter(src_request)).ground_truth()
     model = _model(layout.model_dir(task.name, "sparsedff"))
-    truth = _truth_pose(task, model.demo, source_gt, gt)
+    truth = truth_pose(task, model.demo, source_gt, gt)
     cloud, raw, _ = cache.features(entry, model.config)
     target = apply_features(model, cloud, raw, label=str(entry.scene_dir))
     hand = shadow_hand()
-    everything = settings.optimize_config().model_copy(update={"prune_at": ()})
+    everything = settings.optimize_config().model_copy(update={"halve_at": ()})
     full = transfer_features(model, target, hand, everything, settings.init_config()).optimization
     totals = full.restart_energies["total"]
     picks = {"full": full.best_index}
@@ -103,7 +105,7 @@ def _job(args: tuple) -> dict[str, Any]:
     record: dict[str, Any] = {"task": task_name, "trial": trial, "picks": picks, "cost": cost, "outcomes": outcomes,
                               "optimize_s": full.timing_s["optimize"]}
     if verify:
-        config = everything.model_copy(update={"prune_at": SCHEDULES[0]})
+        config = everything.model_copy(update={"halve_at": SCHEDULES[0]})
         halved = transfer_features(model, target, hand, config, settings.init_config()).optimization
         key = ",".join(f"{f:.3g}" for f in SCHEDULES[0])
         same = halved.best_index == picks[key]

@@ -17,7 +17,7 @@ from pathlib import Path
 
 import numpy as np
 
-from sparsedff.bench.corr import SceneCache
+from sparsedff.bench.cache import SceneCache
 from sparsedff.bench.perf import PERF_SUITE, PERF_TASK
 from sparsedff.bench.suite import load_suite, source_request, target_request
 from sparsedff.hand import shadow_hand
@@ -26,7 +26,7 @@ from sparsedff.hand.optimize import OptimizeConfig, optimize_grasp, query_points
 from sparsedff.model import FitConfig
 from sparsedff.pipeline import fit, scene_features, source_field, target_field
 from sparsedff.scene.io import read_scene
-from sparsedff.sim.demo import stored_demo
+from sparsedff.sim.demo_store import stored_demo
 
 
 def main() -> None:
@@ -51,7 +51,7 @@ def main() -> None:
     starts = initial_poses(hand, model.demo, opt.restarts, src_points=model.source.points,
                            tgt_points=target.cloud.points, src_features=model.source.features,
                            tgt_features=target.features)
-    bounds = [0, *sorted({round(f * opt.iterations) for f in opt.prune_at}), opt.iterations]
+    bounds = [0, *sorted({round(f * opt.iterations) for f in opt.halve_at}), opt.iterations]
     sizes = [opt.restarts // 2**k for k in range(len(bounds) - 1)]
     runs: dict[int, list[tuple[float, list[float]]]] = {1: [], 2: []}
     for _ in range(args.repeats):

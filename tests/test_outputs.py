@@ -27,14 +27,14 @@ import typer
 
 from sparsedff.atomic import atomic_directory
 from sparsedff.bench.corr import CORR_FORMAT, CORR_OUTPUT
-from sparsedff.bench.grasp import RUN_FORMAT
+from sparsedff.bench.run_config import RUN_FORMAT
 from sparsedff.cli import app, main
-from sparsedff.demo import DEMO_FORMAT, DEMO_OUTPUT, DemoSettings, run_demo
+from sparsedff.end_to_end import DEMO_FORMAT, DEMO_OUTPUT, DemoSettings, run_demo
 from sparsedff.errors import InputError, environment_fault
 from sparsedff.model import MODEL_OUTPUT, load_model
 from sparsedff.outputs import MANIFEST, claim_directory, foreign_entry
 from sparsedff.scene.io import SCENE_OUTPUT, read_scene
-from sparsedff.sim.demo import demo_path
+from sparsedff.sim.demo_store import demo_path
 
 W, H = 96, 72
 REFUSAL = "written by sparsedff (its content is left as it is; choose another --out, or empty it)"

@@ -19,7 +19,7 @@ them). ``rigid-reposing`` moves box1, mug, bowl1
 and drill to random poses, for the pose-accuracy figures. A user's suite names its own mesh
 paths (relative to the YAML file) the same way. The demo grasp of a task is, in this order,
 ``demo.pose`` (a pose file, relative to the YAML file), the stored demo of a library object
-on its canonical source scene, or one searched in simulation (:func:`sparsedff.sim.demo.synthesize_demo`).
+on its canonical source scene, or one searched in simulation (:func:`sparsedff.sim.demo_search.synthesize_demo`).
 
 Each trial draws the target's placement from ``placement`` with the seed
 ``(task.seed, trial)``: x and y offsets and a yaw, a fresh articulation for the toys (unless
@@ -38,6 +38,7 @@ from pydantic import BaseModel, ConfigDict, Field, ValidationError, field_valida
 
 from sparsedff.errors import InputError
 from sparsedff.sim.tabletop import SceneRequest
+from sparsedff.validation import file_error
 
 #: The built-in suites (files ``sparsedff/data/suites/<name>.yaml``); ``paper`` = the paper's
 #: Tables 1 and 2; ``paper-beyond`` = its §4.2 touches; ``rigid-reposing`` = issue 4's
@@ -182,9 +183,7 @@ def parse_suite(path: Path) -> Suite:
     try:
         suite = Suite.model_validate({**data, "root": path.parent.resolve()})
     except ValidationError as exc:
-        first = exc.errors()[0]
-        where = ".".join(str(p) for p in first["loc"])
-        raise InputError(path, f"{where}: {first['msg']}") from None
+        raise file_error(path, exc) from None
     for i, task in enumerate(suite.tasks):
         for role, spec in (("demo", task.demo), ("target", task.target)):
             resolved = suite.resolve(spec.object)
@@ -216,7 +215,7 @@ def source_request(suite: Suite, task: TaskSpec, width: int = 640, height: int =
     """The task's source scene: the demo object at its given pose (toys at articulation 0).
 
     For a library object at the default pose this is
-    :func:`sparsedff.sim.demo.canonical_source_request`, the scene its stored demo was made on.
+    :func:`sparsedff.sim.demo_store.canonical_source_request`, the scene its stored demo was made on.
     """
     d = task.demo
     articulation = d.articulation if d.articulation is not None else (0 if _articulated(d.object) else None)

@@ -26,7 +26,6 @@ world positions; a region's ball is in the frame of its ``frame`` body (the root
 
 from __future__ import annotations
 
-import json
 import time
 from collections.abc import Callable, Sequence
 from pathlib import Path
@@ -37,24 +36,15 @@ import numpy as np
 import numpy.typing as npt
 from pydantic import BaseModel, ConfigDict, Field
 
-from sparsedff import __version__
-from sparsedff.atomic import atomic_file
+from sparsedff._version import __version__
+from sparsedff.atomic import write_json
 from sparsedff.errors import InputError
 from sparsedff.hand.model import HandModel, shadow_hand
 from sparsedff.hand.pose import HandPose
 from sparsedff.sim import builder
 from sparsedff.sim.assets import BodyRegion
-from sparsedff.sim.grasp import (
-    HAND_PREFIX,
-    GraspConfig,
-    GraspSim,
-    build_grasp_sim,
-    load_gt,
-    min_jerk,
-    pregrasp_position,
-    render_phases,
-    run_phase,
-)
+from sparsedff.sim.grasp_config import GraspConfig
+from sparsedff.sim.handsim import GraspSim, HAND_PREFIX, build_grasp_sim, load_gt, min_jerk, pregrasp_position, render_phases, run_phase
 
 FloatArray = npt.NDArray[np.float64]
 
@@ -137,9 +127,7 @@ class TouchOutcome(BaseModel):
 
     def write(self, path: str | Path) -> None:
         """Write the outcome atomically (a temporary sibling, then a rename)."""
-        text = json.dumps(self.model_dump(mode="json"), indent=1, allow_nan=False)
-        with atomic_file(Path(path)) as tmp:
-            tmp.write_text(text + "\n", encoding="utf-8")
+        write_json(Path(path), self.model_dump(mode="json"))
 
 
 def finger_bases(hand: HandModel) -> dict[str, str]:
@@ -270,7 +258,7 @@ def run_touch(sim: GraspSim, pose: HandPose, part: str, config: TouchConfig | No
 def render_touch(sim: GraspSim, pose: HandPose, part: str, phases: Sequence[str] = ("approach", "dwell"),
                  size: tuple[int, int] = (320, 240), config: TouchConfig | None = None,
                  ) -> tuple[TouchOutcome, npt.NDArray[np.uint8]]:
-    """Run a touch trial and picture it (:func:`~sparsedff.sim.grasp.render_phases`)."""
+    """Run a touch trial and picture it (:func:`~sparsedff.sim.handsim.render_phases`)."""
     return render_phases(sim, lambda snap: run_touch(sim, pose, part, config, on_phase=snap), phases, size=size)
 
 
