@@ -11,6 +11,7 @@ import pytest
 
 import sparsedff  # noqa: F401  (selects the headless GL backend before mujoco is imported)
 from sparsedff.bench import corr
+from sparsedff.errors import InputError
 from sparsedff.bench.cache import SceneCache
 from sparsedff.bench.corr_match import demo_pose
 from sparsedff.bench.corr_metrics import body_truth, pixel_labels, rigid_truth
@@ -143,3 +144,10 @@ def test_the_cli_passes_its_command_line_to_the_report(tmp_path, monkeypatch):
     assert seen["command"] == f"sparsedff bench corr --tasks box1 --quiet --out {tmp_path / 'o'}"
     monkeypatch.setattr("sys.argv", ["pytest"])  # called as a library: no command to quote
     assert main(args) == 0 and seen["command"] is None
+
+
+def test_an_unknown_split_is_one_line_naming_the_flag(tmp_path):
+    with pytest.raises(InputError) as info:
+        corr.main_corr(tmp_path / "out", split="train", quiet=True)
+    assert info.value.source == "--split" and "'val' or 'test'" in info.value.problem
+    assert not (tmp_path / "out").exists()

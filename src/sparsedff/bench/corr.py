@@ -59,17 +59,34 @@ import time
 from collections.abc import Callable, Mapping, Sequence
 from dataclasses import asdict, dataclass, field
 from pathlib import Path
-from typing import Any
+from typing import Any, Literal
 
 import numpy as np
 import numpy.typing as npt
+from pydantic import BaseModel, ConfigDict, ValidationError
 
 from sparsedff.atomic import atomic_directory
 from sparsedff.bench.cache import CachedScene, SceneCache, _digest
 from sparsedff.bench.corr_match import demo_pose, match
-from sparsedff.bench.corr_metrics import axis_errors, body_truth, error_metrics, part_accuracy, pixel_labels, rigid_truth, view_consistency
+from sparsedff.bench.corr_metrics import (
+    axis_errors,
+    body_truth,
+    error_metrics,
+    part_accuracy,
+    pixel_labels,
+    rigid_truth,
+    view_consistency,
+)
 from sparsedff.bench.corr_report import aggregate, format_markdown
-from sparsedff.bench.corr_tasks import DEFAULT_NOISE, SPLIT_SEEDS, CorrTask, QuerySpec, _stable_hash, default_tasks, method_configs
+from sparsedff.bench.corr_tasks import (
+    DEFAULT_NOISE,
+    SPLIT_SEEDS,
+    CorrTask,
+    QuerySpec,
+    _stable_hash,
+    default_tasks,
+    method_configs,
+)
 from sparsedff.errors import InputError
 from sparsedff.methods import METHODS, method_of
 from sparsedff.model import FieldModel, FitConfig
@@ -392,6 +409,15 @@ def main_corr(
         (tmp / "report.md").write_text(report + "\n")
 
 
+class CorrScope(BaseModel):
+    """Which split a correspondence run uses (``bench corr --split``)."""
+
+    model_config = ConfigDict(extra="forbid", frozen=True)
+
+    split: Literal["val", "test"] = "test"
+    """``test`` (reported) or ``val`` (choosing defaults; :data:`~sparsedff.bench.corr_tasks.SPLIT_SEEDS`)."""
+
+
 def _settings(
     quick: bool, tasks: Sequence[str] | None, backbones: Sequence[str] | None, methods: Sequence[str] | None,
     noise: Sequence[float] | None, seeds: Sequence[int] | None, split: str, poses: int | None, width: int | None,
@@ -403,7 +429,11 @@ def _settings(
     Raises:
         InputError: for an invalid override, split, task or method (naming the option).
     """
-    base_seed = SPLIT_SEEDS.get(split, 0)
+    try:
+        CorrScope(split=split)
+    except ValidationError as exc:
+        raise option_error(exc) from None
+    base_seed = SPLIT_SEEDS[split]
     task_names = list(tasks) if tasks else (["box1", "bowl1_to_bowl2"] if quick else None)
     poses = poses or (2 if quick else 5)
     width = width or (320 if quick else 640)
@@ -411,8 +441,6 @@ def _settings(
     seeds = list(seeds) if seeds else ([base_seed] if quick else [base_seed, base_seed + 1])
     noise = list(noise) if noise is not None and len(noise) else [0.0, DEFAULT_NOISE]
     base = _base_config(quick, iterations, refine, prune)
-    if split not in SPLIT_SEEDS:
-        raise InputError("--split", f"must be one of {', '.join(SPLIT_SEEDS)}, got {split!r}")
     if tasks:
         known = {t.name for t in default_tasks(split, 1)}
         if unknown := [t for t in tasks if t not in known]:
@@ -424,8 +452,6 @@ def _settings(
 def _base_config(quick: bool, iterations: int | None, refine: Mapping[str, Any] | None, prune: Mapping[str, Any] | None) -> FitConfig:
     """The default :class:`~sparsedff.model.FitConfig` with the ``--refine``/``--prune``
     overrides (and ``--iterations``, 300 with ``--quick``)."""
-    from pydantic import ValidationError
-
     base = FitConfig()
     refine_update = dict(refine or {})
     if iterations or quick:

@@ -45,15 +45,18 @@ from concurrent.futures import ProcessPoolExecutor, as_completed
 from pathlib import Path
 from typing import Any
 
+from pydantic import ValidationError
+
 from sparsedff.bench.oracles import applies, oracle_field, oracle_pose
 from sparsedff.bench.pose_error import pose_error, truth_pose
-from sparsedff.bench.run_config import RUN_FORMAT, RUN_OUTPUT, Layout, RunSettings
+from sparsedff.bench.run_config import RUN_FORMAT, RUN_OUTPUT, Layout, RunScope, RunSettings
 from sparsedff.bench.run_report import collect, format_report, summarise, trial_gallery
 from sparsedff.bench.suite import Suite, TaskSpec, has_clutter, load_suite, source_request, target_request
 from sparsedff.errors import InputError
 from sparsedff.interrupt import signal_actions
 from sparsedff.methods import METHODS
 from sparsedff.outputs import claim_directory
+from sparsedff.validation import option_error
 from sparsedff.versions import software_versions
 
 
@@ -336,10 +339,10 @@ def main_run(
     methods = list(methods) if methods else list(METHODS)
     for m in methods:
         settings.fit_config(m)  # an unknown method or a bad --refine fails before anything is written
-    if trials is not None and trials < 1:
-        raise InputError("--trials", f"must be positive, got {trials}")
-    if workers < 1:
-        raise InputError("--workers", f"must be positive, got {workers}")
+    try:
+        RunScope(trials=trials, workers=workers)
+    except ValidationError as exc:
+        raise option_error(exc) from None
     loaded = loaded.model_copy(update={"tasks": select_tasks(loaded, tasks, trials, settings.seed_offset)})
     out = Path(out)
     claim_directory(out, RUN_OUTPUT)

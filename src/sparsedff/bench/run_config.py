@@ -46,6 +46,18 @@ def method_config(method: str, base: FitConfig | None = None) -> FitConfig:
     return benchmark_method(method).fit_config(base)
 
 
+class RunScope(BaseModel):
+    """How much of a suite a run does and with how many processes (``bench run --trials``,
+    ``--workers``); checked before anything is written."""
+
+    model_config = ConfigDict(extra="forbid", frozen=True)
+
+    trials: int | None = Field(None, ge=1)
+    """Trials per task instead of the suite's (``None``: the suite's)."""
+    workers: int = Field(1, ge=1)
+    """Parallel worker processes."""
+
+
 class RunSettings(BaseModel):
     """What a benchmark run fixes for every task and method (recorded in ``results.json``; a
     resumed run must have the same)."""
