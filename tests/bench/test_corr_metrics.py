@@ -19,14 +19,11 @@ from sparsedff.bench.corr_metrics import (
     rigid_truth,
     view_consistency,
 )
+from sparsedff.transforms import make_transform_np, yaw_matrix_np
 
 
 def _yaw_pose(yaw_deg: float, t: tuple[float, float, float]) -> np.ndarray:
-    c, s = math.cos(math.radians(yaw_deg)), math.sin(math.radians(yaw_deg))
-    T = np.eye(4)
-    T[:3, :3] = [[c, -s, 0.0], [s, c, 0.0], [0.0, 0.0, 1.0]]
-    T[:3, 3] = t
-    return T
+    return make_transform_np(yaw_matrix_np(yaw_deg), np.asarray(t, dtype=np.float64))
 
 
 def _random_pose(rng: np.random.Generator) -> np.ndarray:

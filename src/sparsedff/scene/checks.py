@@ -26,16 +26,16 @@ def _fmt(values: npt.ArrayLike) -> str:
     return "[" + ", ".join(f"{x:.6g}" for x in np.asarray(values, dtype=np.float64).ravel()) + "]"
 
 
-def _finite_3x3(value: Any, source: str | os.PathLike[str], field: str) -> FloatArray:
-    """``value`` as a (3, 3) float64 array of finite numbers, else the :class:`InputError`."""
+def _finite_matrix(value: Any, n: int, source: str | os.PathLike[str], field: str) -> FloatArray:
+    """``value`` as an (n, n) float64 array of finite numbers, else the :class:`InputError`."""
     try:
         arr = np.asarray(value, dtype=np.float64)
     except (ValueError, TypeError):
         raise InputError(
-            source, f"{field}: must be a 3×3 matrix of numbers (ragged rows)"
+            source, f"{field}: must be a {n}×{n} matrix of numbers (ragged rows)"
         ) from None
-    if arr.shape != (3, 3):
-        raise InputError(source, f"{field}: must be 3×3, got shape {_shape(arr.shape)}")
+    if arr.shape != (n, n):
+        raise InputError(source, f"{field}: must be {n}×{n}, got shape {_shape(arr.shape)}")
     if not np.all(np.isfinite(arr)):
         raise InputError(source, f"{field}: contains NaN or infinity")
     return arr
@@ -50,7 +50,7 @@ def check_intrinsics(K: Any, source: str | os.PathLike[str], field: str = "K") -
     Raises:
         InputError: naming ``source``, with the problem prefixed by ``field``.
     """
-    arr = _finite_3x3(K, source, field)
+    arr = _finite_matrix(K, 3, source, field)
     if not np.allclose(arr[2], [0.0, 0.0, 1.0], rtol=0.0, atol=EXACT_TOLERANCE):
         raise InputError(source, f"{field}: last row must be [0, 0, 1], got {_fmt(arr[2])}")
     if abs(arr[1, 0]) > EXACT_TOLERANCE:
@@ -71,7 +71,7 @@ def check_rotation(R: Any, source: str | os.PathLike[str], field: str) -> FloatA
     Raises:
         InputError: naming ``source``, with the problem prefixed by ``field``.
     """
-    arr = _finite_3x3(R, source, field)
+    arr = _finite_matrix(R, 3, source, field)
     _check_orthonormal(arr, source, field)
     return arr
 
@@ -102,16 +102,7 @@ def check_rigid(T: Any, source: str | os.PathLike[str], field: str = "cam_to_wor
     Raises:
         InputError: naming ``source``, with the problem prefixed by ``field``.
     """
-    try:
-        arr = np.asarray(T, dtype=np.float64)
-    except (ValueError, TypeError):
-        raise InputError(
-            source, f"{field}: must be a 4×4 matrix of numbers (ragged rows)"
-        ) from None
-    if arr.shape != (4, 4):
-        raise InputError(source, f"{field}: must be 4×4, got shape {_shape(arr.shape)}")
-    if not np.all(np.isfinite(arr)):
-        raise InputError(source, f"{field}: contains NaN or infinity")
+    arr = _finite_matrix(T, 4, source, field)
     if not np.allclose(arr[3], [0.0, 0.0, 0.0, 1.0], rtol=0.0, atol=EXACT_TOLERANCE):
         raise InputError(source, f"{field}: last row must be [0, 0, 0, 1], got {_fmt(arr[3])}")
     _check_orthonormal(arr[:3, :3], source, field)

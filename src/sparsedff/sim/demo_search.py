@@ -40,7 +40,7 @@ import time
 from collections.abc import Callable, Iterable, Sequence
 from dataclasses import dataclass
 from pathlib import Path
-from typing import Any
+from typing import Any, TypeVar
 
 import mujoco
 import numpy as np
@@ -57,6 +57,7 @@ from sparsedff.sim.handsim import Contact, GraspSim, HAND_PREFIX, build_grasp_si
 from sparsedff.transforms import matrix_to_quat_np, mean_rotation_np, rotvec_to_matrix_np
 
 FloatArray = npt.NDArray[np.float64]
+T = TypeVar("T")
 
 
 @dataclass(frozen=True)
@@ -403,23 +404,45 @@ def _search_grasps(
     """The candidates of :func:`synthesize_demo` at the aim points and normals ``aims``, until
     ``keep`` robust ones are found or ``max_candidates`` are tried: the robust ones, in the order
     found; ``counts`` is updated in place."""
-    points, normals = aims
-    ranges = synergy_ranges(hand)
     chains = hand_chains(sim)
-    face_y = palm_face_y(hand)
     need = max(0, config.perturbations - config.allowed_failures)
-    found: list[_Candidate] = []
+
+    def judge(sampled: tuple[FloatArray, FloatArray], q_closed: FloatArray) -> _Candidate | None:
+        if not _open_hand_clear(sim, *sampled, config):
+            return None
+        counts["clear"] += 1
+        return _judge_grasp(sim, sampled, q_closed, chains, prior, rng, config, need, counts)
+
+    return search_candidates(hand, aims, synergy_ranges(hand), rng, config, counts, progress, judge)
+
+
+def search_candidates(
+    hand: HandModel,
+    aims: tuple[FloatArray, FloatArray],
+    ranges: FloatArray,
+    rng: np.random.Generator,
+    config: DemoConfig | TouchDemoConfig,
+    counts: dict[str, int],
+    progress: Callable[[dict[str, int]], None] | None,
+    judge: Callable[[tuple[FloatArray, FloatArray], FloatArray], T | None],
+) -> list[T]:
+    """The candidate loop both demo searches share: up to ``max_candidates`` times, draw an aim
+    point of ``aims`` (points, normals), a palm pose at it (:func:`sample_palm`) and a hand
+    shape within ``ranges`` (F, 2), and keep what ``judge(palm, q)`` returns unless ``None``,
+    until ``keep`` are kept. The random draws come in this order for every candidate."""
+    points, normals = aims
+    face_y = palm_face_y(hand)
+    found: list[T] = []
     for _ in range(config.max_candidates):
         if progress is not None and counts["candidates"]:
             progress(dict(counts))
         counts["candidates"] += 1
         i = int(rng.integers(len(points)))
         sampled = sample_palm(points[i], normals[i], rng, config, face_y)
-        q_closed = couple_joints(hand, rng.uniform(ranges[:, 0], ranges[:, 1]))
-        if sampled is None or not _open_hand_clear(sim, *sampled, config):
+        q = couple_joints(hand, rng.uniform(ranges[:, 0], ranges[:, 1]))
+        if sampled is None:
             continue
-        counts["clear"] += 1
-        candidate = _judge_grasp(sim, sampled, q_closed, chains, prior, rng, config, need, counts)
+        candidate = judge(sampled, q)
         if candidate is None:
             continue
         found.append(candidate)

@@ -27,14 +27,13 @@ from sparsedff.sim.demo_search import (
     hand_chains,
     hand_fits,
     oriented,
-    palm_face_y,
     perturb,
-    sample_palm,
+    search_candidates,
     synergy_ranges,
     world_triangles,
 )
 from sparsedff.sim.grasp_config import GraspConfig
-from sparsedff.sim.handsim import GraspSim, build_grasp_sim, couple_joints, load_gt, open_joints, pregrasp_position, sample_triangles
+from sparsedff.sim.handsim import GraspSim, build_grasp_sim, load_gt, open_joints, pregrasp_position, sample_triangles
 from sparsedff.sim.touch import TouchOutcome, on_region, region_of, run_touch
 from sparsedff.transforms import matrix_to_quat_np
 
@@ -156,28 +155,13 @@ def _search_touches(
     """The candidates of :func:`synthesize_touch_demo` at the aim points and normals ``aims``,
     until ``keep`` robust ones are found or ``max_candidates`` are tried: the robust ones, in the
     order found; ``counts`` is updated in place."""
-    points, normals = aims
-    ranges = synergy_ranges(hand, TOUCH_SYNERGY)
     chains = hand_chains(sim)
-    face_y = palm_face_y(hand)
     need = max(0, config.perturbations - config.allowed_failures)
-    found: list[_Touch] = []
-    for _ in range(config.max_candidates):
-        if progress is not None and counts["candidates"]:
-            progress(dict(counts))
-        counts["candidates"] += 1
-        i = int(rng.integers(len(points)))
-        sampled = sample_palm(points[i], normals[i], rng, config, face_y)
-        q_shape = couple_joints(hand, rng.uniform(ranges[:, 0], ranges[:, 1]))
-        if sampled is None:
-            continue
-        candidate = _judge_touch(sim, sampled, q_shape, chains, part, rng, config, need, counts)
-        if candidate is None:
-            continue
-        found.append(candidate)
-        if len(found) >= config.keep:
-            break
-    return found
+
+    def judge(sampled: tuple[FloatArray, FloatArray], q_shape: FloatArray) -> _Touch | None:
+        return _judge_touch(sim, sampled, q_shape, chains, part, rng, config, need, counts)
+
+    return search_candidates(hand, aims, synergy_ranges(hand, TOUCH_SYNERGY), rng, config, counts, progress, judge)
 
 
 def _judge_touch(
