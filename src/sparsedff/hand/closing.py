@@ -229,7 +229,8 @@ def _close_fingers(hand: HandModel, p: npt.NDArray[np.float64], R: npt.NDArray[n
     joint_link = np.asarray([hand.joints[hand.joint_index(n)].link for n in hand.free_joint_names])
     lo, hi = free_joint_limits(hand)
     chosen: dict[int, npt.NDArray[np.int64]] = {}
-    for base, links in fingers(hand).items():
+    finger_links = fingers(hand)
+    for base, links in finger_links.items():
         joints = np.flatnonzero(np.isin(joint_link, links) & (direction != 0))
         if touching[links].any() and not (clear[links] <= config.contact_m).any() and len(joints):
             chosen[base] = joints
@@ -246,7 +247,7 @@ def _close_fingers(hand: HandModel, p: npt.NDArray[np.float64], R: npt.NDArray[n
     final = free.copy()
     flexed: dict[str, float] = {}
     for base, joints in chosen.items():
-        hits = np.flatnonzero((clear_k[:, fingers(hand)[base]] <= config.contact_m).any(axis=1))
+        hits = np.flatnonzero((clear_k[:, finger_links[base]] <= config.contact_m).any(axis=1))
         if len(hits):
             final[joints] = candidates[hits[0], joints]
             flexed[hand.link_names[base]] = float(k[hits[0]] * config.step_rad)

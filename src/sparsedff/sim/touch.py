@@ -39,6 +39,7 @@ from pydantic import BaseModel, ConfigDict, Field
 from sparsedff._version import __version__
 from sparsedff.atomic import write_json
 from sparsedff.errors import InputError
+from sparsedff.hand.closing import fingers
 from sparsedff.hand.model import HandModel, shadow_hand
 from sparsedff.hand.pose import HandPose
 from sparsedff.sim import builder
@@ -131,18 +132,13 @@ class TouchOutcome(BaseModel):
 
 
 def finger_bases(hand: HandModel) -> dict[str, str]:
-    """Each non-root link's finger, named by the finger's base link (a child of the root).
+    """Each non-root link's finger, named by the finger's base link (a child of the root;
+    :func:`sparsedff.hand.closing.fingers`).
 
     A finger touches when a link below its base does: the bases (the Shadow Hand's knuckles,
     ``lfmetacarpal`` and ``thbase``) sit in the palm."""
-    parents = hand.link_parents
-    out = {}
-    for link in range(1, hand.num_links):
-        a = link
-        while parents[a] != 0:
-            a = int(parents[a])
-        out[hand.link_names[link]] = hand.link_names[a]
-    return out
+    base_of = {int(link): base for base, links in fingers(hand).items() for link in links}
+    return {hand.link_names[link]: hand.link_names[base_of[link]] for link in range(1, hand.num_links)}
 
 
 def region_of(sim: GraspSim, part: str) -> BodyRegion:
