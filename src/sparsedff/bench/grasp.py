@@ -47,6 +47,7 @@ from typing import Any
 
 from pydantic import ValidationError
 
+from sparsedff.atomic import atomic_file, write_json
 from sparsedff.bench.oracles import applies, oracle_field, oracle_pose
 from sparsedff.bench.pose_error import pose_error, truth_pose
 from sparsedff.bench.run_config import RUN_FORMAT, RUN_OUTPUT, Layout, RunScope, RunSettings
@@ -139,7 +140,6 @@ def run_bench_trial(
 
     Returns the records written now (finished ones are skipped).
     """
-    from sparsedff.atomic import atomic_file
     from sparsedff.bench.cache import SceneCache
     from sparsedff.grasp_transfer import transfer_features
     from sparsedff.hand import shadow_hand
@@ -203,8 +203,7 @@ def run_bench_trial(
             "grasp_s": sum(outcome.timing_s.values()), "energy": energy, "target": request.model_dump(mode="json"),
             "render_s": render_s, "seed": [task.seed, trial], "pose_error": accuracy,
         }
-        with atomic_file(layout.record(task.name, trial, method)) as tmp:
-            tmp.write_text(json.dumps(record, indent=1, allow_nan=False) + "\n", encoding="utf-8")
+        write_json(layout.record(task.name, trial, method), record)
         records.append(record)
     return records
 
@@ -424,10 +423,7 @@ def _execute(suite: Suite, methods: Sequence[str], settings: RunSettings, layout
 def _write_results(out: Path, results: dict[str, Any], report: str, gallery: Callable[[], dict[str, Any]] | None) -> None:
     """``results.json``, ``report.md`` and (given a way to picture the trials) ``report.html``,
     each atomically, in that order."""
-    from sparsedff.atomic import atomic_file
-
-    with atomic_file(out / "results.json") as tmp:
-        tmp.write_text(json.dumps(results, indent=1, allow_nan=False) + "\n")
+    write_json(out / "results.json", results)
     with atomic_file(out / "report.md") as tmp:
         tmp.write_text(report)
     if gallery is not None:

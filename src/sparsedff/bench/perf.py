@@ -23,7 +23,6 @@ recorded. The scenes are rendered into ``cache`` (default a temporary directory)
 
 from __future__ import annotations
 
-import json
 import os
 import platform
 import statistics
@@ -66,8 +65,8 @@ def field_speedup(target: Any, queries: torch.Tensor, repeats: int = 5) -> dict[
     """Seconds per forward + backward of the optimiser's kNN field and of the dense all-points
     IDW on the same (B, Q, 3) queries, and their ratio (medians; the fields must agree where
     no query is far, which is checked on the way)."""
-    from sparsedff.field.field import dense_reference_query
     from sparsedff.field.fast_query import FastFieldQuery
+    from sparsedff.field.field import dense_reference_query
 
     fast = FastFieldQuery(target)
     points, features = target.points.to(torch.float32), target.features.to(torch.float32)
@@ -219,13 +218,13 @@ def _paper_config_quality(source: Any, target_scene: Any, config: Any, demo: Any
 
 def main_perf(out: Path, cache: Path | None = None, quiet: bool = True) -> dict[str, Any]:
     """Everything ``sparsedff bench perf`` does; writes ``out`` (JSON, atomically) and returns it."""
-    from sparsedff.atomic import atomic_file
+    from sparsedff.atomic import write_json
+    from sparsedff.grasp_transfer import transfer
     from sparsedff.hand import shadow_hand
     from sparsedff.hand.optimize import OptimizeConfig
     from sparsedff.model import FitConfig
     from sparsedff.pipeline import fit
     from sparsedff.sim.demo_store import stored_demo
-    from sparsedff.grasp_transfer import transfer
 
     task, source, target_scene, src_gt, tgt_gt = _perf_scenes(cache)
     hand = shadow_hand()
@@ -268,8 +267,7 @@ def main_perf(out: Path, cache: Path | None = None, quiet: bool = True) -> dict[
         "cpu_count": os.cpu_count(),
         "scene_pair": {"suite": PERF_SUITE, "task": PERF_TASK, "trial": 0},
     }
-    with atomic_file(Path(out)) as tmp_file:
-        tmp_file.write_text(json.dumps(figures, indent=1, allow_nan=False) + "\n")
+    write_json(Path(out), figures)
     return figures
 
 

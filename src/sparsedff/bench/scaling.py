@@ -56,8 +56,8 @@ def _isolated(fn: Any, *args: Any) -> dict[str, Any]:
 
 
 def _baseline_job() -> dict[str, Any]:
-    import sparsedff.pipeline  # noqa: F401 - the imports are what is measured
     import sparsedff.grasp_transfer  # noqa: F401
+    import sparsedff.pipeline  # noqa: F401 - the imports are what is measured
 
     return {"peak_rss_mb": peak_rss_mb()}
 
@@ -117,12 +117,12 @@ def _fit_job(scene: str, out: str, voxel_m: float | None, iterations: int | None
 
 
 def _transfer_job(model_dir: str, scene: str, restarts: int, query_points: int, iterations: int | None) -> dict[str, Any]:
+    from sparsedff.grasp_transfer import transfer
     from sparsedff.hand import shadow_hand
     from sparsedff.hand.optimize import OptimizeConfig
     from sparsedff.hand.surface import SurfaceSamplingConfig
     from sparsedff.model import load_model
     from sparsedff.scene.io import read_scene
-    from sparsedff.grasp_transfer import transfer
 
     model = load_model(Path(model_dir))
     target = read_scene(scene)
@@ -255,12 +255,11 @@ def plot_scaling(scaling: dict[str, Any], out: Path) -> None:
 
 def write_scaling(out: Path, figures: dict[str, Any]) -> None:
     """Add ``figures`` as the ``scaling`` section of the PERF.json at ``out``."""
-    from sparsedff.atomic import atomic_file
+    from sparsedff.atomic import write_json
 
     data = json.loads(Path(out).read_text()) if Path(out).is_file() else {}
     data["scaling"] = figures
-    with atomic_file(Path(out)) as tmp:
-        tmp.write_text(json.dumps(data, indent=1, allow_nan=False) + "\n")
+    write_json(Path(out), data)
 
 
 def format_scaling(figures: dict[str, Any]) -> str:
