@@ -51,6 +51,17 @@ def test_sim_scene_then_fuse(tmp_path, capsys):
         (["bench", "corr", "--tasks", "box9", "--out", "{tmp}/s"], "box9"),
         (["bench", "corr", "--refine", "temperature", "--out", "{tmp}/s"], "--refine"),
         (["bench", "corr", "--noise", "loud", "--out", "{tmp}/s"], "--noise"),
+        # ranges: checked by each command's settings model, named by the flag (issue 15)
+        (["fit", "--scene", "{tmp}/x", "--demo", "{tmp}/d.json", "--out", "{tmp}/s", "--iterations", "0"], "--iterations"),
+        (["transfer", "--model", "{tmp}/m", "--scene", "{tmp}/x", "--out", "{tmp}/s", "--restarts", "0"], "--restarts"),
+        (["transfer", "--model", "{tmp}/m", "--scene", "{tmp}/x", "--out", "{tmp}/s", "--threads", "0"], "--threads"),
+        (["transfer", "--model", "{tmp}/m", "--scene", "{tmp}/x", "--out", "{tmp}/s", "--joint-prior-weight", "-1"],
+         "--joint-prior-weight"),
+        (["demo", "--trial", "-1", "--out", "{tmp}/s"], "--trial"),
+        (["bench", "corr", "--width", "8", "--out", "{tmp}/s"], "--width"),
+        (["bench", "corr", "--poses", "0", "--out", "{tmp}/s"], "--poses"),
+        (["bench", "run", "--drop-views", "-1", "--out", "{tmp}/s"], "--drop-views"),
+        (["bench", "run", "--seed-offset", "-1", "--out", "{tmp}/s"], "--seed-offset"),
     ],
 )
 def test_bad_input_is_one_line_exit_2_and_writes_nothing(tmp_path, capsys, args, names):

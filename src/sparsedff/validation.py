@@ -41,6 +41,15 @@ def _loc(parts: Sequence[int | str]) -> str:
     return out or "(top level)"
 
 
+def _with_input(error: Mapping[str, object], problem: str) -> str:
+    """``problem`` and, when it is short, the value that caused it (``…, got 1.0``)."""
+    if "input" in error and error.get("type") != "missing":
+        shown = json.dumps(error["input"], default=str)
+        if len(shown) <= 40:
+            return f"{problem}, got {shown}"
+    return problem
+
+
 def validation_problem(error: ValidationError) -> str:
     """A pydantic error as one lower-case line: the first problem and a count of the others."""
     errors = error.errors()
@@ -50,11 +59,7 @@ def validation_problem(error: ValidationError) -> str:
         problem = f"missing required key '{where}'"
     else:
         msg = _PYDANTIC_MESSAGES.get(first["type"], first["msg"])
-        problem = f"{where}: {msg[:1].lower()}{msg[1:]}"
-        if "input" in first:
-            shown = json.dumps(first["input"], default=str)
-            if len(shown) <= 40:
-                problem += f", got {shown}"
+        problem = _with_input(first, f"{where}: {msg[:1].lower()}{msg[1:]}")
     if len(errors) > 1:
         problem += f" (and {len(errors) - 1} more problem{'s' if len(errors) > 2 else ''})"
     return problem
@@ -99,7 +104,7 @@ def option_error(error: ValidationError, flags: Mapping[str, str] | None = None,
             "prune": "--prune"}`` for a model with both kinds of overrides).
     """
     first = error.errors()[0]
-    msg = first["msg"].lower()
+    msg = _with_input(first, first["msg"].lower())
     loc = [str(p) for p in first["loc"]]
     if isinstance(override, Mapping) and loc and loc[0] in override:
         return InputError(override[loc[0]], f"invalid override {'.'.join(loc[1:])}: {msg}")

@@ -63,7 +63,7 @@ from typing import Any, Literal
 
 import numpy as np
 import numpy.typing as npt
-from pydantic import BaseModel, ConfigDict, ValidationError
+from pydantic import BaseModel, ConfigDict, Field, ValidationError
 
 from sparsedff.atomic import atomic_directory
 from sparsedff.bench.cache import CachedScene, SceneCache, _digest
@@ -410,12 +410,20 @@ def main_corr(
 
 
 class CorrScope(BaseModel):
-    """Which split a correspondence run uses (``bench corr --split``)."""
+    """What a correspondence run covers (``bench corr``'s ``--split``, ``--poses``, ``--width``,
+    ``--height`` and ``--iterations``; ``None``: the default, :func:`main_corr`)."""
 
     model_config = ConfigDict(extra="forbid", frozen=True)
 
     split: Literal["val", "test"] = "test"
     """``test`` (reported) or ``val`` (choosing defaults; :data:`~sparsedff.bench.corr_tasks.SPLIT_SEEDS`)."""
+    poses: int | None = Field(None, ge=1)
+    """Target scenes per task."""
+    width: int | None = Field(None, ge=16)
+    height: int | None = Field(None, ge=16)
+    """Render resolution, pixels."""
+    iterations: int | None = Field(None, ge=1)
+    """φ training iterations."""
 
 
 def _settings(
@@ -430,7 +438,7 @@ def _settings(
         InputError: for an invalid override, split, task or method (naming the option).
     """
     try:
-        CorrScope(split=split)
+        CorrScope(split=split, poses=poses, width=width, height=height, iterations=iterations)
     except ValidationError as exc:
         raise option_error(exc) from None
     base_seed = SPLIT_SEEDS[split]

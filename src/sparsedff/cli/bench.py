@@ -43,10 +43,10 @@ def bench_corr(
     noise: Annotated[str | None, typer.Option(help="Comma-separated depth-noise σ at 1 m, metres.")] = None,
     seeds: Annotated[str | None, typer.Option(help="Comma-separated training seeds.")] = None,
     split: Annotated[str, typer.Option(help="test (report) or val (choose defaults).")] = "test",
-    poses: Annotated[int | None, typer.Option(help="Target scenes per task.", min=1)] = None,
-    width: Annotated[int | None, typer.Option(help="Render width, pixels.", min=16)] = None,
-    height: Annotated[int | None, typer.Option(help="Render height, pixels.", min=16)] = None,
-    iterations: Annotated[int | None, typer.Option(help="φ training iterations.", min=1)] = None,
+    poses: Annotated[int | None, typer.Option(help="Target scenes per task.")] = None,
+    width: Annotated[int | None, typer.Option(help="Render width, pixels.")] = None,
+    height: Annotated[int | None, typer.Option(help="Render height, pixels.")] = None,
+    iterations: Annotated[int | None, typer.Option(help="φ training iterations.")] = None,
     cache: Annotated[Path | None, typer.Option(help="Cache of scenes, features and trained φ.")] = None,
     refine: Annotated[list[str] | None, typer.Option(help="Override a RefineConfig field: KEY=VALUE (repeatable).")] = None,
     prune: Annotated[list[str] | None, typer.Option(help="Override a PruneConfig field: KEY=VALUE (repeatable).")] = None,
@@ -83,29 +83,29 @@ def bench_run(
     trials: Annotated[int | None, typer.Option(help="Trials per task instead of the suite's.")] = None,
     tasks: Annotated[str | None, typer.Option(help="Comma-separated task names of the suite (default all).")] = None,
     workers: Annotated[int, typer.Option(help="Parallel worker processes.")] = 1,
-    width: Annotated[int, typer.Option(help="Render width, pixels.", min=16)] = 640,
-    height: Annotated[int, typer.Option(help="Render height, pixels.", min=16)] = 480,
+    width: Annotated[int, typer.Option(help="Render width, pixels.")] = 640,
+    height: Annotated[int, typer.Option(help="Render height, pixels.")] = 480,
     depth_noise_m: Annotated[float | None, typer.Option(help="Target depth noise σ at 1 m (default: the simulator's).")] = None,
-    fit_iterations: Annotated[int | None, typer.Option(help="φ training iterations (default: fit's).", min=1)] = None,
-    restarts: Annotated[int | None, typer.Option(help="Optimiser restarts (default: transfer's).", min=1)] = None,
-    iterations: Annotated[int | None, typer.Option(help="Optimiser iterations (default: transfer's).", min=0)] = None,
+    fit_iterations: Annotated[int | None, typer.Option(help="φ training iterations (default: fit's).")] = None,
+    restarts: Annotated[int | None, typer.Option(help="Optimiser restarts (default: transfer's).")] = None,
+    iterations: Annotated[int | None, typer.Option(help="Optimiser iterations (default: transfer's).")] = None,
     surface_distance_weight: Annotated[
-        float | None, typer.Option(help="λdist of the surface-distance term (0 = the paper's energy).", min=0.0)
+        float | None, typer.Option(help="λdist of the surface-distance term (0 = the paper's energy).")
     ] = None,
     joint_prior_weight: Annotated[
-        float | None, typer.Option(help="λprior of the joint-prior term, per radian (0 = off).", min=0.0)
+        float | None, typer.Option(help="λprior of the joint-prior term, per radian (0 = off).")
     ] = None,
     no_feature_init: Annotated[bool, typer.Option("--no-feature-init", help="Transfer without the feature-guided initial guess.")] = False,
     no_halving: Annotated[bool, typer.Option("--no-halving", help="Transfer without successive halving of the restarts.")] = False,
     align_views: Annotated[bool, typer.Option("--align-views", help="Refine the views' calibration by multi-view ICP.")] = False,
-    drop_views: Annotated[int, typer.Option(help="Target views withheld from the method (sensor fault).", min=0)] = 0,
-    extrinsic_noise_m: Annotated[float, typer.Option(help="Calibration error of every target view, metres.", min=0.0)] = 0.0,
-    extrinsic_noise_deg: Annotated[float, typer.Option(help="Calibration error of every target view, degrees.", min=0.0)] = 0.0,
+    drop_views: Annotated[int, typer.Option(help="Target views withheld from the method (sensor fault).")] = 0,
+    extrinsic_noise_m: Annotated[float, typer.Option(help="Calibration error of every target view, metres.")] = 0.0,
+    extrinsic_noise_deg: Annotated[float, typer.Option(help="Calibration error of every target view, degrees.")] = 0.0,
     missing_depth_fraction: Annotated[
-        float, typer.Option(help="Fraction of every target view's depth pixels lost, in blobs (sensor fault).", min=0.0)
+        float, typer.Option(help="Fraction of every target view's depth pixels lost, in blobs (sensor fault).")
     ] = 0.0,
     refine: Annotated[list[str] | None, typer.Option(help="Override a RefineConfig field of the methods with φ: KEY=VALUE (repeatable).")] = None,
-    seed_offset: Annotated[int, typer.Option(help="Added to every task's seed: other placements (validation).", min=0)] = 0,
+    seed_offset: Annotated[int, typer.Option(help="Added to every task's seed: other placements (validation).")] = 0,
     no_closing: Annotated[bool, typer.Option("--no-closing", help="Transfer without closing onto the target after the optimisation.")] = False,
     closing: Annotated[list[str] | None, typer.Option(help="Override a ClosingConfig field: KEY=VALUE (repeatable).")] = None,
     html: Annotated[bool, typer.Option("--html", help="Also write report.html (table, chart, trial gallery).")] = False,

@@ -29,16 +29,19 @@ from sparsedff.methods import DEFAULT_METHOD
 def demo_command(
     out: Annotated[Path, typer.Option("--out", help="Directory for the scenes, model, result and outcome.")] = Path("out/demo"),
     quick: Annotated[bool, typer.Option("--quick", help="Small version (320×240, short training and optimisation).")] = False,
-    trial: Annotated[int, typer.Option(help="Which target placement of the bowl1_to_mug task.", min=0)] = 0,
+    trial: Annotated[int, typer.Option(help="Which target placement of the bowl1_to_mug task.")] = 0,
     method: Annotated[str, typer.Option(help=f"Named method: {', '.join(METHOD_NAMES)}.")] = DEFAULT_METHOD,
     quiet: Annotated[bool, typer.Option("--quiet", help="Print nothing.")] = False,
 ) -> None:
     """The whole pipeline on Bowl1 → Mug: render, demo, fit, transfer, execute; print success."""
+    from sparsedff.cli.settings import settings_of
     from sparsedff.end_to_end import DemoSettings, run_demo
     from sparsedff.methods import get_method
 
     get_method(method)  # an unknown name is one line naming --method
-    settings = DemoSettings.quick(trial, method) if quick else DemoSettings(trial=trial, method=method)
+    settings = settings_of(DemoSettings, trial=trial, method=method)
+    if quick:
+        settings = DemoSettings.quick(settings.trial, settings.method)
     summary = run_demo(out, settings, log=lambda m: _say(quiet, m))
     p = summary["paths"]
     verdict = "success" if summary["success"] else "failure"
@@ -53,7 +56,7 @@ def fit_command(
     demo: Annotated[Path, typer.Option("--demo", help="Demo hand pose JSON on the source scene.")],
     out: Annotated[Path, typer.Option("--out", help="Model directory to write.")],
     backbone: Annotated[str | None, typer.Option(help="2D backbone name or a local DINOv2 directory.")] = None,
-    iterations: Annotated[int | None, typer.Option(help="Refinement training iterations.", min=1)] = None,
+    iterations: Annotated[int | None, typer.Option(help="Refinement training iterations.")] = None,
     seed: Annotated[int | None, typer.Option(help="Training seed.")] = None,
     method: Annotated[
         str, typer.Option(help=f"Named method (sparsedff.methods): {', '.join(METHOD_NAMES)}.")
@@ -69,24 +72,19 @@ def fit_command(
     quiet: Annotated[bool, typer.Option("--quiet", help="Print nothing.")] = False,
 ) -> None:
     """Build the source feature field and train the refinement network; write the model directory."""
+    from sparsedff.cli.settings import FIT_FLAGS, FitSettings, settings_of
     from sparsedff.hand.pose import read_pose
-    from sparsedff.methods import get_method, method_from_switches
+    from sparsedff.methods import get_method
     from sparsedff.model import MODEL_OUTPUT, save_model
     from sparsedff.outputs import claim_directory
     from sparsedff.pipeline import fit
     from sparsedff.scene.io import read_scene
 
-    chosen = get_method(method)
-    config = method_from_switches(chosen.refine and not no_refine, chosen.prune and not no_prune).fit_config()
-    updates: dict[str, object] = {}
-    if backbone is not None:
-        updates["backbone"] = backbone
-    if config.refine is not None and (iterations is not None or seed is not None):
-        refine_updates = {k: v for k, v in (("iterations", iterations), ("seed", seed)) if v is not None}
-        updates["refine"] = config.refine.model_copy(update=refine_updates)
-    if align_views:
-        updates["cloud"] = config.cloud.model_copy(update={"align_views": True})
-    config = config.model_copy(update=updates)
+    get_method(method)  # an unknown name is one line naming --method, as before
+    config = settings_of(
+        FitSettings, FIT_FLAGS, method=method, refine=not no_refine, prune=not no_prune, backbone=backbone,
+        iterations=iterations, seed=seed, align_views=align_views,
+    ).fit_config()
 
     pose, warnings = read_pose(demo, _hand(hand, hand_root), clamp=clamp)
     for w in warnings:
@@ -133,22 +131,22 @@ def transfer_command(
     model: Annotated[Path, typer.Option("--model", help="Model directory from `fit`.")],
     scene: Annotated[Path, typer.Option("--scene", help="Target scene directory.")],
     out: Annotated[Path, typer.Option("--out", help="Result hand pose JSON to write.")],
-    restarts: Annotated[int | None, typer.Option(help="Restarts optimised as one batch.", min=1)] = None,
-    iterations: Annotated[int | None, typer.Option(help="Adam iterations (paper: 300).", min=0)] = None,
+    restarts: Annotated[int | None, typer.Option(help="Restarts optimised as one batch.")] = None,
+    iterations: Annotated[int | None, typer.Option(help="Adam iterations (paper: 300).")] = None,
     seed: Annotated[int | None, typer.Option(help="Seed of the initialisation and sampling.")] = None,
     no_feature_init: Annotated[
         bool, typer.Option("--no-feature-init", help="Skip the feature-guided rigid initial guess.")
     ] = False,
     surface_distance_weight: Annotated[
         float | None,
-        typer.Option(help="λdist of the surface-distance term, per metre (0 = the paper's energy).", min=0.0),
+        typer.Option(help="λdist of the surface-distance term, per metre (0 = the paper's energy)."),
     ] = None,
     joint_prior_weight: Annotated[
-        float | None, typer.Option(help="λprior of the joint-prior term, per radian (0 = off).", min=0.0)
+        float | None, typer.Option(help="λprior of the joint-prior term, per radian (0 = off).")
     ] = None,
     record: Annotated[bool, typer.Option("--record", help="Keep the optimisation's history in the result (for viz).")] = False,
     threads: Annotated[
-        int | None, typer.Option(help="Threads of the optimiser (default: torch's, one per core).", min=1)
+        int | None, typer.Option(help="Threads of the optimiser (default: torch's, one per core).")
     ] = None,
     no_halving: Annotated[
         bool, typer.Option("--no-halving", help="Run every restart to the end (no successive halving; 3-4× slower).")
@@ -161,41 +159,31 @@ def transfer_command(
     quiet: Annotated[bool, typer.Option("--quiet", help="Print nothing.")] = False,
 ) -> None:
     """Transfer the model's demo grasp to a new scene by optimising the hand on the feature field."""
-    from sparsedff.hand.init import InitConfig
-    from sparsedff.hand.optimize import OptimizeConfig
+    from sparsedff.cli.settings import TRANSFER_FLAGS, TransferSettings, settings_of
+    from sparsedff.grasp_transfer import transfer
     from sparsedff.model import load_model
     from sparsedff.scene.io import read_scene
-    from sparsedff.grasp_transfer import transfer
 
+    settings = settings_of(
+        TransferSettings, TRANSFER_FLAGS, restarts=restarts, iterations=iterations, seed=seed,
+        feature_init=not no_feature_init, surface_distance=surface_distance_weight, joint_prior=joint_prior_weight,
+        record=record, threads=threads, halving=not no_halving,
+    )
+    closing = _closing_config(no_closing, None)
     _file_out(out)
     fitted = load_model(model)
     hand_model = _hand(hand, hand_root)
     fitted_demo, _ = fitted.demo.validate(hand_model, model / "demo.json")
     fitted = replace(fitted, demo=fitted_demo)
     target = read_scene(scene)
-    opt_updates: dict[str, object] = {
-        k: v for k, v in (("restarts", restarts), ("iterations", iterations), ("seed", seed), ("threads", threads))
-        if v is not None
-    }
-    weights = {k: v for k, v in (("surface_distance", surface_distance_weight), ("joint_prior", joint_prior_weight))
-               if v is not None}
-    if weights:
-        opt_updates["weights"] = OptimizeConfig().weights.model_copy(update=weights)
-    if record:
-        opt_updates["record_terms"] = True
-    if no_halving:
-        opt_updates["halve_at"] = ()
-    init_updates: dict[str, object] = {"feature_guided": not no_feature_init}
-    if seed is not None:
-        init_updates["seed"] = seed
     result = transfer(
         fitted,
         target,
         hand_model,
-        OptimizeConfig().model_copy(update=opt_updates),
-        InitConfig().model_copy(update=init_updates),
+        settings.optimize_config(),
+        settings.init_config(),
         inputs={"model": str(model), "scene": str(scene)},
-        closing=_closing_config(no_closing, None),
+        closing=closing,
     )
     result.pose.write(out)
     e = result.pose.energy or {}
