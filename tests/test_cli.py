@@ -62,6 +62,8 @@ def test_sim_scene_then_fuse(tmp_path, capsys):
         (["bench", "corr", "--poses", "0", "--out", "{tmp}/s"], "--poses"),
         (["bench", "run", "--drop-views", "-1", "--out", "{tmp}/s"], "--drop-views"),
         (["bench", "run", "--seed-offset", "-1", "--out", "{tmp}/s"], "--seed-offset"),
+        (["bench", "run", "--touch", "press_m=-1", "--out", "{tmp}/s"], "--touch"),
+        (["bench", "run", "--touch", "reach=1", "--out", "{tmp}/s"], "--touch"),
     ],
 )
 def test_bad_input_is_one_line_exit_2_and_writes_nothing(tmp_path, capsys, args, names):

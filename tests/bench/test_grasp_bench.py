@@ -16,6 +16,7 @@ from sparsedff.bench.suite import load_suite
 from sparsedff.errors import InputError
 from sparsedff.scene.io import read_scene
 from sparsedff.sim.tabletop import SceneRequest
+from sparsedff.sim.touch import TouchConfig
 
 TINY = RunSettings(width=160, height=120, fit_iterations=20, restarts=2, iterations=4)
 
@@ -110,8 +111,10 @@ def test_a_touch_task_runs_end_to_end_and_is_judged_by_the_part_it_touches(tmp_p
     path = tmp_path / "suite.yaml"
     path.write_text(TOUCH_SUITE)
     out = tmp_path / "run"
-    results = G.main_run(out, path, ["dff"], trials=1, settings=TINY, quiet=True)
+    settings = TINY.model_copy(update={"touch": TouchConfig(press_m=0.02)})  # bench run --touch press_m=0.02
+    results = G.main_run(out, path, ["dff"], trials=1, settings=settings, quiet=True)
     (row,) = results["rows"]
+    assert results["config"]["settings"]["touch"]["press_m"] == 0.02
     assert row["trials"] == 1 and row["median_lift_m"] is None and results["config"]["prepared"][0]["demo"] == "stored"
     layout = Layout(out / "work")
     record = json.loads(layout.record("caress", 0, "dff").read_text())
@@ -119,6 +122,7 @@ def test_a_touch_task_runs_end_to_end_and_is_judged_by_the_part_it_touches(tmp_p
     assert record["success"] == (record["reason"] == "touched")
     outcome = json.loads((layout.trial_dir("caress", 0) / "dff.outcome.json").read_text())
     assert outcome["format"] == "sparsedff-touch-outcome/1" and outcome["part"] == "head"
+    assert outcome["config"]["touch"] == settings.touch.model_dump(mode="json")
     assert "| caress | dff | " in (out / "report.md").read_text()
 
 

@@ -189,3 +189,28 @@ def test_the_guarded_press_lays_a_hovering_palm_on_the_part(monkey):
     assert run_touch(sim, hovering, "head").success
     assert run_touch(sim, hovering, "head", TouchConfig(press_m=0.0)).reason == "missed"
     assert TouchConfig().duration_s == pytest.approx(0.3 + 0.7 + 0.01 / 0.03 + 0.3)
+
+
+def test_a_longer_press_reaches_a_palm_that_stops_centimetres_short(monkey):
+    _, sim = monkey
+    demo = stored_demo("monkey", part="head")
+    short = HandPose(position=demo.position + 0.025 * demo.rotation[:, 1], quaternion_wxyz=demo.quaternion_wxyz,
+                     joints=demo.joints)
+    assert run_touch(sim, short, "head", TouchConfig(press_m=0.01)).reason == "missed"
+    assert run_touch(sim, short, "head", TouchConfig(press_m=0.04)).success
+
+
+def test_the_guarded_approach_stops_where_the_palm_first_touches(monkey):
+    _, sim = monkey
+    demo = stored_demo("monkey", part="head")
+    sunk = HandPose(position=demo.position - 0.006 * demo.rotation[:, 1], quaternion_wxyz=demo.quaternion_wxyz,
+                    joints=demo.joints)
+    free = run_touch(sim, sunk, "head", TouchConfig(guard_approach=False))
+    guarded = run_touch(sim, sunk, "head", TouchConfig(guard_approach=True))
+    palm_depth = [max((c.max_depth_m for c in o.contacts if c.hand_link == shadow_hand().root_body), default=0.0)
+                  for o in (free, guarded)]
+    assert guarded.palm_on_part and palm_depth[1] < palm_depth[0]
+    # a guarded approach that never touches is the unguarded trial
+    far = HandPose(position=demo.position + [0.0, 0.0, 0.3], quaternion_wxyz=demo.quaternion_wxyz, joints=demo.joints)
+    a, b = (_comparable(run_touch(sim, far, "head", TouchConfig(guard_approach=g))) for g in (True, False))
+    assert {k: v for k, v in a.items() if k != "config"} == {k: v for k, v in b.items() if k != "config"}

@@ -192,7 +192,7 @@ def run_bench_trial(
             outcome = execute_grasp(gt, pose, hand=hand, out=out)
             executed = {"lift_m": outcome.lift_m, "slip_m": outcome.slip_m}
         else:
-            touch = execute_touch(gt, pose, task.part, hand=hand, out=out)
+            touch = execute_touch(gt, pose, task.part, settings.touch, hand=hand, out=out)
             outcome, executed = touch, {"lift_m": None, "slip_m": None, "touch": {
                 "part": touch.part, "palm_on_part": touch.palm_on_part, "fingers_on_part": touch.fingers_on_part,
                 "elsewhere": touch.elsewhere, "max_depth_m": touch.max_depth_m}}

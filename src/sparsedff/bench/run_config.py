@@ -11,6 +11,7 @@ from pydantic import BaseModel, ConfigDict, Field, ValidationError
 
 from sparsedff.bench.perturb import SensorPerturbation
 from sparsedff.hand.closing import ClosingConfig
+from sparsedff.sim.touch import TouchConfig
 from sparsedff.methods import DEFAULT_METHOD, Method, get_method
 from sparsedff.model import FitConfig
 from sparsedff.outputs import OutputKind, format_is
@@ -96,6 +97,10 @@ class RunSettings(BaseModel):
     closing: ClosingConfig = ClosingConfig()
     """Closing onto the target after the optimisation (:mod:`sparsedff.hand.closing`;
     ``--no-closing``, ``--closing KEY=VALUE``)."""
+    touch: TouchConfig = TouchConfig()
+    """The touch test's protocol for the touch tasks (:mod:`sparsedff.sim.touch`;
+    ``--touch KEY=VALUE``); its success criterion is part of it, so a run that changes it says so
+    in ``results.json``."""
 
     def init_config(self) -> Any:
         from sparsedff.hand.init import InitConfig

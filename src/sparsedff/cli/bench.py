@@ -108,6 +108,7 @@ def bench_run(
     seed_offset: Annotated[int, typer.Option(help="Added to every task's seed: other placements (validation).")] = 0,
     no_closing: Annotated[bool, typer.Option("--no-closing", help="Transfer without closing onto the target after the optimisation.")] = False,
     closing: Annotated[list[str] | None, typer.Option(help="Override a ClosingConfig field: KEY=VALUE (repeatable).")] = None,
+    touch: Annotated[list[str] | None, typer.Option(help="Override a TouchConfig field of the touch tasks: KEY=VALUE (repeatable).")] = None,
     html: Annotated[bool, typer.Option("--html", help="Also write report.html (table, chart, trial gallery).")] = False,
     quiet: Annotated[bool, typer.Option("--quiet", help="Print nothing.")] = False,
 ) -> None:
@@ -125,9 +126,9 @@ def bench_run(
                                        "extrinsic_deg": extrinsic_noise_deg, "missing_depth": missing_depth_fraction},
                                feature_init=not no_feature_init, halving=not no_halving, align_views=align_views,
                                refine=parse_overrides(refine or [], "--refine"), seed_offset=seed_offset,
-                               closing=_closing_config(no_closing, closing))
+                               closing=_closing_config(no_closing, closing), touch=parse_overrides(touch or [], "--touch"))
     except ValidationError as exc:
-        raise option_error(exc, RUN_FLAGS) from None
+        raise option_error(exc, RUN_FLAGS, override={"touch": "--touch"}) from None
     command = "sparsedff " + " ".join(sys.argv[1:]) if sys.argv[1:3] == ["bench", "run"] else None
     results = main_run(out, suite, _csv(methods, "--methods"), trials, _csv(tasks, "--tasks"), workers, settings,
                        quiet=quiet, command=command, html=html)

@@ -35,14 +35,14 @@ from typing import Any, Literal
 import mujoco
 import numpy as np
 import numpy.typing as npt
-from pydantic import BaseModel, ConfigDict, Field
+from pydantic import ConfigDict
 
 from sparsedff._version import __version__
-from sparsedff.atomic import write_json
 from sparsedff.hand.model import HandModel, shadow_hand
 from sparsedff.hand.pose import HandPose
 from sparsedff.sim import builder
 from sparsedff.sim.grasp_config import GraspConfig
+from sparsedff.sim.outcome import ExecutionRecord
 from sparsedff.sim.handsim import (
     Contact,
     GraspSim,
@@ -62,7 +62,7 @@ FloatArray = npt.NDArray[np.float64]
 OUTCOME_FORMAT = "sparsedff-grasp-outcome/1"
 
 
-class GraspOutcome(BaseModel):
+class GraspOutcome(ExecutionRecord):
     """What happened to one executed grasp (the ``OUTCOME.json`` content).
 
     Heights and distances are metres, world frame. ``lift_m`` is the rise of the object's
@@ -98,22 +98,6 @@ class GraspOutcome(BaseModel):
     """The hand's contacts at the end of the hold."""
     contacts_grasped: list[Contact]
     """The hand's contacts at the end of the squeeze, before the lift."""
-    object: str
-    """The scene object's name."""
-    timing_s: dict[str, float]
-    """``build`` (scene and hand compiled) and ``simulate`` (the trial) wall seconds."""
-    config: dict[str, Any]
-    """The protocol (``grasp``) and the physics (``physics``) that produced the outcome."""
-    software: dict[str, str]
-    """Versions of sparsedff and MuJoCo."""
-    warnings: list[str] = Field(default_factory=list)
-    """What validating the pose changed (clamped joints) or noticed (couplings)."""
-    inputs: dict[str, str] = Field(default_factory=dict)
-    """The scene directory and pose file, where known."""
-
-    def write(self, path: str | Path) -> None:
-        """Write ``OUTCOME.json`` atomically (a temporary sibling, then a rename)."""
-        write_json(Path(path), self.model_dump(mode="json"))
 
 
 #: :class:`GraspConfig` fields that :func:`mount_hand` compiles into the model.
@@ -301,11 +285,4 @@ def execute_grasp(
     pose, notes = pose.validate(hand, source or "pose", clamp=True)
     gt = load_gt(scene)
     sim = build_grasp_sim(gt, config, hand)
-    outcome = run_trial(sim, pose, config, notes)
-    inputs = {} if isinstance(scene, dict) else {"scene": str(scene)}
-    if source is not None:
-        inputs["pose"] = str(source)
-    outcome = outcome.model_copy(update={"inputs": inputs})
-    if out is not None:
-        outcome.write(out)
-    return outcome
+    return run_trial(sim, pose, config, notes).with_inputs(scene, source, out)

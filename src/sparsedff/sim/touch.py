@@ -10,6 +10,8 @@ test (:mod:`sparsedff.sim.grasp`) run this protocol:
 3. press: a guarded move on along the palm normal (−y) at ``press_speed_mps``, stopped as soon
    as the palm touches anything, at most ``press_m`` (the touch's counterpart of the grasp's
    squeeze: a pose whose palm ends a few millimetres above the surface still lays it on);
+   with ``guard_approach`` the approach is guarded the same way, and a palm that touches on
+   the way stays there;
 4. hold ``dwell_s`` there and judge.
 
 Success (``TouchConfig``): at the end, the palm (if ``require_palm``) and at least
@@ -37,7 +39,6 @@ import numpy.typing as npt
 from pydantic import BaseModel, ConfigDict, Field
 
 from sparsedff._version import __version__
-from sparsedff.atomic import write_json
 from sparsedff.errors import InputError
 from sparsedff.hand.closing import fingers
 from sparsedff.hand.model import HandModel, shadow_hand
@@ -45,6 +46,7 @@ from sparsedff.hand.pose import HandPose
 from sparsedff.sim import builder
 from sparsedff.sim.assets import BodyRegion
 from sparsedff.sim.grasp_config import GraspConfig
+from sparsedff.sim.outcome import ExecutionRecord
 from sparsedff.sim.handsim import GraspSim, HAND_PREFIX, build_grasp_sim, load_gt, min_jerk, pregrasp_position, render_phases, run_phase
 
 FloatArray = npt.NDArray[np.float64]
@@ -63,6 +65,9 @@ class TouchConfig(BaseModel):
     """Minimum-jerk move from the pre-touch to the pose, seconds."""
     press_m: float = Field(0.01, ge=0.0)
     """Farthest the guarded press goes on beyond the pose along the palm normal, metres."""
+    guard_approach: bool = False
+    """Guard the approach as the press is guarded: where the palm first touches anything on the
+    way to the pose, the hand stays and the press is skipped (an approach that ends on contact)."""
     press_speed_mps: float = Field(0.03, gt=0.0)
     """Speed of the guarded press, m/s."""
     dwell_s: float = Field(0.3, ge=0.0)
@@ -97,7 +102,7 @@ class TouchContact(BaseModel):
     max_depth_m: float
 
 
-class TouchOutcome(BaseModel):
+class TouchOutcome(ExecutionRecord):
     """What happened to one executed touch (the touch ``OUTCOME.json``)."""
 
     model_config = ConfigDict(frozen=True)
@@ -119,16 +124,6 @@ class TouchOutcome(BaseModel):
     elsewhere: list[str]
     """What else the hand touches at the end (``object/<body>``, ``table``, ``clutter<i>``)."""
     contacts: list[TouchContact]
-    object: str
-    timing_s: dict[str, float]
-    config: dict[str, Any]
-    software: dict[str, str]
-    warnings: list[str] = Field(default_factory=list)
-    inputs: dict[str, str] = Field(default_factory=dict)
-
-    def write(self, path: str | Path) -> None:
-        """Write the outcome atomically (a temporary sibling, then a rename)."""
-        write_json(Path(path), self.model_dump(mode="json"))
 
 
 def finger_bases(hand: HandModel) -> dict[str, str]:
@@ -231,16 +226,23 @@ def run_touch(sim: GraspSim, pose: HandPose, part: str, config: TouchConfig | No
     sim.place_hand(p_pre, R, q)
     palm_touches = False
 
-    def press(tau: float) -> None:
+    def guarded(target: FloatArray) -> None:
         nonlocal palm_touches
         palm_touches = palm_touches or any(int(sim.model.geom_bodyid[hg]) == sim.hand_root
                                            for _, _, hg, _ in sim.hand_contacts())
         if not palm_touches:  # once the palm touches, the mocap body stays where it is
-            sim.set_palm_target(p_pose - tau * config.press_m * R[:, 1])
+            sim.set_palm_target(target)
+
+    def approach(tau: float) -> None:
+        target = p_pre + (p_pose - p_pre) * min_jerk(tau)
+        if config.guard_approach:
+            guarded(target)
+        else:
+            sim.set_palm_target(target)
 
     steps = [(config.settle_s, lambda tau: None),
-             (config.approach_s, lambda tau: sim.set_palm_target(p_pre + (p_pose - p_pre) * min_jerk(tau))),
-             (config.press_m / config.press_speed_mps, press),
+             (config.approach_s, approach),
+             (config.press_m / config.press_speed_mps, lambda tau: guarded(p_pose - tau * config.press_m * R[:, 1])),
              (config.dwell_s, lambda tau: None)]
     for phase, (seconds, update) in zip(TOUCH_PHASES, steps, strict=True):
         run_phase(sim, phase, seconds, update, on_phase)
@@ -282,11 +284,4 @@ def execute_touch(
     hand = hand or shadow_hand()
     pose, notes = pose.validate(hand, source or "pose", clamp=True)
     sim = build_grasp_sim(load_gt(scene), GraspConfig(), hand, builder.PhysicsConfig())
-    outcome = run_touch(sim, pose, part, config, notes)
-    inputs = {} if isinstance(scene, dict) else {"scene": str(scene)}
-    if source is not None:
-        inputs["pose"] = str(source)
-    outcome = outcome.model_copy(update={"inputs": inputs})
-    if out is not None:
-        outcome.write(out)
-    return outcome
+    return run_touch(sim, pose, part, config, notes).with_inputs(scene, source, out)
