@@ -63,6 +63,9 @@ def test_sim_scene_then_fuse(tmp_path, capsys):
         (["bench", "run", "--drop-views", "-1", "--out", "{tmp}/s"], "--drop-views"),
         (["bench", "run", "--seed-offset", "-1", "--out", "{tmp}/s"], "--seed-offset"),
         (["bench", "run", "--touch", "press_m=-1", "--out", "{tmp}/s"], "--touch"),
+        (["bench", "run", "--contact-weight", "0", "--out", "{tmp}/s"], "--contact-weight"),
+        (["transfer", "--model", "{tmp}/m", "--scene", "{tmp}/x", "--out", "{tmp}/s", "--contact-weight", "-2"],
+         "--contact-weight"),
         (["bench", "run", "--touch", "reach=1", "--out", "{tmp}/s"], "--touch"),
     ],
 )

@@ -369,6 +369,24 @@ def test_surface_distance_is_zero_at_the_demo_capped_and_differentiable(rng) -> 
     assert torch.autograd.gradcheck(lambda d: e_surface_distance(d_src, d, 0.05), (d_tgt,))
 
 
+def test_contact_points_weigh_in_the_surface_distance_as_configured(rng) -> None:
+    from sparsedff.hand.energy import contact_point_weight, e_surface_distance
+
+    d_src = torch.tensor(rng.uniform(0.0, 0.04, size=30))
+    d_tgt = torch.tensor(rng.uniform(0.0, 0.04, size=(2, 30)), requires_grad=True)
+    assert contact_point_weight(d_src, EnergyWeights()) is None  # the default: every point alike
+    assert contact_point_weight(d_src + 0.02, EnergyWeights(contact_weight=3.0)) is None  # no contact point
+    weight = contact_point_weight(d_src, EnergyWeights(contact_weight=3.0, contact_m=0.01))
+    assert torch.equal(weight == 3.0, d_src < 0.01) and torch.equal(weight == 1.0, d_src >= 0.01)
+    ones = torch.ones(30, dtype=torch.float64)
+    assert torch.allclose(e_surface_distance(d_src, d_tgt, 0.05, ones), e_surface_distance(d_src, d_tgt, 0.05))
+    gap = (d_tgt.detach() - d_src).abs()
+    contact, other = d_src < 0.01, d_src >= 0.01
+    want = (3.0 * gap[:, contact].sum(-1) + gap[:, other].sum(-1)) / (3.0 * contact.sum() + other.sum())
+    assert torch.allclose(e_surface_distance(d_src, d_tgt.detach(), 0.05, weight), want)
+    assert torch.autograd.gradcheck(lambda d: e_surface_distance(d_src, d, 0.05, weight), (d_tgt,))
+
+
 def test_joint_prior_is_the_mean_joint_distance_and_differentiable(rng) -> None:
     from sparsedff.hand.energy import e_joint_prior
 
@@ -414,12 +432,13 @@ def _naive_terms(hand: HandModel, field: FeatureField, f_src: torch.Tensor, quer
         spen = spen + 2.0 * torch.relu(w.self_penetration_delta_m - (keypoints[:, i] - keypoints[:, j]).norm(dim=-1))
     lo, hi = (torch.tensor(hand.joint_limits[:, c]) for c in (0, 1))
     cap = w.surface_distance_cap_m
+    contact = torch.tensor([w.contact_weight if d < w.contact_m else 1.0 for d in d_src.tolist()], dtype=t.dtype)
     terms = {
         "feature": (f_tgt - f_src).abs().mean(dim=(1, 2)),
         "penetration": depth.sum(-1),
         "self_penetration": spen,
         "joint_limits": (torch.clamp(lo - q, min=0) + torch.clamp(q - hi, min=0)).sum(-1),
-        "surface_distance": (nearest.clamp(max=cap) - d_src.clamp(max=cap)).abs().mean(-1),
+        "surface_distance": ((nearest.clamp(max=cap) - d_src.clamp(max=cap)).abs() * contact).sum(-1) / contact.sum(),
         "joint_prior": (hand.reduce(q) - q_prior).abs().mean(-1),
     }
     terms["total"] = sum(getattr(w, name) * value for name, value in terms.items())
@@ -459,12 +478,12 @@ class _PlainField:
         return self.inner.nearest_distance(x)
 
 
-@pytest.mark.parametrize("plain", [False, True])
-def test_grasp_energy_equals_the_naive_terms(shadow: HandModel, grasp_case, plain: bool) -> None:
+@pytest.mark.parametrize(("plain", "contact"), [(False, 1.0), (True, 1.0), (False, 4.0), (True, 0.5)])
+def test_grasp_energy_equals_the_naive_terms(shadow: HandModel, grasp_case, plain: bool, contact: float) -> None:
     """Every term of the energy the optimiser evaluates — the fused fast field query for a
     FeatureField, e_feature on any other callable — equals its definition written out."""
     t, R, q, cloud, field, query, f_src, d_src, q_prior = grasp_case
-    w = EnergyWeights(joint_prior=0.3)
+    w = EnergyWeights(joint_prior=0.3, contact_weight=contact)
     energy = GraspEnergy(shadow, _PlainField(field) if plain else field, f_src, query, w, d_src=d_src, q_prior=q_prior)
     assert energy.term_names == ("feature", "penetration", "self_penetration", "joint_limits", "surface_distance",
                                  "joint_prior")

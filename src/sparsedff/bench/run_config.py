@@ -78,6 +78,9 @@ class RunSettings(BaseModel):
     """λdist of the surface-distance term (``None``: the default; 0: the paper's energy)."""
     joint_prior: float | None = Field(None, ge=0)
     """λprior of the joint-prior term (``None``: the default; 0: off)."""
+    contact_weight: float | None = Field(None, gt=0)
+    """Weight of the demo's contact points in the surface-distance term (``None``: the default;
+    1: every point alike; ``EnergyWeights.contact_weight``)."""
     sensor: SensorPerturbation = SensorPerturbation()
     """Faults of the target scenes the method sees (dropped views, calibration error)."""
     feature_init: bool = True
@@ -130,7 +133,8 @@ class RunSettings(BaseModel):
         update: dict[str, Any] = {k: v for k, v in (("restarts", self.restarts), ("iterations", self.iterations)) if v is not None}
         if not self.halving:
             update["halve_at"] = ()
-        weights = {k: v for k, v in (("surface_distance", self.surface_distance), ("joint_prior", self.joint_prior)) if v is not None}
+        weights = {k: v for k, v in (("surface_distance", self.surface_distance), ("joint_prior", self.joint_prior),
+                                     ("contact_weight", self.contact_weight)) if v is not None}
         if weights:
             update["weights"] = base.weights.model_copy(update=weights)
         return base.model_copy(update=update)

@@ -19,6 +19,17 @@ METHOD_NAMES = tuple(METHODS)
 
 _out = Console(highlight=False, soft_wrap=True)
 
+#: The energy-weight options of ``transfer`` and ``bench run`` (one help text each; ``None``: the
+#: default of :class:`~sparsedff.hand.energy.EnergyWeights`).
+SurfaceDistanceWeight = Annotated[
+    float | None, typer.Option(help="λdist of the surface-distance term, per metre (0 = the paper's energy).")
+]
+JointPriorWeight = Annotated[float | None, typer.Option(help="λprior of the joint-prior term, per radian (0 = off).")]
+ContactWeight = Annotated[
+    float | None,
+    typer.Option(help="Weight of the demo's contact points in the surface-distance term (1 = every point alike)."),
+]
+
 
 def _file_out(*paths: Path | None) -> None:
     """Refuse file outputs that cannot be written before any work is done."""

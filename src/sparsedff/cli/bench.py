@@ -8,7 +8,17 @@ from typing import Annotated
 
 import typer
 
-from sparsedff.cli._common import METHOD_NAMES, _closing_config, _csv, _file_out, _out, _say
+from sparsedff.cli._common import (
+    METHOD_NAMES,
+    ContactWeight,
+    JointPriorWeight,
+    SurfaceDistanceWeight,
+    _closing_config,
+    _csv,
+    _file_out,
+    _out,
+    _say,
+)
 from sparsedff.errors import InputError
 from sparsedff.methods import LEGACY_VARIANTS, METHODS
 from sparsedff.overrides import parse_overrides
@@ -89,12 +99,9 @@ def bench_run(
     fit_iterations: Annotated[int | None, typer.Option(help="φ training iterations (default: fit's).")] = None,
     restarts: Annotated[int | None, typer.Option(help="Optimiser restarts (default: transfer's).")] = None,
     iterations: Annotated[int | None, typer.Option(help="Optimiser iterations (default: transfer's).")] = None,
-    surface_distance_weight: Annotated[
-        float | None, typer.Option(help="λdist of the surface-distance term (0 = the paper's energy).")
-    ] = None,
-    joint_prior_weight: Annotated[
-        float | None, typer.Option(help="λprior of the joint-prior term, per radian (0 = off).")
-    ] = None,
+    surface_distance_weight: SurfaceDistanceWeight = None,
+    joint_prior_weight: JointPriorWeight = None,
+    contact_weight: ContactWeight = None,
     no_feature_init: Annotated[bool, typer.Option("--no-feature-init", help="Transfer without the feature-guided initial guess.")] = False,
     no_halving: Annotated[bool, typer.Option("--no-halving", help="Transfer without successive halving of the restarts.")] = False,
     align_views: Annotated[bool, typer.Option("--align-views", help="Refine the views' calibration by multi-view ICP.")] = False,
@@ -121,7 +128,7 @@ def bench_run(
     try:
         settings = RunSettings(width=width, height=height, depth_noise_m=depth_noise_m, fit_iterations=fit_iterations,
                                restarts=restarts, iterations=iterations, surface_distance=surface_distance_weight,
-                               joint_prior=joint_prior_weight,
+                               joint_prior=joint_prior_weight, contact_weight=contact_weight,
                                sensor={"drop_views": drop_views, "extrinsic_m": extrinsic_noise_m,
                                        "extrinsic_deg": extrinsic_noise_deg, "missing_depth": missing_depth_fraction},
                                feature_init=not no_feature_init, halving=not no_halving, align_views=align_views,

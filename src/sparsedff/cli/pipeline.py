@@ -14,8 +14,11 @@ import typer
 
 from sparsedff.cli._common import (
     METHOD_NAMES,
+    ContactWeight,
     HandOption,
     HandRootOption,
+    JointPriorWeight,
+    SurfaceDistanceWeight,
     _closing_config,
     _file_out,
     _hand,
@@ -137,13 +140,9 @@ def transfer_command(
     no_feature_init: Annotated[
         bool, typer.Option("--no-feature-init", help="Skip the feature-guided rigid initial guess.")
     ] = False,
-    surface_distance_weight: Annotated[
-        float | None,
-        typer.Option(help="λdist of the surface-distance term, per metre (0 = the paper's energy)."),
-    ] = None,
-    joint_prior_weight: Annotated[
-        float | None, typer.Option(help="λprior of the joint-prior term, per radian (0 = off).")
-    ] = None,
+    surface_distance_weight: SurfaceDistanceWeight = None,
+    joint_prior_weight: JointPriorWeight = None,
+    contact_weight: ContactWeight = None,
     record: Annotated[bool, typer.Option("--record", help="Keep the optimisation's history in the result (for viz).")] = False,
     threads: Annotated[
         int | None, typer.Option(help="Threads of the optimiser (default: torch's, one per core).")
@@ -167,7 +166,7 @@ def transfer_command(
     settings = settings_of(
         TransferSettings, TRANSFER_FLAGS, restarts=restarts, iterations=iterations, seed=seed,
         feature_init=not no_feature_init, surface_distance=surface_distance_weight, joint_prior=joint_prior_weight,
-        record=record, threads=threads, halving=not no_halving,
+        contact_weight=contact_weight, record=record, threads=threads, halving=not no_halving,
     )
     closing = _closing_config(no_closing, None)
     _file_out(out)

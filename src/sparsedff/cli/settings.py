@@ -100,6 +100,8 @@ class TransferSettings(BaseModel):
     """λdist of the surface-distance term, per metre (0: the paper's energy)."""
     joint_prior: float | None = Field(None, ge=0)
     """λprior of the joint-prior term, per radian (0: off)."""
+    contact_weight: float | None = Field(None, gt=0)
+    """Weight of the demo's contact points in the surface-distance term (1: every point alike)."""
     record: bool = False
     """Keep the optimisation's history in the result (``record_terms``; for ``viz``)."""
     threads: int | None = Field(None, ge=1)
@@ -116,8 +118,8 @@ class TransferSettings(BaseModel):
             k: v for k, v in (("restarts", self.restarts), ("iterations", self.iterations), ("seed", self.seed),
                               ("threads", self.threads)) if v is not None
         }
-        weights = {k: v for k, v in (("surface_distance", self.surface_distance), ("joint_prior", self.joint_prior))
-                   if v is not None}
+        weights = {k: v for k, v in (("surface_distance", self.surface_distance), ("joint_prior", self.joint_prior),
+                                     ("contact_weight", self.contact_weight)) if v is not None}
         if weights:
             updates["weights"] = base.weights.model_copy(update=weights)
         if self.record:

@@ -69,6 +69,15 @@ class EnergyWeights(BaseModel):
     surface_distance_cap_m: float = Field(
         0.05, gt=0, description="Distances beyond this count as this in E_dist (the field's cutoff)."
     )
+    contact_weight: float = Field(
+        1.0, gt=0,
+        description="Weight in E_dist of the demo's contact points (query points within contact_m of "
+        "the source surface) against the others' 1: above 1 the points that touch in the demo are "
+        "asked to touch the target more than the rest to keep their clearance (1 = every point alike).",
+    )
+    contact_m: float = Field(
+        0.01, gt=0, description="A query point closer than this to the source surface in the demo is a contact point."
+    )
     joint_prior: float = Field(
         JOINT_PRIOR_WEIGHT, ge=0,
         description="λprior, weight of E_prior per radian: the free joints' mean distance to the demo's "
@@ -136,8 +145,10 @@ def e_feature(f_src: torch.Tensor, f_tgt: torch.Tensor) -> torch.Tensor:
     return (f_src - f_tgt).abs().mean(dim=(-2, -1))
 
 
-def e_surface_distance(d_src: torch.Tensor, d_tgt: torch.Tensor, cap_m: float = 0.05) -> torch.Tensor:
-    """Surface-distance term: mean over points of ``|min(d_tgt, cap) − min(d_src, cap)|``.
+def e_surface_distance(d_src: torch.Tensor, d_tgt: torch.Tensor, cap_m: float = 0.05,
+                       point_weight: torch.Tensor | None = None) -> torch.Tensor:
+    """Surface-distance term: mean over points of ``|min(d_tgt, cap) − min(d_src, cap)|``
+    (weighted by ``point_weight`` when given).
 
     Each hand query point should keep the distance to the object's surface (the nearest cloud
     point) that it had in the demonstration. The feature term alone does not ask for this
@@ -150,11 +161,27 @@ def e_surface_distance(d_src: torch.Tensor, d_tgt: torch.Tensor, cap_m: float = 
         d_src: (Q,) distances of the demo's query points to the source cloud, metres.
         d_tgt: (B, Q) distances of the candidates' query points to the target cloud.
         cap_m: distances beyond this count as this.
+        point_weight: (Q,) non-negative weights of the points, not all 0 (``None``: the plain
+            mean): ``Σ_q w_q |…| / Σ_q w_q`` (:func:`contact_point_weight`).
 
     Returns:
         (B,) metres.
     """
-    return (d_tgt.clamp(max=cap_m) - d_src.clamp(max=cap_m)).abs().mean(dim=-1)
+    gap = (d_tgt.clamp(max=cap_m) - d_src.clamp(max=cap_m)).abs()
+    if point_weight is None:
+        return gap.mean(dim=-1)
+    w = point_weight.to(gap.dtype)
+    return (gap * w).sum(dim=-1) / w.sum()
+
+
+def contact_point_weight(d_src: torch.Tensor, weights: EnergyWeights) -> torch.Tensor | None:
+    """(Q,) the weight of each query point in ``E_dist``: ``contact_weight`` for the demo's contact
+    points (``d_src < contact_m``), 1 for the others; ``None`` (the plain mean) when
+    ``contact_weight`` is 1 or the demo has no contact point."""
+    contact = d_src < weights.contact_m
+    if weights.contact_weight == 1.0 or not bool(contact.any()):
+        return None
+    return torch.where(contact, weights.contact_weight, 1.0).to(d_src.dtype)
 
 
 def e_joint_prior(q_free: torch.Tensor, q_prior: torch.Tensor) -> torch.Tensor:
@@ -303,7 +330,9 @@ class GraspEnergy:
     * ``E_dist = 1/Q Σ_q |min(d(x_q), cap) − min(d_src[q], cap)|``, ``d`` the distance to the
       nearest point of the target field (the same neighbour search as ``E_feat``; any other
       callable needs ``nearest_distance``), cap = ``surface_distance_cap_m`` (5 cm), with
-      ``d_src`` given (:func:`e_surface_distance`).
+      ``d_src`` given (:func:`e_surface_distance`); with ``contact_weight`` w ≠ 1 the mean is
+      weighted, w for the demo's contact points (``d_src < contact_m``), 1 for the others
+      (:func:`contact_point_weight`).
     * ``E_prior = 1/F Σ_f |q_free,f − q_prior,f|``, ``q_free`` (B, F) = ``hand.reduce(q)``,
       with ``q_prior`` given (:func:`e_joint_prior`).
 
@@ -344,6 +373,7 @@ class GraspEnergy:
         self.f_src = f_src
         self.query = query
         self.d_src = d_src if self.weights.surface_distance > 0 else None
+        self.point_weight = None if self.d_src is None else contact_point_weight(self.d_src, self.weights)
         self.q_prior = q_prior if self.weights.joint_prior > 0 else None
         if self.d_src is not None and not isinstance(self.field, FastFieldQuery) and not hasattr(self.field, "nearest_distance"):
             raise TypeError("the surface-distance term needs a field with nearest_distance(q)")
@@ -374,7 +404,8 @@ class GraspEnergy:
         feature, nearest = self._feature(points)
         distance = None
         if self.d_src is not None:
-            distance = e_surface_distance(self.d_src.to(points.dtype), nearest, self.weights.surface_distance_cap_m)
+            distance = e_surface_distance(self.d_src.to(points.dtype), nearest, self.weights.surface_distance_cap_m,
+                                          self.point_weight)
         pen = e_penetration(object_points, hand.posed_primitives(T))
         spen = e_self_penetration(
             hand.keypoints_world(T),
