@@ -29,12 +29,13 @@ def _scenes(run: Path) -> dict[str, Path]:
     return out
 
 
-def main() -> None:
+def main(argv: list[str] | None = None) -> dict[tuple[str, str, str], collections.Counter[str]]:
+    """Print, and return, the reasons of every (task, method, config) of the run."""
     parser = argparse.ArgumentParser(description=__doc__.splitlines()[0])
     parser.add_argument("run", type=Path)
     parser.add_argument("--config", action="append", default=None, help="KEY=VALUE,... overrides of TouchConfig")
     parser.add_argument("--methods", default=None, help="comma-separated methods (default all)")
-    args = parser.parse_args()
+    args = parser.parse_args(argv)
     configs = {c: TouchConfig(**parse_overrides([i for i in c.split(",") if i], "--config")) for c in (args.config or [""])}
     scenes = _scenes(args.run)
     methods = None if args.methods is None else set(args.methods.split(","))
@@ -52,6 +53,7 @@ def main() -> None:
             tally[(record["task"], record["method"], name)][outcome.reason] += 1
     for (task, method, name), reasons in sorted(tally.items()):
         print(f"{task:42s} {method:16s} {name or 'defaults':40s} {reasons['touched']}/{sum(reasons.values())} {dict(reasons)}")
+    return dict(tally)
 
 
 if __name__ == "__main__":

@@ -2,6 +2,7 @@
 
 from __future__ import annotations
 
+import importlib.util
 import json
 from pathlib import Path
 
@@ -123,6 +124,12 @@ def test_a_touch_task_runs_end_to_end_and_is_judged_by_the_part_it_touches(tmp_p
     outcome = json.loads((layout.trial_dir("caress", 0) / "dff.outcome.json").read_text())
     assert outcome["format"] == "sparsedff-touch-outcome/1" and outcome["part"] == "head"
     assert outcome["config"]["touch"] == settings.touch.model_dump(mode="json")
+    # scripts/rejudge_touch.py re-executes the stored pose: the run's protocol gives the recorded reason
+    spec = importlib.util.spec_from_file_location("rejudge", Path(__file__).parents[2] / "scripts" / "rejudge_touch.py")
+    rejudge = importlib.util.module_from_spec(spec)
+    spec.loader.exec_module(rejudge)
+    tally = rejudge.main([str(out), "--config", "press_m=0.02"])
+    assert tally == {("caress", "dff", "press_m=0.02"): {record["reason"]: 1}}
     assert "| caress | dff | " in (out / "report.md").read_text()
 
 
