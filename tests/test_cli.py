@@ -34,6 +34,10 @@ def test_sim_scene_then_fuse(tmp_path, capsys):
     assert np.median(cloud.vertices[:, 2]) > 0.01, "the table was removed"
 
 
+#: ``transfer`` with its required options (none of the paths exists).
+_TRANSFER = ["transfer", "--model", "{tmp}/m", "--scene", "{tmp}/x", "--out", "{tmp}/s"]
+
+
 @pytest.mark.parametrize(
     ("args", "names"),
     [
@@ -53,19 +57,20 @@ def test_sim_scene_then_fuse(tmp_path, capsys):
         (["bench", "corr", "--noise", "loud", "--out", "{tmp}/s"], "--noise"),
         # ranges: checked by each command's settings model, named by the flag (issue 15)
         (["fit", "--scene", "{tmp}/x", "--demo", "{tmp}/d.json", "--out", "{tmp}/s", "--iterations", "0"], "--iterations"),
-        (["transfer", "--model", "{tmp}/m", "--scene", "{tmp}/x", "--out", "{tmp}/s", "--restarts", "0"], "--restarts"),
-        (["transfer", "--model", "{tmp}/m", "--scene", "{tmp}/x", "--out", "{tmp}/s", "--threads", "0"], "--threads"),
-        (["transfer", "--model", "{tmp}/m", "--scene", "{tmp}/x", "--out", "{tmp}/s", "--joint-prior-weight", "-1"],
-         "--joint-prior-weight"),
+        ([*_TRANSFER, "--restarts", "0"], "--restarts"),
+        ([*_TRANSFER, "--threads", "0"], "--threads"),
+        ([*_TRANSFER, "--joint-prior-weight", "-1"], "--joint-prior-weight"),
         (["demo", "--trial", "-1", "--out", "{tmp}/s"], "--trial"),
+        (["demo", "--method", "magic", "--out", "{tmp}/s"], "unknown method 'magic'; valid: sparsedff"),
+        (["fit", "--scene", "{tmp}/x", "--demo", "{tmp}/d.json", "--out", "{tmp}/s", "--method", "Magic"],
+         "--method: unknown method 'Magic'; valid: sparsedff"),
         (["bench", "corr", "--width", "8", "--out", "{tmp}/s"], "--width"),
         (["bench", "corr", "--poses", "0", "--out", "{tmp}/s"], "--poses"),
         (["bench", "run", "--drop-views", "-1", "--out", "{tmp}/s"], "--drop-views"),
         (["bench", "run", "--seed-offset", "-1", "--out", "{tmp}/s"], "--seed-offset"),
         (["bench", "run", "--touch", "press_m=-1", "--out", "{tmp}/s"], "--touch"),
         (["bench", "run", "--contact-weight", "0", "--out", "{tmp}/s"], "--contact-weight"),
-        (["transfer", "--model", "{tmp}/m", "--scene", "{tmp}/x", "--out", "{tmp}/s", "--contact-weight", "-2"],
-         "--contact-weight"),
+        ([*_TRANSFER, "--contact-weight", "-2"], "--contact-weight"),
         (["bench", "run", "--touch", "reach=1", "--out", "{tmp}/s"], "--touch"),
     ],
 )

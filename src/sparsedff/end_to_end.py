@@ -26,7 +26,7 @@ from typing import Any
 
 from pydantic import BaseModel, ConfigDict, Field, field_validator
 
-from sparsedff.methods import DEFAULT_METHOD, METHODS, get_method
+from sparsedff.methods import DEFAULT_METHOD, get_method, registered_method
 from sparsedff.outputs import OutputKind, claim_directory, format_is
 
 #: The demo's task: a row of the built-in ``paper-rigid`` suite.
@@ -54,12 +54,7 @@ class DemoSettings(BaseModel):
     method: str = DEFAULT_METHOD
     """The named method (:data:`sparsedff.methods.METHODS`)."""
 
-    @field_validator("method")
-    @classmethod
-    def _registered(cls, value: str) -> str:
-        if value not in METHODS:
-            raise ValueError(f"unknown method {value!r}; valid: {', '.join(METHODS)}")
-        return value
+    _method = field_validator("method")(registered_method)
 
     @classmethod
     def quick(cls, trial: int = 0, method: str = DEFAULT_METHOD) -> DemoSettings:

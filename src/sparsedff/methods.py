@@ -103,7 +103,19 @@ def get_method(name: str, option: str = "--method", extra: tuple[str, ...] = ())
     try:
         return METHODS[name]
     except KeyError:
-        raise InputError(option, f"unknown method {name!r}; valid: {', '.join([*METHODS, *extra])}") from None
+        raise InputError(option, _unknown(name, extra)) from None
+
+
+def registered_method(name: str) -> str:
+    """``name`` if it names a registered method: the validator of the settings models' ``method``
+    fields (a ``ValueError`` with :func:`get_method`'s wording otherwise)."""
+    if name not in METHODS:
+        raise ValueError(_unknown(name))
+    return name
+
+
+def _unknown(name: str, extra: tuple[str, ...] = ()) -> str:
+    return f"unknown method {name!r}; valid: {', '.join([*METHODS, *extra])}"
 
 
 def method_from_switches(refine: bool, prune: bool) -> Method:

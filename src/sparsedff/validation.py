@@ -104,7 +104,10 @@ def option_error(error: ValidationError, flags: Mapping[str, str] | None = None,
             "prune": "--prune"}`` for a model with both kinds of overrides).
     """
     first = error.errors()[0]
-    msg = _with_input(first, first["msg"].lower())
+    if first["type"] == "value_error":  # a validator's own message, which names the value itself
+        msg = str(first["ctx"]["error"])
+    else:
+        msg = _with_input(first, first["msg"].lower())
     loc = [str(p) for p in first["loc"]]
     if isinstance(override, Mapping) and loc and loc[0] in override:
         return InputError(override[loc[0]], f"invalid override {'.'.join(loc[1:])}: {msg}")

@@ -11,10 +11,10 @@ from pydantic import BaseModel, ConfigDict, Field, ValidationError
 
 from sparsedff.bench.perturb import SensorPerturbation
 from sparsedff.hand.closing import ClosingConfig
-from sparsedff.sim.touch import TouchConfig
 from sparsedff.methods import DEFAULT_METHOD, Method, get_method
 from sparsedff.model import FitConfig
 from sparsedff.outputs import OutputKind, format_is
+from sparsedff.sim.touch_config import TouchConfig
 from sparsedff.validation import option_error
 
 RUN_FORMAT = "sparsedff-bench-run/1"
@@ -133,10 +133,8 @@ class RunSettings(BaseModel):
         update: dict[str, Any] = {k: v for k, v in (("restarts", self.restarts), ("iterations", self.iterations)) if v is not None}
         if not self.halving:
             update["halve_at"] = ()
-        weights = {k: v for k, v in (("surface_distance", self.surface_distance), ("joint_prior", self.joint_prior),
-                                     ("contact_weight", self.contact_weight)) if v is not None}
-        if weights:
-            update["weights"] = base.weights.model_copy(update=weights)
+        update["weights"] = base.weights.overridden(
+            surface_distance=self.surface_distance, joint_prior=self.joint_prior, contact_weight=self.contact_weight)
         return base.model_copy(update=update)
 
 

@@ -39,9 +39,7 @@ def demo_command(
     """The whole pipeline on Bowl1 → Mug: render, demo, fit, transfer, execute; print success."""
     from sparsedff.cli.settings import settings_of
     from sparsedff.end_to_end import DemoSettings, run_demo
-    from sparsedff.methods import get_method
 
-    get_method(method)  # an unknown name is one line naming --method
     settings = settings_of(DemoSettings, trial=trial, method=method)
     if quick:
         settings = DemoSettings.quick(settings.trial, settings.method)
@@ -77,13 +75,11 @@ def fit_command(
     """Build the source feature field and train the refinement network; write the model directory."""
     from sparsedff.cli.settings import FIT_FLAGS, FitSettings, settings_of
     from sparsedff.hand.pose import read_pose
-    from sparsedff.methods import get_method
     from sparsedff.model import MODEL_OUTPUT, save_model
     from sparsedff.outputs import claim_directory
     from sparsedff.pipeline import fit
     from sparsedff.scene.io import read_scene
 
-    get_method(method)  # an unknown name is one line naming --method, as before
     config = settings_of(
         FitSettings, FIT_FLAGS, method=method, refine=not no_refine, prune=not no_prune, backbone=backbone,
         iterations=iterations, seed=seed, align_views=align_views,

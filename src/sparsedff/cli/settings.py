@@ -18,7 +18,7 @@ from typing import TYPE_CHECKING, Any, TypeVar
 
 from pydantic import BaseModel, ConfigDict, Field, ValidationError, field_validator
 
-from sparsedff.methods import DEFAULT_METHOD, METHODS, get_method, method_from_switches
+from sparsedff.methods import DEFAULT_METHOD, get_method, method_from_switches, registered_method
 from sparsedff.validation import option_error
 
 if TYPE_CHECKING:
@@ -37,12 +37,6 @@ def settings_of(model: type[_Model], flags: Mapping[str, str] | None = None, **o
         return model(**options)
     except ValidationError as exc:
         raise option_error(exc, flags) from None
-
-
-def _registered(value: str) -> str:
-    if value not in METHODS:
-        raise ValueError(f"unknown method {value!r}; valid: {', '.join(METHODS)}")
-    return value
 
 
 class FitSettings(BaseModel):
@@ -65,7 +59,7 @@ class FitSettings(BaseModel):
     align_views: bool = False
     """Refine the views' calibration by multi-view ICP before fusing (``CloudConfig.align_views``)."""
 
-    _method = field_validator("method")(_registered)
+    _method = field_validator("method")(registered_method)
 
     def fit_config(self) -> FitConfig:
         """The :class:`~sparsedff.pipeline.FitConfig` of these settings."""
@@ -118,10 +112,8 @@ class TransferSettings(BaseModel):
             k: v for k, v in (("restarts", self.restarts), ("iterations", self.iterations), ("seed", self.seed),
                               ("threads", self.threads)) if v is not None
         }
-        weights = {k: v for k, v in (("surface_distance", self.surface_distance), ("joint_prior", self.joint_prior),
-                                     ("contact_weight", self.contact_weight)) if v is not None}
-        if weights:
-            updates["weights"] = base.weights.model_copy(update=weights)
+        updates["weights"] = base.weights.overridden(
+            surface_distance=self.surface_distance, joint_prior=self.joint_prior, contact_weight=self.contact_weight)
         if self.record:
             updates["record_terms"] = True
         if not self.halving:

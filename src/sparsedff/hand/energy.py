@@ -84,6 +84,11 @@ class EnergyWeights(BaseModel):
         "(not in the paper; 0 turns it off; chosen on validation placements, docs/hand.md).",
     )
 
+    def overridden(self, **values: float | None) -> EnergyWeights:
+        """These weights with each given value that is not ``None`` in place of the field's (the
+        optional weight options of ``transfer`` and ``bench run``)."""
+        return self.model_copy(update={k: v for k, v in values.items() if v is not None})
+
 
 @dataclass(frozen=True)
 class EnergyTerms:

@@ -7,7 +7,7 @@ from __future__ import annotations
 from pydantic import BaseModel, ConfigDict, Field
 
 from sparsedff.sim.grasp_config import GraspConfig
-from sparsedff.sim.touch import TouchConfig
+from sparsedff.sim.touch_config import TouchConfig
 
 #: Finger shapes of a touch (a caress, a pat): the range of each joint's target, as
 #: :data:`SHADOW_SYNERGY`: slightly curled fingers, the thumb along the palm.
