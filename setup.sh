@@ -36,6 +36,10 @@ if [ ! -f "$stamp" ] || [ "$(cat "$stamp")" != "$want" ]; then
   echo "setup: installing pinned Python packages into .venv" >&2
   .venv/bin/python -m pip install -q --disable-pip-version-check torch==2.13.0
   .venv/bin/python -m pip install -q --disable-pip-version-check -e '.[test]'
+  # The Inspire hand and the Panda gripper are robosuite's assets (MIT). Only its files are
+  # read, so its own dependencies (numba, mink, qpsolvers, opencv-python, pynput) are not
+  # installed and the pinned stack stays as it is.
+  .venv/bin/python -m pip install -q --disable-pip-version-check --no-deps robosuite==1.5.2
   .venv/bin/python -c "import torch, mujoco, open3d, sparsedff" >/dev/null
   echo "$want" > "$stamp"
 fi

@@ -34,7 +34,8 @@ _EXPORTS: dict[str, str] = {
     # hands and poses
     "HandPose": "sparsedff.hand.pose",
     "read_pose": "sparsedff.hand.pose",
-    "shadow_hand": "sparsedff.hand.model",
+    "shadow_hand": "sparsedff.hand.hands",
+    "load_hand": "sparsedff.hand.hands",
     # the method
     "METHODS": "sparsedff.methods",
     "get_method": "sparsedff.methods",
@@ -65,6 +66,7 @@ __all__ = [
     "HandPose",
     "read_pose",
     "shadow_hand",
+    "load_hand",
     "METHODS",
     "get_method",
     "FitConfig",
@@ -88,7 +90,7 @@ __all__ = [
 if TYPE_CHECKING:  # for type checkers and IDEs; at run time the names load lazily
     from sparsedff.errors import InputError
     from sparsedff.grasp_transfer import TransferResult, transfer
-    from sparsedff.hand.model import shadow_hand
+    from sparsedff.hand.hands import load_hand, shadow_hand
     from sparsedff.hand.pose import HandPose, read_pose
     from sparsedff.methods import METHODS, get_method
     from sparsedff.model import FieldModel, FitConfig, load_model, save_model

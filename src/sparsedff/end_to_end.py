@@ -26,6 +26,7 @@ from typing import Any
 
 from pydantic import BaseModel, ConfigDict, Field, field_validator
 
+from sparsedff.hand.description import DEFAULT_HAND
 from sparsedff.methods import DEFAULT_METHOD, get_method, registered_method
 from sparsedff.outputs import OutputKind, claim_directory, format_is
 
@@ -53,13 +54,28 @@ class DemoSettings(BaseModel):
     """Which trial's target placement of the task to use."""
     method: str = DEFAULT_METHOD
     """The named method (:data:`sparsedff.methods.METHODS`)."""
+    hand: str = DEFAULT_HAND
+    """The hand (``--hand``): a built-in name or a ``sparsedff-hand/1`` file. Its stored demo of
+    the source is used where the package has one, else one is searched on the source scene."""
 
     _method = field_validator("method")(registered_method)
 
     @classmethod
-    def quick(cls, trial: int = 0, method: str = DEFAULT_METHOD) -> DemoSettings:
+    def quick(cls, trial: int = 0, method: str = DEFAULT_METHOD, hand: str = DEFAULT_HAND) -> DemoSettings:
         """320 × 240 renders, 300 φ iterations, 8 restarts × 150 iterations (about 4× faster)."""
-        return cls(width=320, height=240, fit_iterations=300, restarts=8, iterations=150, trial=trial, method=method)
+        return cls(width=320, height=240, fit_iterations=300, restarts=8, iterations=150, trial=trial, method=method,
+                   hand=hand)
+
+
+def _demo(obj: str, hand: Any, source: Path, stage: Callable[[str, Callable[[], Any]], Any]) -> Any:
+    """The demo of ``obj`` for ``hand``: its stored one, else one searched on the rendered
+    ``source`` scene (timed as the stage ``search demo``)."""
+    from sparsedff.sim.demo_search import synthesize_demo
+    from sparsedff.sim.demo_store import demo_path, stored_demo
+
+    if demo_path(obj, None, hand.name).is_file():
+        return stored_demo(obj, hand)
+    return stage("search demo", lambda: synthesize_demo(source, hand=hand))
 
 
 def run_demo(out: Path, settings: DemoSettings | None = None, log: Callable[[str], None] | None = None) -> dict[str, Any]:
@@ -76,11 +92,10 @@ def run_demo(out: Path, settings: DemoSettings | None = None, log: Callable[[str
 
     from sparsedff.atomic import atomic_directory
     from sparsedff.bench.suite import load_suite, source_request, target_request
-    from sparsedff.hand import shadow_hand
+    from sparsedff.hand.hands import load_hand
     from sparsedff.model import save_model
     from sparsedff.pipeline import fit
     from sparsedff.scene.io import read_scene
-    from sparsedff.sim.demo_store import stored_demo
     from sparsedff.sim.grasp import execute_grasp
     from sparsedff.sim.tabletop import render_scene
     from sparsedff.grasp_transfer import transfer
@@ -91,7 +106,7 @@ def run_demo(out: Path, settings: DemoSettings | None = None, log: Callable[[str
     claim_directory(out, DEMO_OUTPUT)
     suite = load_suite(DEMO_SUITE)
     task = next(t for t in suite.tasks if t.name == DEMO_TASK)
-    hand = shadow_hand()
+    hand = load_hand(settings.hand)
     names = {"source": "source", "target": "target", "demo": "demo.json", "model": "model", "result": "result.json",
              "outcome": "outcome.json", "summary": "summary.json"}
     paths = {k: out / v for k, v in names.items()}
@@ -107,14 +122,14 @@ def run_demo(out: Path, settings: DemoSettings | None = None, log: Callable[[str
     with atomic_directory(out, DEMO_OUTPUT) as tmp:
         work = {k: tmp / v for k, v in names.items()}  # where the files are written now
         stage("render source", lambda: render_scene(source_request(suite, task, settings.width, settings.height), work["source"]))
-        demo = stored_demo(task.demo.object, hand)
+        demo = _demo(task.demo.object, hand, work["source"], stage)
         demo.write(work["demo"])
         method = get_method(settings.method)
         config = method.fit_config()
         if settings.fit_iterations is not None and config.refine is not None:
             config = config.model_copy(update={"refine": config.refine.model_copy(update={"iterations": settings.fit_iterations})})
         model = stage("fit", lambda: fit(read_scene(work["source"]), demo, config))
-        model = replace(model, info={**model.info, "scene": str(paths["source"])})
+        model = replace(model, info={**model.info, "scene": str(paths["source"]), "hand": hand.record()})
         save_model(model, work["model"])
         target_req = target_request(suite, task, settings.trial, settings.width, settings.height)
         stage("render target", lambda: render_scene(target_req, work["target"]))

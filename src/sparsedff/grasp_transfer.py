@@ -19,7 +19,8 @@ from pathlib import Path
 
 from sparsedff.hand.closing import ClosingConfig, close_onto, demo_contacts
 from sparsedff.hand.init import InitConfig, initial_poses
-from sparsedff.hand.model import HandModel, shadow_hand
+from sparsedff.hand.hands import load_hand
+from sparsedff.hand.model import HandModel
 from sparsedff.hand.optimize import (
     OptimizeConfig,
     optimize_grasp,
@@ -89,7 +90,7 @@ def transfer(
         inputs: paths to record in the result (``model``, ``scene``).
         closing: closing onto the target after the optimisation (default on).
     """
-    return transfer_features(model, scene_features(model, scene), hand or shadow_hand(), optimize, init, inputs, closing=closing)
+    return transfer_features(model, scene_features(model, scene), hand or load_hand(), optimize, init, inputs, closing=closing)
 
 
 def transfer_features(

@@ -6,7 +6,8 @@ from pathlib import Path
 
 import pytest
 
-from sparsedff.hand.model import HandModel, shadow_hand
+from sparsedff.hand.hands import shadow_hand
+from sparsedff.hand.model import HandModel
 
 #: A gripper with slides, a two-joint body, a hinge with ``ref`` and an off-centre anchor,
 #: all primitive types, a non-colliding visual geom, and a tendon that couples the slides.

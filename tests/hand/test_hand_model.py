@@ -12,7 +12,6 @@ import torch
 
 from sparsedff.errors import InputError
 from sparsedff.hand.geometry import PRIMITIVE_TYPES
-from sparsedff.hand.mjcf import shadow_hand_mjcf
 from sparsedff.hand.model import HandModel
 
 TOL = 1e-6
@@ -222,8 +221,8 @@ def test_fk_timing(shadow: HandModel) -> None:
     assert (time.perf_counter() - start) / 20 < 0.05
 
 
-def test_default_mjcf_is_found_in_the_installed_package() -> None:
-    path = shadow_hand_mjcf()
+def test_default_mjcf_is_found_in_the_installed_package(shadow: HandModel) -> None:
+    path = Path(shadow.source)
     assert path.name == "adroit_relocate.xml" and "gymnasium_robotics" in str(path)
 
 

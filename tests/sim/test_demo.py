@@ -6,7 +6,7 @@ import numpy as np
 import pytest
 
 from sparsedff.errors import InputError
-from sparsedff.hand.model import shadow_hand
+from sparsedff.hand.hands import shadow_hand
 from sparsedff.hand.pose import HandPose
 from sparsedff.sim.demo_config import DemoConfig, region_prior
 from sparsedff.sim.demo_search import close_until_contact, perturb, synthesize_demo

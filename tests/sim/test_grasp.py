@@ -10,7 +10,7 @@ import pytest
 import torch
 
 from sparsedff.errors import InputError
-from sparsedff.hand.model import shadow_hand
+from sparsedff.hand.hands import load_hand, shadow_hand
 from sparsedff.hand.pose import HandPose
 from sparsedff.sim import builder
 from sparsedff.sim.demo_store import canonical_source_request, stored_demo
@@ -41,9 +41,13 @@ def _comparable(outcome) -> dict:
     return data
 
 
-def test_mounted_hand_matches_the_optimiser_kinematics(box, rng):
-    """The simulated palm is the pose's root frame: every link where the torch FK puts it."""
-    _, sim, _ = box
+@pytest.mark.parametrize("hand_name", ["shadow", "inspire", "panda-gripper"])
+def test_mounted_hand_matches_the_optimiser_kinematics(box, rng, hand_name):
+    """The simulated palm is the pose's root frame: every link where the torch FK puts it
+    (for every built-in hand)."""
+    gt, sim, _ = box
+    if hand_name != "shadow":
+        sim = build_grasp_sim(gt, hand=load_hand(hand_name))
     hand = sim.hand
     lo, hi = hand.joint_limits[:, 0], hand.joint_limits[:, 1]
     for _ in range(3):

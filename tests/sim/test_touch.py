@@ -9,7 +9,7 @@ import numpy as np
 import pytest
 
 from sparsedff.errors import InputError
-from sparsedff.hand.model import shadow_hand
+from sparsedff.hand.hands import shadow_hand
 from sparsedff.hand.pose import HandPose
 from sparsedff.sim import builder
 from sparsedff.sim.assets import BodyRegion, ObjectAsset

@@ -61,20 +61,19 @@ from sparsedff.validation import option_error
 from sparsedff.versions import software_versions
 
 
-def _demo_pose(suite: Suite, task: TaskSpec, gt: dict[str, Any], request: Any, layout: Layout) -> tuple[Any, str]:
-    """The task's demo on its source scene and where it came from (``file``, ``stored``,
-    ``searched``); a searched demo is kept in the work directory."""
-    from sparsedff.hand import shadow_hand
+def _demo_pose(suite: Suite, task: TaskSpec, gt: dict[str, Any], request: Any, layout: Layout, hand: Any) -> tuple[Any, str]:
+    """The task's demo for ``hand`` on its source scene and where it came from (``file``,
+    ``stored``, ``searched``); a searched demo is kept in the work directory."""
     from sparsedff.hand.pose import read_pose
     from sparsedff.sim.demo_search import synthesize_demo
-    from sparsedff.sim.demo_store import DEMO_OBJECTS, TOUCH_DEMOS, canonical_source_request, stored_demo
+    from sparsedff.sim.demo_store import DEMO_OBJECTS, TOUCH_DEMOS, canonical_source_request, demo_path, stored_demo
     from sparsedff.sim.touch_demo import synthesize_touch_demo
 
-    hand = shadow_hand()
     if task.demo.pose is not None:
         return read_pose(suite.resolve(task.demo.pose), hand)[0], "file"
     same = ("width", "height", "depth_noise_m", "seed")
     stored = task.demo.object in DEMO_OBJECTS if task.part is None else (task.demo.object, task.part) in TOUCH_DEMOS
+    stored = stored and demo_path(task.demo.object, task.part, hand.name).is_file()
     if stored and request.model_dump(exclude=set(same)) == canonical_source_request(
         task.demo.object
     ).model_dump(exclude=set(same)):
@@ -82,7 +81,8 @@ def _demo_pose(suite: Suite, task: TaskSpec, gt: dict[str, Any], request: Any, l
     path = layout.demo(task.name)
     if path.is_file():
         return read_pose(path, hand)[0], "searched"
-    demo = synthesize_demo(gt, seed=task.seed) if task.part is None else synthesize_touch_demo(gt, task.part, seed=task.seed)
+    demo = (synthesize_demo(gt, seed=task.seed, hand=hand) if task.part is None
+            else synthesize_touch_demo(gt, task.part, seed=task.seed, hand=hand))
     demo.write(path)
     return demo, "searched"
 
@@ -93,6 +93,7 @@ def prepare_task(suite: Suite, task: TaskSpec, methods: Sequence[str], settings:
     Returns a record: the demo's origin and, per method, the fit seconds (``None`` if cached).
     """
     from sparsedff.bench.cache import SceneCache
+    from sparsedff.hand.hands import load_hand
     from sparsedff.model import save_model
     from sparsedff.pipeline import fit_features
 
@@ -100,7 +101,8 @@ def prepare_task(suite: Suite, task: TaskSpec, methods: Sequence[str], settings:
     request = source_request(suite, task, settings.width, settings.height)
     entry = cache.scene(request, masks=not has_clutter(request))
     gt = entry.ground_truth()
-    demo, origin = _demo_pose(suite, task, gt, request, layout)
+    hand = load_hand(settings.hand)
+    demo, origin = _demo_pose(suite, task, gt, request, layout, hand)
     fit_s: dict[str, float | None] = {}
     refiners: dict[str, Any] = {}
     for method in methods:
@@ -117,6 +119,7 @@ def prepare_task(suite: Suite, task: TaskSpec, methods: Sequence[str], settings:
         model = fit_features(cloud, raw, config, demo, opts, label=str(entry.scene_dir), refiner=refiners.get(key))
         if model.refiner is not None:
             refiners[key] = model.refiner
+        model.info["hand"] = hand.record()
         save_model(model, out)
         fit_s[method] = time.perf_counter() - t
     return {"task": task.name, "demo": origin, "fit_s": fit_s}
@@ -142,7 +145,7 @@ def run_bench_trial(
     """
     from sparsedff.bench.cache import SceneCache
     from sparsedff.grasp_transfer import transfer_features
-    from sparsedff.hand import shadow_hand
+    from sparsedff.hand.hands import load_hand
     from sparsedff.pipeline import apply_features
     from sparsedff.sim.grasp import execute_grasp
     from sparsedff.sim.touch import execute_touch
@@ -159,13 +162,13 @@ def run_bench_trial(
     src_request = source_request(suite, task, settings.width, settings.height)
     source = cache.scene(src_request, masks=not has_clutter(src_request))
     source_gt = source.ground_truth()
-    hand = shadow_hand()
+    hand = load_hand(settings.hand)
     records = []
     extraction_s: dict[str, float] = {}
     for method in todo:
         folder = layout.trial_dir(task.name, trial)
         if method == "oracle-pose":
-            demo, _ = _demo_pose(suite, task, source_gt, src_request, layout)
+            demo, _ = _demo_pose(suite, task, source_gt, src_request, layout, hand)
             pose = oracle_pose(demo, source_gt, gt)
         else:
             model = _model(layout.model_dir(task.name, method))

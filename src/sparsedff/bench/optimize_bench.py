@@ -19,10 +19,10 @@ import torch
 
 from sparsedff.field.field import FeatureField
 from sparsedff.hand.init import restarts_around_cloud
-from sparsedff.hand.model import shadow_hand
+from sparsedff.hand.hands import shadow_hand
 from sparsedff.hand.optimize import OptimizeConfig, optimize_grasp, query_points, source_features
 from sparsedff.hand.pose import HandPose
-from sparsedff.hand.surface import SurfaceSamplingConfig
+from sparsedff.hand.surface_config import SurfaceSamplingConfig
 
 
 def benchmark(
@@ -62,10 +62,9 @@ def benchmark(
     hand = shadow_hand()
     R = np.array([[0.0, 1.0, 0.0], [-1.0, 0.0, 0.0], [0.0, 0.0, 1.0]])
     palm_centre = np.array([0.011, 0.0, 0.038])
-    q = hand.default_q()
-    for name, value in (("FFJ2", 0.5), ("FFJ1", 0.4), ("MFJ2", 0.5), ("MFJ1", 0.4), ("RFJ2", 0.5),
-                        ("RFJ1", 0.4), ("LFJ2", 0.5), ("LFJ1", 0.4), ("THJ4", 0.6), ("THJ3", 0.3)):
-        q[hand.joint_index(name)] = value
+    # a partly closed hand: 40 % of the way from the open hand to the middle of its grasp synergy
+    q_open = hand.default_q()
+    q = q_open + 0.4 * (hand.synergy("grasp").mean(axis=1) - q_open)
     q = hand.expand(hand.reduce(torch.as_tensor(q))).numpy()
     demo = HandPose.from_arrays(hand, np.array([radius + 0.05, 0.0, 0.06]) - R @ palm_centre, R, q)
     cfg = OptimizeConfig(

@@ -35,6 +35,8 @@ from typing import Any
 import numpy as np
 import torch
 
+from sparsedff.hand.description import DEFAULT_HAND
+
 #: The perf bench's scene pair: a row of the built-in suite, trial 0.
 PERF_SUITE, PERF_TASK = "paper-rigid", "box1_to_box1"
 
@@ -117,10 +119,26 @@ def train_step_speedup(dim: int = 768, steps: int = 30, repeats: int = 3) -> dic
     return out
 
 
-def _grasp_queries(model: Any, radius_m: float = 0.06) -> np.ndarray:
-    """Source-cloud points within ``radius_m`` of the demo palm (the grasp region)."""
+def _grasp_queries(model: Any, radius_m: float = 0.06, min_points: int = 50) -> np.ndarray:
+    """Source-cloud points within ``radius_m`` of the demo palm (the grasp region: the root
+    frame's origin). A hand whose root sits far from its grasp (the Inspire's is at the wrist)
+    leaves fewer than ``min_points`` there; its region is then the points within ``radius_m``
+    of the demo hand's collision primitives (the model's recorded hand)."""
     d = np.linalg.norm(model.source.points - model.demo.position[None], axis=1)
-    return model.source.points[d < radius_m]
+    near = model.source.points[d < radius_m]
+    if len(near) >= min_points:
+        return near
+    import torch
+
+    from sparsedff.hand.hands import recorded_hand
+    from sparsedff.hand.penetration import signed_distance
+
+    hand = recorded_hand(model.info)
+    p, R, q = model.demo.to_arrays(hand)
+    with torch.no_grad():
+        T = hand.forward(torch.as_tensor(p)[None], torch.as_tensor(R)[None], torch.as_tensor(q)[None])
+        sd = signed_distance(torch.as_tensor(model.source.points), hand.posed_primitives(T))[0].amin(dim=-1).numpy()
+    return model.source.points[sd < radius_m]
 
 
 def correspondence_error_cm(model: Any, target: Any, src_gt: dict[str, Any], tgt_gt: dict[str, Any]) -> float:
@@ -203,6 +221,8 @@ def _paper_config_quality(source: Any, target_scene: Any, config: Any, demo: Any
     paper_model = fit_features(cloud, raw, config.model_copy(update={"refine": paper_cfg}), demo, opts, label="perf-source")
     paper_train_s = time.perf_counter() - t
     raw_model = fit_features(cloud, raw, config.model_copy(update={"refine": None}), demo, opts, label="perf-source")
+    for other in (paper_model, raw_model):  # the same demo, hence the same hand
+        other.info["hand"] = model.info.get("hand")
     tcloud, traw, _, _ = raw_features(target_scene, config)
     return {
         "metric": "median correspondence error, grasp-region queries, cm",
@@ -216,24 +236,26 @@ def _paper_config_quality(source: Any, target_scene: Any, config: Any, demo: Any
     }
 
 
-def main_perf(out: Path, cache: Path | None = None, quiet: bool = True) -> dict[str, Any]:
-    """Everything ``sparsedff bench perf`` does; writes ``out`` (JSON, atomically) and returns it."""
+def main_perf(out: Path, cache: Path | None = None, quiet: bool = True, hand: str = DEFAULT_HAND) -> dict[str, Any]:
+    """Everything ``sparsedff bench perf`` does with ``hand`` (a built-in name or description
+    file; its stored demo of the task's source); writes ``out`` (JSON, atomically) and returns it."""
     from sparsedff.atomic import write_json
     from sparsedff.grasp_transfer import transfer
-    from sparsedff.hand import shadow_hand
+    from sparsedff.hand.hands import load_hand
     from sparsedff.hand.optimize import OptimizeConfig
     from sparsedff.model import FitConfig
     from sparsedff.pipeline import fit
     from sparsedff.sim.demo_store import stored_demo
 
+    hand = load_hand(hand)
     task, source, target_scene, src_gt, tgt_gt = _perf_scenes(cache)
-    hand = shadow_hand()
     demo = stored_demo(task.demo.object, hand)
     config = FitConfig()
     opt = OptimizeConfig()
 
     t = time.perf_counter()
     model = fit(source, demo, config)
+    model.info["hand"] = hand.record()
     fit_s = time.perf_counter() - t
     result = transfer(model, target_scene, hand, opt)
     timing = result.pose.timing_s or {}
@@ -245,6 +267,7 @@ def main_perf(out: Path, cache: Path | None = None, quiet: bool = True) -> dict[
                                     src_gt, tgt_gt)
 
     figures = {
+        "hand": hand.record(),
         "fit_s": fit_s,
         "fit_iterations": config.refine.iterations if config.refine else 0,
         "fit_breakdown_s": {k: float(v) for k, v in model.info["timing_s"].items()},
@@ -276,6 +299,7 @@ def format_table(figures: dict[str, Any]) -> str:
     f = figures
     q = f["paper_config_quality"]
     rows = [
+        *((("hand", f["hand"]["name"]),) if "hand" in f else ()),
         ("fit", f"{f['fit_s']:.1f} s ({f['fit_iterations']} φ iterations)"),
         ("transfer", f"{f['transfer_s']:.1f} s (without the backbone {f['transfer_s_excluding_backbone']:.1f} s)"),
         ("optimise, 300 it", f"{f['optimize_s_300it']:.1f} s at B = {f['restarts']}, Q = {f['query_points']}"),

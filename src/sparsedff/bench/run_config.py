@@ -11,6 +11,7 @@ from pydantic import BaseModel, ConfigDict, Field, ValidationError
 
 from sparsedff.bench.perturb import SensorPerturbation
 from sparsedff.hand.closing import ClosingConfig
+from sparsedff.hand.description import DEFAULT_HAND
 from sparsedff.methods import DEFAULT_METHOD, Method, get_method
 from sparsedff.model import FitConfig
 from sparsedff.outputs import OutputKind, format_is
@@ -97,6 +98,9 @@ class RunSettings(BaseModel):
     seed_offset: int = Field(0, ge=0)
     """Added to every task's seed (``--seed-offset``): other placements of the same tasks, for
     choosing settings on placements the benchmark's own seeds never see (validation)."""
+    hand: str = DEFAULT_HAND
+    """The hand (``--hand``): a built-in name or a ``sparsedff-hand/1`` file; the demos, the
+    transfers and the executions are all this hand's."""
     closing: ClosingConfig = ClosingConfig()
     """Closing onto the target after the optimisation (:mod:`sparsedff.hand.closing`;
     ``--no-closing``, ``--closing KEY=VALUE``)."""

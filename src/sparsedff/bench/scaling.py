@@ -120,7 +120,7 @@ def _transfer_job(model_dir: str, scene: str, restarts: int, query_points: int, 
     from sparsedff.grasp_transfer import transfer
     from sparsedff.hand import shadow_hand
     from sparsedff.hand.optimize import OptimizeConfig
-    from sparsedff.hand.surface import SurfaceSamplingConfig
+    from sparsedff.hand.surface_config import SurfaceSamplingConfig
     from sparsedff.model import load_model
     from sparsedff.scene.io import read_scene
 

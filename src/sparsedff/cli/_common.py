@@ -45,22 +45,18 @@ def _say(quiet: bool, message: str) -> None:
         _out.print(message)
 
 
-HandOption = Annotated[Path | None, typer.Option("--hand", help="Another hand's MJCF (default: the Shadow Hand).")]
-HandRootOption = Annotated[str | None, typer.Option("--hand-root", help="Root body of --hand (its wrist frame).")]
+HandOption = Annotated[
+    str | None,
+    typer.Option("--hand", help="The hand: a built-in name (shadow, inspire, panda-gripper) or a sparsedff-hand/1 "
+                                "YAML file (default: shadow)."),
+]
 
 
-def _hand(path: Path | None, root: str | None):
-    """The Shadow Hand, or the MJCF hand given by ``--hand`` rooted at ``--hand-root``."""
-    from sparsedff.hand import shadow_hand
-    from sparsedff.hand.model import HandModel
+def _hand(spec: str | None, recorded: dict | None = None):
+    """The hand of ``--hand``, else the one a model's info (or a run) ``recorded``, else the default."""
+    from sparsedff.hand.hands import recorded_hand
 
-    if path is None:
-        if root is not None:
-            raise InputError("--hand-root", "needs --hand")
-        return shadow_hand()
-    if root is None:
-        raise InputError("--hand", "needs --hand-root, the name of the hand's root body")
-    return HandModel.from_mjcf(path, root_body=root)
+    return recorded_hand(recorded or {}, spec)
 
 
 def _closing_config(off: bool, overrides: list[str] | None):

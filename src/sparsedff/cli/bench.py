@@ -11,11 +11,13 @@ import typer
 from sparsedff.cli._common import (
     METHOD_NAMES,
     ContactWeight,
+    HandOption,
     JointPriorWeight,
     SurfaceDistanceWeight,
     _closing_config,
     _csv,
     _file_out,
+    _hand,
     _out,
     _say,
 )
@@ -117,6 +119,7 @@ def bench_run(
     closing: Annotated[list[str] | None, typer.Option(help="Override a ClosingConfig field: KEY=VALUE (repeatable).")] = None,
     touch: Annotated[list[str] | None, typer.Option(help="Override a TouchConfig field of the touch tasks: KEY=VALUE (repeatable).")] = None,
     html: Annotated[bool, typer.Option("--html", help="Also write report.html (table, chart, trial gallery).")] = False,
+    hand: HandOption = None,
     quiet: Annotated[bool, typer.Option("--quiet", help="Print nothing.")] = False,
 ) -> None:
     """Run a grasp-transfer suite in simulation: fit, transfer and execute every trial and method."""
@@ -133,7 +136,8 @@ def bench_run(
                                        "extrinsic_deg": extrinsic_noise_deg, "missing_depth": missing_depth_fraction},
                                feature_init=not no_feature_init, halving=not no_halving, align_views=align_views,
                                refine=parse_overrides(refine or [], "--refine"), seed_offset=seed_offset,
-                               closing=_closing_config(no_closing, closing), touch=parse_overrides(touch or [], "--touch"))
+                               closing=_closing_config(no_closing, closing), touch=parse_overrides(touch or [], "--touch"),
+                               hand=_hand(hand).spec)
     except ValidationError as exc:
         raise option_error(exc, RUN_FLAGS, override={"touch": "--touch"}) from None
     command = "sparsedff " + " ".join(sys.argv[1:]) if sys.argv[1:3] == ["bench", "run"] else None
@@ -155,6 +159,7 @@ def bench_perf(
         bool, typer.Option("--scaling", help="Only the scaling figures: time and peak memory vs points, Q, B, views (added to PERF.json).")
     ] = False,
     plot: Annotated[Path | None, typer.Option(help="With --scaling: also draw the curves into this PNG.")] = None,
+    hand: HandOption = None,
     quiet: Annotated[bool, typer.Option("--quiet", help="Print nothing.")] = False,
 ) -> None:
     """Performance figures: fit and transfer times, and side-by-side ratios against the paper's configuration."""
@@ -162,6 +167,9 @@ def bench_perf(
 
     if plot is not None and not scaling:
         raise InputError("--plot", "needs --scaling")
+    if hand is not None and scaling:
+        raise InputError("--hand", "not with --scaling (the scaling figures are the Shadow Hand's)")
+    hand_spec = _hand(hand).spec
     _file_out(out, plot)
     if scaling:
         from sparsedff.bench.scaling import format_scaling, main_scaling, plot_scaling, write_scaling
@@ -173,6 +181,6 @@ def bench_perf(
         _say(quiet, format_scaling(figures))
         _say(quiet, f"wrote {out}" + (f" and {plot}" if plot is not None else ""))
         return
-    figures = main_perf(out, cache)
+    figures = main_perf(out, cache, hand=hand_spec)
     _say(quiet, format_table(figures))
     _say(quiet, f"wrote {out}")

@@ -16,7 +16,6 @@ from sparsedff.cli._common import (
     METHOD_NAMES,
     ContactWeight,
     HandOption,
-    HandRootOption,
     JointPriorWeight,
     SurfaceDistanceWeight,
     _closing_config,
@@ -34,15 +33,16 @@ def demo_command(
     quick: Annotated[bool, typer.Option("--quick", help="Small version (320×240, short training and optimisation).")] = False,
     trial: Annotated[int, typer.Option(help="Which target placement of the bowl1_to_mug task.")] = 0,
     method: Annotated[str, typer.Option(help=f"Named method: {', '.join(METHOD_NAMES)}.")] = DEFAULT_METHOD,
+    hand: HandOption = None,
     quiet: Annotated[bool, typer.Option("--quiet", help="Print nothing.")] = False,
 ) -> None:
     """The whole pipeline on Bowl1 → Mug: render, demo, fit, transfer, execute; print success."""
     from sparsedff.cli.settings import settings_of
     from sparsedff.end_to_end import DemoSettings, run_demo
 
-    settings = settings_of(DemoSettings, trial=trial, method=method)
+    settings = settings_of(DemoSettings, trial=trial, method=method, hand=_hand(hand).spec)
     if quick:
-        settings = DemoSettings.quick(settings.trial, settings.method)
+        settings = DemoSettings.quick(settings.trial, settings.method, settings.hand)
     summary = run_demo(out, settings, log=lambda m: _say(quiet, m))
     p = summary["paths"]
     verdict = "success" if summary["success"] else "failure"
@@ -69,7 +69,6 @@ def fit_command(
         bool, typer.Option("--align-views", help="Refine the views' calibration by multi-view ICP (source and targets).")
     ] = False,
     hand: HandOption = None,
-    hand_root: HandRootOption = None,
     quiet: Annotated[bool, typer.Option("--quiet", help="Print nothing.")] = False,
 ) -> None:
     """Build the source feature field and train the refinement network; write the model directory."""
@@ -85,13 +84,15 @@ def fit_command(
         iterations=iterations, seed=seed, align_views=align_views,
     ).fit_config()
 
-    pose, warnings = read_pose(demo, _hand(hand, hand_root), clamp=clamp)
+    hand_model = _hand(hand)
+    pose, warnings = read_pose(demo, hand_model, clamp=clamp)
     for w in warnings:
         print(f"sparsedff: warning: {demo}: {w}", file=sys.stderr)
     source = read_scene(scene)
     claim_directory(out, MODEL_OUTPUT)  # a foreign --out is refused before the fit, not after it
     with _progress(quiet, "training φ", config.refine.iterations if config.refine else 0) as advance:
         model = fit(source, pose, config, progress=advance)
+    model.info["hand"] = hand_model.record()
     save_model(model, out)
     t = model.info["timing_s"]
     _say(
@@ -150,7 +151,6 @@ def transfer_command(
         bool, typer.Option("--no-closing", help="Return the optimum as it is (no palm advance and finger closing onto the target).")
     ] = False,
     hand: HandOption = None,
-    hand_root: HandRootOption = None,
     quiet: Annotated[bool, typer.Option("--quiet", help="Print nothing.")] = False,
 ) -> None:
     """Transfer the model's demo grasp to a new scene by optimising the hand on the feature field."""
@@ -167,7 +167,7 @@ def transfer_command(
     closing = _closing_config(no_closing, None)
     _file_out(out)
     fitted = load_model(model)
-    hand_model = _hand(hand, hand_root)
+    hand_model = _hand(hand, fitted.info)
     fitted_demo, _ = fitted.demo.validate(hand_model, model / "demo.json")
     fitted = replace(fitted, demo=fitted_demo)
     target = read_scene(scene)

@@ -8,7 +8,7 @@ from typing import Annotated
 
 import typer
 
-from sparsedff.cli._common import _file_out, _say
+from sparsedff.cli._common import HandOption, _file_out, _hand, _say
 from sparsedff.validation import option_error
 
 sim_app = typer.Typer(no_args_is_help=True, help="The simulated tabletop: render scenes.")
@@ -64,19 +64,19 @@ def sim_grasp(
     scene: Annotated[Path, typer.Option("--scene", help="Simulated scene directory (with gt.json).")],
     pose: Annotated[Path, typer.Option("--pose", help="Hand pose or transfer result JSON.")],
     out: Annotated[Path | None, typer.Option("--out", help="Outcome JSON to write.")] = None,
+    hand: HandOption = None,
     quiet: Annotated[bool, typer.Option("--quiet", help="Print nothing.")] = False,
 ) -> None:
     """Execute a hand pose in the scene's simulation: approach, close, lift, hold; report success."""
-    from sparsedff.hand import shadow_hand
     from sparsedff.hand.pose import read_pose
     from sparsedff.sim.grasp import execute_grasp
 
     _file_out(out)
-    hand = shadow_hand()
-    grasp_pose, warnings = read_pose(pose, hand, clamp=True)
+    hand_model = _hand(hand)
+    grasp_pose, warnings = read_pose(pose, hand_model, clamp=True)
     for w in warnings:
         print(f"sparsedff: warning: {pose}: {w}", file=sys.stderr)
-    outcome = execute_grasp(scene, grasp_pose, hand=hand, out=out, source=pose)
+    outcome = execute_grasp(scene, grasp_pose, hand=hand_model, out=out, source=pose)
     where = f", wrote {out}" if out is not None else ""
     _say(quiet, f"{'success' if outcome.success else 'failure'}: {outcome.reason}; lift {outcome.lift_m:.3f} m{where}")
 
@@ -87,19 +87,19 @@ def sim_touch(
     pose: Annotated[Path, typer.Option("--pose", help="Hand pose or transfer result JSON.")],
     part: Annotated[str, typer.Option("--part", help="Body part of the toy to touch (head, rear).")],
     out: Annotated[Path | None, typer.Option("--out", help="Outcome JSON to write.")] = None,
+    hand: HandOption = None,
     quiet: Annotated[bool, typer.Option("--quiet", help="Print nothing.")] = False,
 ) -> None:
     """Execute a hand pose as a touch (approach, dwell) and report whether it touches the body part alone."""
-    from sparsedff.hand import shadow_hand
     from sparsedff.hand.pose import read_pose
     from sparsedff.sim.touch import execute_touch
 
     _file_out(out)
-    hand = shadow_hand()
-    touch_pose, warnings = read_pose(pose, hand, clamp=True)
+    hand_model = _hand(hand)
+    touch_pose, warnings = read_pose(pose, hand_model, clamp=True)
     for w in warnings:
         print(f"sparsedff: warning: {pose}: {w}", file=sys.stderr)
-    outcome = execute_touch(scene, touch_pose, part, hand=hand, out=out, source=pose)
+    outcome = execute_touch(scene, touch_pose, part, hand=hand_model, out=out, source=pose)
     where = f", wrote {out}" if out is not None else ""
     fingers = ", ".join(outcome.fingers_on_part) or "no finger"
     elsewhere = f"; also touches {', '.join(outcome.elsewhere)}" if outcome.elsewhere else ""
@@ -113,6 +113,7 @@ def sim_demo(
     out: Annotated[Path, typer.Option("--out", help="Demo hand pose JSON to write.")],
     seed: Annotated[int, typer.Option(help="Seed of the candidate search.")] = 0,
     touch: Annotated[str | None, typer.Option("--touch", help="Search a touch of this body part (head, rear) instead of a grasp.")] = None,
+    hand: HandOption = None,
     quiet: Annotated[bool, typer.Option("--quiet", help="Print nothing.")] = False,
 ) -> None:
     """Search a demonstration grasp (or, with --touch, a touch of a body part) that passes its test robustly."""
@@ -120,6 +121,8 @@ def sim_demo(
     from sparsedff.sim.touch_demo import synthesize_touch_demo
 
     _file_out(out)
-    demo = synthesize_demo(scene, seed=seed) if touch is None else synthesize_touch_demo(scene, touch, seed=seed)
+    hand_model = _hand(hand)
+    demo = (synthesize_demo(scene, seed=seed, hand=hand_model) if touch is None
+            else synthesize_touch_demo(scene, touch, seed=seed, hand=hand_model))
     demo.write(out)
     _say(quiet, f"wrote {out}")

@@ -7,7 +7,7 @@ from typing import Annotated
 
 import typer
 
-from sparsedff.cli._common import _say
+from sparsedff.cli._common import HandOption, _say
 from sparsedff.errors import InputError
 
 viz_app = typer.Typer(no_args_is_help=True, help="Pictures of feature fields.")
@@ -42,10 +42,11 @@ def viz_transfer(
     result: Annotated[Path, typer.Option("--result", help="Result JSON from `transfer` (use --record there for curves).")],
     out: Annotated[Path, typer.Option("--out", help="Directory for the PNG pictures.")],
     html: Annotated[bool, typer.Option("--html", help="Also write transfer.html, an interactive 3D report.")] = False,
+    hand: HandOption = None,
     quiet: Annotated[bool, typer.Option("--quiet", help="Print nothing.")] = False,
 ) -> None:
     """The demo hand on the source, the optimised hand on the target, restart ends and energy curves."""
     from sparsedff.viz.transfer import transfer_pictures
 
-    written = transfer_pictures(result, out, html=html)
+    written = transfer_pictures(result, out, html=html, hand=hand)
     _say(quiet, f"wrote {len(written)} files to {out}")

@@ -2,7 +2,10 @@
 
 * :mod:`~sparsedff.hand.model` — :class:`HandModel` (batched torch FK ``T_world_link``
   ``(B, L, 4, 4)``, joints, limits, tendon couplings, collision primitives, visual meshes,
-  keypoints); :func:`shadow_hand` is the default Shadow Hand rooted at ``palm``.
+  keypoints).
+* :mod:`~sparsedff.hand.description` — the ``sparsedff-hand/1`` description (YAML) of a hand;
+  :mod:`~sparsedff.hand.hands` — the built-in hands by name (``shadow``, ``inspire``,
+  ``panda-gripper``) and :func:`load_hand`; :func:`shadow_hand` is the default hand.
 * :mod:`~sparsedff.hand.mjcf` — reading a hand from a MuJoCo-compiled MJCF (links, joints,
   couplings, geometry).
 * :mod:`~sparsedff.hand.geometry` — geometry in link frames: collision primitives, meshes,
@@ -30,8 +33,10 @@ from sparsedff.hand.energy import (
 )
 from sparsedff.hand.geometry import PRIMITIVE_TYPES, CollisionPrimitives, LinkMesh, LinkPoints, PosedPrimitives
 from sparsedff.hand.init import InitConfig, InitialPoses, initial_poses
-from sparsedff.hand.mjcf import Coupling, JointInfo, shadow_hand_mjcf
-from sparsedff.hand.model import HandModel, shadow_hand
+from sparsedff.hand.description import HandDescription, read_description
+from sparsedff.hand.hands import BUILTIN_HANDS, load_hand, shadow_hand
+from sparsedff.hand.mjcf import Coupling, JointInfo
+from sparsedff.hand.model import HandModel
 from sparsedff.hand.optimize import (
     OptimizeConfig,
     optimize_grasp,
@@ -42,16 +47,19 @@ from sparsedff.hand.optimize import (
 from sparsedff.hand.penetration import e_penetration, signed_distance
 from sparsedff.hand.pose import POSE_FORMAT, HandPose, read_pose
 from sparsedff.hand.result import OptimizeResult
-from sparsedff.hand.surface import SurfaceSamplingConfig, sample_query_points
+from sparsedff.hand.surface import sample_query_points
+from sparsedff.hand.surface_config import SurfaceSamplingConfig
 
 __all__ = [
     "PRIMITIVE_TYPES",
     "POSE_FORMAT",
+    "BUILTIN_HANDS",
     "CollisionPrimitives",
     "Coupling",
     "EnergyTerms",
     "EnergyWeights",
     "GraspEnergy",
+    "HandDescription",
     "HandModel",
     "HandPose",
     "InitConfig",
@@ -69,12 +77,13 @@ __all__ = [
     "e_self_penetration",
     "e_surface_distance",
     "initial_poses",
+    "load_hand",
     "optimize_grasp",
     "query_points",
+    "read_description",
     "read_pose",
     "sample_query_points",
     "shadow_hand",
-    "shadow_hand_mjcf",
     "signed_distance",
     "source_distances",
     "source_features",

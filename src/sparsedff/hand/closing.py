@@ -148,15 +148,8 @@ def _naive_link_clearance(hand: HandModel, T_world_link: torch.Tensor, points: t
 
 
 def fingers(hand: HandModel) -> dict[int, npt.NDArray[np.int64]]:
-    """Each finger as its base link (a child of the root) → the links of its subtree."""
-    parents = hand.link_parents
-    out: dict[int, list[int]] = {}
-    for link in range(1, hand.num_links):
-        a = link
-        while parents[a] != 0:
-            a = int(parents[a])
-        out.setdefault(a, []).append(link)
-    return {base: np.asarray(links, dtype=np.int64) for base, links in out.items()}
+    """Each finger as its base link → the links of its subtree (:meth:`HandModel.finger_links`)."""
+    return hand.finger_links()
 
 
 def _clearance_at(hand: HandModel, position: npt.NDArray[np.float64], rotation: npt.NDArray[np.float64],
@@ -225,7 +218,7 @@ def _close_fingers(hand: HandModel, p: npt.NDArray[np.float64], R: npt.NDArray[n
     free = hand.reduce(torch.as_tensor(q[None]))[0].numpy()
     open_free = hand.reduce(torch.as_tensor(hand.default_q()[None]))[0].numpy()
     delta = free - open_free
-    direction = np.where(np.abs(delta) >= config.min_motion_rad, np.sign(delta), 0.0)
+    direction = hand.closing_sign(delta, config.min_motion_rad, [hand.joint_index(n) for n in hand.free_joint_names])
     joint_link = np.asarray([hand.joints[hand.joint_index(n)].link for n in hand.free_joint_names])
     lo, hi = free_joint_limits(hand)
     chosen: dict[int, npt.NDArray[np.int64]] = {}

@@ -1,8 +1,8 @@
 """Markdown tables of a hand, generated from the model (used by ``docs/hand.md``).
 
-``python -m sparsedff.hand.describe`` prints the tables of the default Shadow Hand; a test
-checks that ``docs/hand.md`` contains them verbatim, so the documentation cannot drift from
-the model.
+``python -m sparsedff.hand.describe [HAND]`` prints the tables of a hand (default: the Shadow
+Hand); a test checks that ``docs/hand.md`` contains them verbatim for every built-in hand, so
+the documentation cannot drift from the model.
 """
 
 from __future__ import annotations
@@ -77,10 +77,21 @@ def primitive_table(hand: HandModel) -> str:
     return "\n".join(lines)
 
 
+def fit_table(hand: HandModel) -> str:
+    """Collision meshes fitted by primitives: geom, kind, volume, mean and max surface error."""
+    lines = ["| geom | link | fitted | volume (cm³) | mean error (mm) | max error (mm) |", "|---|---|---|---|---|---|"]
+    for name, fit in hand.mesh_fits.items():
+        link = hand.link_names[hand.primitives.links[hand.primitives.names.index(name)]]
+        lines.append(f"| {name} | {link} | {fit.kind} | {1e6 * fit.volume:.1f} | {1000 * fit.mean_error_m:.2f} | "
+                     f"{1000 * fit.max_error_m:.2f} |")
+    return "\n".join(lines)
+
+
 def describe_markdown(hand: HandModel) -> str:
-    """All tables, with headings, as one markdown fragment."""
+    """All tables, with headings, as one markdown fragment (with the mesh fits, if any)."""
     keypoints = np.bincount(hand.keypoints.links, minlength=hand.num_links)
     with_points = ", ".join(f"{hand.link_names[i]} {k}" for i, k in enumerate(keypoints) if k)
+    fits = ([f"#### Fitted collision meshes ({len(hand.mesh_fits)})", fit_table(hand)] if hand.mesh_fits else [])
     return "\n\n".join(
         [
             f"#### Joint vector ({hand.num_joints} joints, {len(hand.free_joint_names)} free)",
@@ -93,12 +104,15 @@ def describe_markdown(hand: HandModel) -> str:
             link_table(hand),
             f"#### Collision primitives ({len(hand.primitives)})",
             primitive_table(hand),
+            *fits,
             f"Self-penetration keypoints ({len(hand.keypoints)}): {with_points}.",
         ]
     )
 
 
 if __name__ == "__main__":
-    from sparsedff.hand.model import shadow_hand
+    import sys
 
-    print(describe_markdown(shadow_hand()))
+    from sparsedff.hand.hands import load_hand
+
+    print(describe_markdown(load_hand(sys.argv[1] if len(sys.argv) > 1 else "shadow")))

@@ -18,7 +18,7 @@ per batch element ``(B,)`` and is differentiable with respect to its tensor inpu
   links, δ = 2 cm, summed over ordered pairs as the paper's double sum (each unordered pair
   counts twice). Pairs on the same link and on *adjacent* links are left out: link ``a`` and
   its nearest ancestor that carries keypoints (e.g. a proximal phalanx and the palm, across
-  the geometry-less knuckle body), because they touch at their joint by construction.
+  a geometry-less body), because they touch at their joint by construction.
 * :func:`e_joint_limits` — ``Σ_j max(lo_j - q_j, 0) + max(q_j - hi_j, 0)``, the L1 violation.
 * :func:`e_surface_distance` — beyond the paper, ``λdist · E_dist``: the mean change of each
   query point's distance to the object surface against the demonstration (off with
@@ -30,7 +30,7 @@ per batch element ``(B,)`` and is differentiable with respect to its tensor inpu
 from __future__ import annotations
 
 import functools
-from collections.abc import Callable
+from collections.abc import Callable, Sequence
 from dataclasses import dataclass
 
 import numpy as np
@@ -208,15 +208,18 @@ def e_joint_prior(q_free: torch.Tensor, q_prior: torch.Tensor) -> torch.Tensor:
 
 
 
-def _cache_key(link_ids: npt.ArrayLike, link_parents: npt.ArrayLike | None) -> tuple[bytes, bytes | None]:
+def _cache_key(link_ids: npt.ArrayLike, link_parents: npt.ArrayLike | None,
+               exclude: Sequence[tuple[int, int]] = ()) -> tuple[bytes, bytes | None, frozenset[frozenset[int]]]:
     ids = np.ascontiguousarray(np.asarray(link_ids, dtype=np.int64)).tobytes()
+    excluded = frozenset(frozenset((int(a), int(b))) for a, b in exclude)
     if link_parents is None:
-        return ids, None
-    return ids, np.ascontiguousarray(np.asarray(link_parents, dtype=np.int64)).tobytes()
+        return ids, None, excluded
+    return ids, np.ascontiguousarray(np.asarray(link_parents, dtype=np.int64)).tobytes(), excluded
 
 
 @functools.lru_cache(maxsize=16)
-def _pairs(link_ids: bytes, link_parents: bytes | None) -> tuple[npt.NDArray[np.int64], ...]:
+def _pairs(link_ids: bytes, link_parents: bytes | None,
+           exclude: frozenset[frozenset[int]] = frozenset()) -> tuple[npt.NDArray[np.int64], ...]:
     ids = np.frombuffer(link_ids, dtype=np.int64)
     carrying = set(ids.tolist())
     geometric_parent: dict[int, int] = {}
@@ -230,20 +233,24 @@ def _pairs(link_ids: bytes, link_parents: bytes | None) -> tuple[npt.NDArray[np.
     gp = np.asarray([geometric_parent.get(int(l), -1) for l in ids], dtype=np.int64)
     i, j = np.triu_indices(len(ids), k=1)
     keep = (ids[i] != ids[j]) & (gp[i] != ids[j]) & (gp[j] != ids[i])
+    if exclude:
+        keep &= np.asarray([frozenset((int(a), int(b))) not in exclude for a, b in zip(ids[i], ids[j], strict=True)],
+                           dtype=bool)
     return i[keep], j[keep]
 
 
 @functools.lru_cache(maxsize=16)
-def _pair_mask(link_ids: bytes, link_parents: bytes | None) -> npt.NDArray[np.bool_]:
+def _pair_mask(link_ids: bytes, link_parents: bytes | None,
+               exclude: frozenset[frozenset[int]] = frozenset()) -> npt.NDArray[np.bool_]:
     K = len(link_ids) // 8
-    i, j = _pairs(link_ids, link_parents)
+    i, j = _pairs(link_ids, link_parents, exclude)
     mask = np.zeros((K, K), dtype=np.bool_)
     mask[i, j] = True
     return mask
 
 
 def self_penetration_pairs(
-    link_ids: npt.ArrayLike, link_parents: npt.ArrayLike | None = None
+    link_ids: npt.ArrayLike, link_parents: npt.ArrayLike | None = None, exclude: Sequence[tuple[int, int]] = ()
 ) -> tuple[npt.NDArray[np.int64], npt.NDArray[np.int64]]:
     """Keypoint pairs ``(i, j)``, ``i < j``, that the self-penetration term looks at.
 
@@ -251,8 +258,9 @@ def self_penetration_pairs(
         link_ids: (K,) link of each keypoint.
         link_parents: (L,) parent link of each link (-1 for the root); without it only pairs
             on the same link are left out.
+        exclude: link pairs left out too (:attr:`HandModel.self_collision_exclude`).
     """
-    i, j = _pairs(*_cache_key(link_ids, link_parents))
+    i, j = _pairs(*_cache_key(link_ids, link_parents, exclude))
     return i, j
 
 
@@ -262,6 +270,7 @@ def e_self_penetration(
     delta: float = 0.02,
     *,
     link_parents: npt.ArrayLike | None = None,
+    exclude: Sequence[tuple[int, int]] = (),
 ) -> torch.Tensor:
     """Self-penetration: ``Σ_{p≠q} max(δ - ‖p - q‖, 0)`` over keypoints of non-adjacent links.
 
@@ -271,6 +280,7 @@ def e_self_penetration(
         delta: δ, metres.
         link_parents: (L,) link parents (:attr:`HandModel.link_parents`) to leave out adjacent
             links; ``None`` leaves out only same-link pairs.
+        exclude: link pairs left out too (:attr:`HandModel.self_collision_exclude`).
 
     Returns:
         (B,) metres, each unordered pair counted twice (ordered pairs, as in the paper).
@@ -278,7 +288,7 @@ def e_self_penetration(
     Distances come from one batched Gram matrix of the centred keypoints (cheaper on the CPU
     than gathering the pairs); the centring keeps float32 cancellation below 1e-7 m.
     """
-    pairs = _pair_mask(*_cache_key(link_ids, link_parents))
+    pairs = _pair_mask(*_cache_key(link_ids, link_parents, exclude))
     mask = torch.from_numpy(pairs).to(dtype=keypoints.dtype, device=keypoints.device)
     c = keypoints - keypoints.mean(dim=1, keepdim=True)
     sq = (c * c).sum(-1)
@@ -417,6 +427,7 @@ class GraspEnergy:
             hand.keypoints.links,
             self.weights.self_penetration_delta_m,
             link_parents=hand.link_parents,
+            exclude=hand.self_collision_exclude,
         )
         return EnergyTerms(
             feature=feature,

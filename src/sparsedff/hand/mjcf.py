@@ -13,18 +13,16 @@ The readers return the tables :class:`~sparsedff.hand.model.HandModel` is made o
 
 from __future__ import annotations
 
-import importlib.util
 import math
 from collections.abc import Sequence
 from dataclasses import dataclass
-from pathlib import Path
 from typing import Literal
 
 import mujoco
 import numpy as np
 
 from sparsedff.errors import InputError
-from sparsedff.hand.constants import SHADOW_MJCF, SHADOW_PACKAGE
+from sparsedff.hand.description import DeclaredCoupling
 from sparsedff.hand.geometry import (
     PRIMITIVE_TYPES,
     CollisionPrimitives,
@@ -34,6 +32,7 @@ from sparsedff.hand.geometry import (
     half_extents,
     tessellate,
 )
+from sparsedff.hand.primitive_fit import FittedPrimitive, fit_primitive
 from sparsedff.transforms import make_transform_np, quat_to_matrix_np, transform_points_np
 
 JointType = Literal["hinge", "slide"]
@@ -81,12 +80,12 @@ class JointInfo:
 
 @dataclass(frozen=True)
 class Coupling:
-    """A joint that follows another through a tight fixed tendon.
+    """A joint that follows another: ``q[joint] ≈ coef·q[source] + offset``.
 
-    ``q[joint] ≈ coef·q[source] + offset``.
-
-    Read from a fixed tendon of two joints, ``c_a·q_a + c_b·q_b ∈ [lo, hi]``; ``joint`` is the
-    one deeper in the tree (for the Shadow Hand, J0 follows J1 with coef 0.00805/0.00705).
+    Read from a fixed tendon of two joints, ``c_a·q_a + c_b·q_b ∈ [lo, hi]`` (``joint`` is the
+    one deeper in the tree; for the Shadow Hand, J0 follows J1 with coef 0.00805/0.00705),
+    from an ``<equality joint>`` with a linear polynomial (``q1 = c0 + c1·q2``: ``joint`` is
+    ``joint1``), or declared by the hand's description.
 
     Attributes:
         joint: the dependent joint (``q_a``).
@@ -95,7 +94,8 @@ class Coupling:
         offset: ``(lo + hi) / (2 c_a)``, the centre of the tendon's range in joint units.
         tolerance: how far ``q_a`` may stray from ``coef·q_b + offset`` inside the tendon's
             range, in joint units: ``(hi - lo) / (2 |c_a|)``.
-        tendon: the MJCF tendon name.
+        tendon: the MJCF tendon (or equality) name; ``"declared"`` for a declared coupling.
+        kind: ``"tendon"``, ``"equality"`` or ``"declared"``.
     """
 
     joint: str
@@ -104,6 +104,7 @@ class Coupling:
     offset: float
     tolerance: float
     tendon: str
+    kind: Literal["tendon", "equality", "declared"] = "tendon"
 
 
 @dataclass(frozen=True)
@@ -175,20 +176,6 @@ class CoupledJoints:
     expand_source: IntArray
     expand_coef: FloatArray
     free_index: IntArray
-
-
-def shadow_hand_mjcf() -> Path:
-    """Path of the Shadow Hand MJCF inside the installed ``gymnasium-robotics`` package.
-
-    The package is located without importing it (importing registers environments and warns).
-    """
-    spec = importlib.util.find_spec(SHADOW_PACKAGE)
-    if spec is None or not spec.submodule_search_locations:
-        raise InputError("gymnasium-robotics", "not installed; it provides the Shadow Hand model")
-    path = Path(next(iter(spec.submodule_search_locations))).joinpath(*SHADOW_MJCF)
-    if not path.is_file():
-        raise InputError(path, "the Shadow Hand MJCF is missing from gymnasium-robotics")
-    return path
 
 
 # ---------------------------------------------------------------------- readers
@@ -305,45 +292,25 @@ def read_joints(m: mujoco.MjModel, tree: LinkTree, locked: Sequence[str], source
 
 
 def read_couplings(
-    m: mujoco.MjModel, joints: JointVector, link_depth: IntArray, tolerance: float, source: str
+    m: mujoco.MjModel, joints: JointVector, link_depth: IntArray, tolerance: float, source: str,
+    declared: Sequence[DeclaredCoupling] = (),
 ) -> CoupledJoints:
-    """The tendon couplings among ``joints`` and the free joints (see :class:`CoupledJoints`);
-    ``link_depth`` is the tree's, ``source`` names the model in errors."""
+    """The couplings among ``joints`` (tendons, ``<equality joint>``, ``declared``) and the
+    free joints (see :class:`CoupledJoints`); ``link_depth`` is the tree's, ``source`` names
+    the model in errors."""
     found: dict[str, Coupling] = {}
-    for t in range(m.ntendon):
-        adr, num = int(m.tendon_adr[t]), int(m.tendon_num[t])
-        if num != 2 or not bool(m.tendon_limited[t]):
-            continue
-        wraps = range(adr, adr + num)
-        if any(int(m.wrap_type[w]) != _MJ_WRAP_JOINT for w in wraps):
-            continue
-        names = [m.joint(int(m.wrap_objid[w])).name for w in wraps]
-        if any(n not in joints.index for n in names):
-            continue
-        coefs = [float(m.wrap_prm[w]) for w in wraps]
-        rank = [
-            (int(link_depth[joints.joints[joints.index[n]].link]), joints.index[n])
-            for n in names
-        ]
-        a, b = (0, 1) if rank[0] > rank[1] else (1, 0)
-        lo, hi = float(m.tendon_range[t, 0]), float(m.tendon_range[t, 1])
-        if coefs[a] == 0.0 or coefs[b] == 0.0:
-            continue
-        half_width = (hi - lo) / (2.0 * abs(coefs[a]))
-        if half_width > tolerance:
-            continue
-        coupling = Coupling(
-            joint=names[a],
-            source=names[b],
-            coef=-coefs[b] / coefs[a],
-            offset=(lo + hi) / (2.0 * coefs[a]),
-            tolerance=half_width,
-            tendon=m.tendon(t).name,
-        )
-        if names[a] in found:
-            tendons = f"{found[names[a]].tendon}, {coupling.tendon}"
-            raise InputError(source, f"joint {names[a]!r} is coupled by two tendons ({tendons})")
-        found[names[a]] = coupling
+    for d in declared:
+        for field, n in (("joint", d.joint), ("source", d.source)):
+            if n not in joints.index:
+                raise InputError(source, f"couplings: {field} {n!r} is not a joint of the hand")
+    every = [*_tendon_couplings(m, joints, link_depth, tolerance), *_equality_couplings(m, joints, source),
+             *(Coupling(joint=d.joint, source=d.source, coef=d.coef, offset=d.offset, tolerance=0.0,
+                        tendon="declared", kind="declared") for d in declared)]
+    for coupling in every:
+        if coupling.joint in found:
+            both = f"{found[coupling.joint].tendon}, {coupling.tendon}"
+            raise InputError(source, f"joint {coupling.joint!r} is coupled twice ({both})")
+        found[coupling.joint] = coupling
     couplings = tuple(found[n] for n in joints.names if n in found)
     dependent = set(found)
     free_joint_names = tuple(n for n in joints.names if n not in dependent)
@@ -381,11 +348,77 @@ def read_couplings(
     )
 
 
+def _tendon_couplings(m: mujoco.MjModel, joints: JointVector, link_depth: IntArray, tolerance: float) -> list[Coupling]:
+    """The tight two-joint fixed tendons among ``joints`` (:class:`Coupling`)."""
+    out: list[Coupling] = []
+    for t in range(m.ntendon):
+        adr, num = int(m.tendon_adr[t]), int(m.tendon_num[t])
+        if num != 2 or not bool(m.tendon_limited[t]):
+            continue
+        wraps = range(adr, adr + num)
+        if any(int(m.wrap_type[w]) != _MJ_WRAP_JOINT for w in wraps):
+            continue
+        names = [m.joint(int(m.wrap_objid[w])).name for w in wraps]
+        if any(n not in joints.index for n in names):
+            continue
+        coefs = [float(m.wrap_prm[w]) for w in wraps]
+        rank = [
+            (int(link_depth[joints.joints[joints.index[n]].link]), joints.index[n])
+            for n in names
+        ]
+        a, b = (0, 1) if rank[0] > rank[1] else (1, 0)
+        lo, hi = float(m.tendon_range[t, 0]), float(m.tendon_range[t, 1])
+        if coefs[a] == 0.0 or coefs[b] == 0.0:
+            continue
+        half_width = (hi - lo) / (2.0 * abs(coefs[a]))
+        if half_width > tolerance:
+            continue
+        out.append(Coupling(
+            joint=names[a],
+            source=names[b],
+            coef=-coefs[b] / coefs[a],
+            offset=(lo + hi) / (2.0 * coefs[a]),
+            tolerance=half_width,
+            tendon=m.tendon(t).name,
+        ))
+    return out
+
+
+def _equality_couplings(m: mujoco.MjModel, joints: JointVector, source: str) -> list[Coupling]:
+    """The active ``<equality joint>`` constraints between two joints of the hand."""
+    out = []
+    for e in range(m.neq):
+        if int(m.eq_type[e]) != int(mujoco.mjtEq.mjEQ_JOINT) or not bool(m.eq_active0[e]):
+            continue
+        j1, j2 = int(m.eq_obj1id[e]), int(m.eq_obj2id[e])
+        if j2 < 0:
+            continue
+        a, b = m.joint(j1).name, m.joint(j2).name
+        if a not in joints.index or b not in joints.index:
+            continue
+        poly = np.asarray(m.eq_data[e, :5], dtype=np.float64)
+        name = m.equality(e).name or f"equality{e}"
+        if np.any(poly[2:] != 0.0):
+            raise InputError(source, f"equality {name!r} couples {a!r} to {b!r} by a non-linear polynomial; only linear ones are supported")
+        # q1 - ref1 = c0 + c1 (q2 - ref2)  (MuJoCo's joint equality is about qpos0)
+        r1, r2 = joints.joints[joints.index[a]].reference, joints.joints[joints.index[b]].reference
+        out.append(Coupling(joint=a, source=b, coef=float(poly[1]), offset=float(r1 + poly[0] - poly[1] * r2),
+                            tolerance=0.0, tendon=name, kind="equality"))
+    return out
+
+
 def read_geoms(
-    m: mujoco.MjModel, body_to_link: dict[int, int], exclude: set[str], source: str
-) -> tuple[CollisionPrimitives, tuple[LinkMesh, ...]]:
-    """The collision primitives and visual meshes of the bodies in ``body_to_link`` (body id →
-    link), leaving out the collision geoms ``exclude``; ``source`` names the model in errors."""
+    m: mujoco.MjModel, body_to_link: dict[int, int], exclude: set[str], source: str, *,
+    mesh_mode: Literal["box", "fit"] = "box", fit_kinds: Sequence[str] = ("capsule", "box"),
+) -> tuple[CollisionPrimitives, tuple[LinkMesh, ...], dict[str, FittedPrimitive]]:
+    """The collision primitives, visual meshes and mesh fits of the bodies in ``body_to_link``
+    (body id → link), leaving out the collision geoms ``exclude``; ``source`` names the model
+    in errors.
+
+    A colliding mesh becomes its geom-frame bounding box (``mesh_mode="box"``) or the
+    least-volume primitive among ``fit_kinds`` that contains it (``"fit"``, reported in the
+    third result)."""
+    fits: dict[str, FittedPrimitive] = {}
     names, types, links, sizes, poses, halves = [], [], [], [], [], []
     visual: list[LinkMesh] = []
     all_names = {m.geom(g).name for g in range(m.ngeom)}
@@ -410,6 +443,16 @@ def read_geoms(
         size = np.asarray(m.geom_size[g], dtype=np.float64).copy()
         if gtype in _MJ_PRIMITIVE:
             kind = _MJ_PRIMITIVE[gtype]
+        elif gtype == _MJ_MESH and mesh_mode == "fit":
+            vertices, faces = _mesh_arrays(m, int(m.geom_dataid[g]))
+            try:
+                fit = fit_primitive(vertices, faces, tuple(fit_kinds))
+            except ValueError as exc:
+                raise InputError(source, f"collision mesh of geom {gname!r} cannot be fitted: {exc}") from None
+            fits[gname] = fit
+            kind = fit.kind
+            T_lg = T_lg @ fit.T_mesh_geom
+            size = np.asarray(fit.size, dtype=np.float64).copy()
         elif gtype == _MJ_MESH:
             kind = "box"
             centre, half = m.geom_aabb[g, :3], m.geom_aabb[g, 3:]
@@ -439,18 +482,21 @@ def read_geoms(
         T_link_geom=np.asarray(poses, dtype=np.float64).reshape(-1, 4, 4),
         half_extents=np.asarray(halves, dtype=np.float64).reshape(-1, 3),
     )
-    return primitives, tuple(visual)
+    return primitives, tuple(visual), fits
+
+
+def _mesh_arrays(m: mujoco.MjModel, mid: int) -> tuple[FloatArray, IntArray]:
+    """Vertices (V, 3) and faces (F, 3) of mesh ``mid``, in the frame of the geoms using it."""
+    v0, nv = int(m.mesh_vertadr[mid]), int(m.mesh_vertnum[mid])
+    f0, nf = int(m.mesh_faceadr[mid]), int(m.mesh_facenum[mid])
+    return np.asarray(m.mesh_vert[v0 : v0 + nv], dtype=np.float64), np.asarray(m.mesh_face[f0 : f0 + nf], dtype=np.int64)
 
 
 def _geom_mesh(m: mujoco.MjModel, g: int, name: str, link: int, T_lg: FloatArray) -> LinkMesh | None:
     """A non-colliding geom as a link-frame mesh (meshes as stored, primitives tessellated)."""
     gtype = int(m.geom_type[g])
     if gtype == _MJ_MESH:
-        mid = int(m.geom_dataid[g])
-        v0, nv = int(m.mesh_vertadr[mid]), int(m.mesh_vertnum[mid])
-        f0, nf = int(m.mesh_faceadr[mid]), int(m.mesh_facenum[mid])
-        vertices = np.asarray(m.mesh_vert[v0 : v0 + nv], dtype=np.float64)
-        faces = np.asarray(m.mesh_face[f0 : f0 + nf], dtype=np.int64)
+        vertices, faces = _mesh_arrays(m, int(m.geom_dataid[g]))
         return LinkMesh(name, link, transform_points_np(T_lg, vertices), faces)
     if gtype in _MJ_PRIMITIVE:
         size = np.asarray(m.geom_size[g], dtype=np.float64)

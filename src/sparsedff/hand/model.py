@@ -16,14 +16,13 @@ Frames and names, in the style of pytorch_kinematics:
   ``wrist`` of a hand pose (DESIGN §3.3) is the world pose of this frame.
 * Joints of the root body and of its ancestors are *above* the root frame: they do not move
   anything in the model (the root pose already contains them). A hand may name some of them
-  as *locked* (the Shadow Hand's WRJ1 and WRJ0); a pose file may carry them.
+  as *locked* (the Shadow Hand's two wrist joints); a pose file may carry them.
 * The joint vector ``q`` ``(B, J)`` holds the hinge (rad) and slide (m) joints of the bodies
   below the root, in MuJoCo's joint order; it is the order of :attr:`HandModel.joint_names`.
 """
 
 from __future__ import annotations
 
-import functools
 from collections.abc import Sequence
 from dataclasses import dataclass
 from pathlib import Path
@@ -35,13 +34,7 @@ import numpy.typing as npt
 import torch
 
 from sparsedff.errors import InputError
-from sparsedff.hand.constants import (
-    SHADOW_EXCLUDED_COLLISION_GEOMS,
-    SHADOW_HAND_NAME,
-    SHADOW_LOCKED_JOINTS,
-    SHADOW_PALM_NORMAL,
-    SHADOW_ROOT_BODY,
-)
+from sparsedff.hand.description import HandDescription, match_joints, mjcf_path
 from sparsedff.hand.geometry import (
     FloatArray,
     LinkMesh,
@@ -49,7 +42,7 @@ from sparsedff.hand.geometry import (
     primitive_keypoints,
     primitive_mesh,
 )
-from sparsedff.hand.mjcf import read_couplings, read_geoms, read_joints, read_tree, shadow_hand_mjcf
+from sparsedff.hand.mjcf import read_couplings, read_geoms, read_joints, read_tree
 from sparsedff.transforms import make_transform, skew_np
 
 
@@ -73,19 +66,6 @@ class _Constants:
     free_index: torch.Tensor  # (F,) long
 
 
-@functools.lru_cache(maxsize=1)
-def shadow_hand() -> HandModel:
-    """The default hand: the Shadow Hand of gymnasium-robotics, rooted at ``palm`` (cached)."""
-    return HandModel.from_mjcf(
-        shadow_hand_mjcf(),
-        root_body=SHADOW_ROOT_BODY,
-        name=SHADOW_HAND_NAME,
-        locked_joints=SHADOW_LOCKED_JOINTS,
-        exclude_geoms=SHADOW_EXCLUDED_COLLISION_GEOMS,
-        palm_normal=SHADOW_PALM_NORMAL,
-    )
-
-
 class HandModel:
     """A hand's kinematic tree, joints, couplings and geometry, with batched torch FK.
 
@@ -104,12 +84,32 @@ class HandModel:
         joint_limits: (J, 2) float64 lower and upper limits (``±inf`` if unlimited).
         locked: :class:`~sparsedff.hand.mjcf.JointInfo` of each locked joint (above the root; ``link`` = -1).
         locked_joint_names: their names.
-        couplings: the tendon couplings found in the model (:class:`~sparsedff.hand.mjcf.Coupling`).
+        couplings: the couplings: the model's tight two-joint tendons and ``<equality joint>``
+            constraints, and the description's declared ones (:class:`~sparsedff.hand.mjcf.Coupling`).
         free_joint_names: (F,) the joints no coupling determines, the optimiser's variables.
         primitives: collision primitives (:class:`~sparsedff.hand.geometry.CollisionPrimitives`).
         visual_meshes: visual geometry as link-frame triangle meshes.
         keypoints: self-penetration keypoints (:class:`~sparsedff.hand.geometry.LinkPoints`).
+        mesh_fits: colliding mesh geom name → its fitted primitive
+            (:class:`~sparsedff.hand.primitive_fit.FittedPrimitive`, with its fit error), for a
+            description with ``collision.meshes: fit``; empty otherwise.
         palm_normal: (3,) unit direction the palm faces in the root frame, or ``None``.
+        R_root_palm: (3, 3) the hand's *palm frame* in its root frame: y the back of the hand
+            (−palm normal), z along the palm toward the fingertips (the description's
+            ``finger_axis``, made orthogonal), x = y × z (for a right hand, the thumb side).
+            The Shadow Hand's is the identity; the demo search and the execution's back-off
+            are written in it.
+        description: the :class:`~sparsedff.hand.description.HandDescription` it was read
+            with, or ``None``.
+        spec: the built-in name or description file that loads it (``None``: built otherwise).
+        finger_bases: finger name → its base link index, in link order.
+        thumb: the opposing finger's name, or ``None``.
+        palm_links: links that count as the palm (default: the root).
+        fingertip_links: the distal links the description names.
+        close_direction: (J,) int64 how each joint closes (+1, −1, 0), or ``None`` (away
+            from the open pose).
+        self_collision_exclude: link index pairs the self-penetration term ignores.
+        query_points: the description's query-point settings, or ``None``.
         mj_model: the compiled MuJoCo model (the whole file, not only the hand).
     """
 
@@ -125,6 +125,8 @@ class HandModel:
         coupling_tolerance: float = 0.25,
         keypoint_spacing: float = 0.015,
         palm_normal: Sequence[float] | None = None,
+        description: HandDescription | None = None,
+        spec: str | None = None,
     ) -> None:
         """Read a compiled model.
 
@@ -142,6 +144,13 @@ class HandModel:
                 metres.
             palm_normal: (3,) the direction the palm faces, in the root frame (``None``:
                 unknown; the palm advance of :mod:`sparsedff.hand.closing` is then skipped).
+            description: the hand's description (:meth:`from_description`), for what the MJCF
+                does not say (declared couplings, fitted collision meshes, the fingers, the
+                open pose and closing directions, self-collision exclusions, query points);
+                ``None``: every child of the root is a finger, the open hand is at 0 and
+                colliding meshes are boxes.
+            spec: what ``--hand`` takes to load this hand again (a built-in name or the
+                description file), recorded with results; ``None`` if it was built otherwise.
         """
         self.name = name
         self.palm_normal = None if palm_normal is None else tuple(float(v) for v in np.asarray(palm_normal, dtype=np.float64)
@@ -149,10 +158,14 @@ class HandModel:
         self.source = source
         self.root_body = root_body
         self.mj_model = model
+        self.description = description
+        self.spec = spec
+        axis = description.finger_axis if description is not None else (0.0, 0.0, 1.0)
+        self.R_root_palm = _palm_frame(self.palm_normal, axis, source)
         root = mujoco.mj_name2id(model, mujoco.mjtObj.mjOBJ_BODY, root_body)
         if root < 0:
             known = ", ".join(model.body(i).name for i in range(model.nbody))
-            raise InputError(source, f"no body named {root_body!r} (bodies: {known})")
+            raise InputError(source, f"root_body: no body named {root_body!r} (bodies: {known})")
         tree = read_tree(model, root)
         self.link_names, self.link_parents, self.link_depth = tree.link_names, tree.link_parents, tree.link_depth
         self._levels, self._T_parent_link = tree.levels, tree.T_parent_link
@@ -161,14 +174,106 @@ class HandModel:
         self._joint_index, self._joint_slots = joints.index, joints.slots
         self.locked = joints.locked
         self.locked_joint_names = tuple(j.name for j in joints.locked)
-        coupled = read_couplings(model, joints, tree.link_depth, coupling_tolerance, source)
+        declared = description.couplings if description is not None else ()
+        coupled = read_couplings(model, joints, tree.link_depth, coupling_tolerance, source, declared)
         self.couplings, self.free_joint_names = coupled.couplings, coupled.free_joint_names
         self._expand, self._expand_offset = coupled.expand, coupled.expand_offset
         self._expand_source, self._expand_coef = coupled.expand_source, coupled.expand_coef
         self._free_index = coupled.free_index
-        self.primitives, self.visual_meshes = read_geoms(model, tree.body_to_link, set(exclude_geoms), source)
+        collision = description.collision if description is not None else None
+        self.primitives, self.visual_meshes, self.mesh_fits = read_geoms(
+            model, tree.body_to_link, set(exclude_geoms), source,
+            mesh_mode=collision.meshes if collision is not None else "box",
+            fit_kinds=collision.fit_kinds if collision is not None else ("capsule", "box"),
+        )
         self.keypoints = primitive_keypoints(self.primitives, keypoint_spacing)
+        self._read_structure(description, source)
         self._cache: dict[tuple[torch.dtype, torch.device], _Constants] = {}
+
+    def _read_structure(self, description: HandDescription | None, source: str) -> None:
+        """The fingers, palm, fingertips, open pose, closing directions, self-collision
+        exclusions and query points (from ``description``, or the defaults of ``__init__``)."""
+        links = {n: i for i, n in enumerate(self.link_names)}
+
+        def link(field: str, n: str) -> int:
+            if n not in links:
+                raise InputError(source, f"{field}: {n!r} is not a link of the hand (below {self.root_body!r})")
+            return links[n]
+
+        if description is None:
+            self.finger_bases = {self.link_names[i]: i for i in range(1, self.num_links) if self.link_parents[i] == 0}
+            self.thumb = None
+            self.palm_links = (self.root_body,)
+            self.fingertip_links = ()
+            self.query_points = None
+            self.self_collision_exclude = ()
+            self._open_q = np.clip(np.zeros(self.num_joints), self.joint_limits[:, 0], self.joint_limits[:, 1])
+            self.close_direction = None
+            return
+        named = {f: link(f"fingers.{f}", b) for f, b in description.fingers.items()}
+        if 0 in named.values():
+            raise InputError(source, "fingers: the root body cannot be a finger's base")
+        self.finger_bases = dict(sorted(named.items(), key=lambda kv: kv[1]))
+        self.thumb = description.thumb
+        self.palm_links = tuple(description.palm_links) or (self.root_body,)
+        for n in (*self.palm_links, *description.fingertip_links):
+            link("palm_links/fingertip_links", n)
+        self.fingertip_links = tuple(description.fingertip_links)
+        self.query_points = description.query_points
+        self.self_collision_exclude = tuple((link("self_collision_exclude", a), link("self_collision_exclude", b))
+                                            for a, b in description.self_collision_exclude)
+        for field, table in (("open_pose", description.open_pose), ("close_direction", description.close_direction)):
+            unknown = [k for k in table if k not in self._joint_index and not match_joints(self.joint_names, {k: 0})]
+            if unknown:
+                raise InputError(source, f"{field}: no joint matches {', '.join(map(repr, unknown))}")
+        q = np.zeros(self.num_joints)
+        for n, v in description.open_pose.items():
+            if n in self._joint_index:
+                q[self._joint_index[n]] = v
+        self._open_q = np.clip(q, self.joint_limits[:, 0], self.joint_limits[:, 1])
+        directions = match_joints(self.joint_names, description.close_direction)
+        self.close_direction = (
+            np.asarray([directions.get(n, 0) for n in self.joint_names], dtype=np.int64) if directions else None
+        )
+
+    @classmethod
+    def from_description(cls, description: HandDescription, base: Path | None = None, spec: str | None = None) -> HandModel:
+        """Compile the MJCF a ``sparsedff-hand/1`` description names and read the hand it
+        describes (``base``: the folder the description's relative paths start from; ``spec``:
+        see :class:`HandModel`)."""
+        path = mjcf_path(description, base)
+        return cls(
+            _compile(path),
+            description.root_body,
+            name=description.name,
+            source=str(path),
+            locked_joints=description.locked_joints,
+            exclude_geoms=description.collision.exclude_geoms,
+            coupling_tolerance=description.coupling_tolerance,
+            keypoint_spacing=description.keypoint_spacing_m,
+            palm_normal=description.palm_normal,
+            description=description,
+            spec=spec,
+        )
+
+    def back_world(self, R_world_root: FloatArray) -> FloatArray:
+        """(3,) world direction of the back of the hand (−palm normal) for a root rotation
+        ``R_world_root`` (3, 3): the way the hand backs off to its pre-grasp."""
+        if self._palm_is_root:
+            return R_world_root[:, 1]
+        return R_world_root @ self.R_root_palm[:, 1]
+
+    def palm_to_root(self, R_world_palm: FloatArray) -> FloatArray:
+        """(3, 3) ``R_world_root`` of a palm-frame rotation ``R_world_palm`` (see :attr:`R_root_palm`)."""
+        return R_world_palm if self._palm_is_root else R_world_palm @ self.R_root_palm.T
+
+    @property
+    def _palm_is_root(self) -> bool:
+        return bool(np.array_equal(self.R_root_palm, np.eye(3)))
+
+    def record(self) -> dict[str, str | None]:
+        """What results record of the hand: its ``name``, the ``spec`` that loads it and its MJCF."""
+        return {"name": self.name, "spec": self.spec, "mjcf": self.source}
 
     @classmethod
     def from_mjcf(
@@ -190,15 +295,8 @@ class HandModel:
         does not exist, or the subtree has a joint other than hinge or slide.
         """
         path = Path(path)
-        if not path.is_file():
-            raise InputError(path, "no such file")
-        try:
-            model = mujoco.MjModel.from_xml_path(str(path))
-        except ValueError as exc:
-            first = str(exc).strip().splitlines()[0] if str(exc).strip() else "unknown error"
-            raise InputError(path, f"mujoco cannot compile it: {first}") from None
         return cls(
-            model,
+            _compile(path),
             root_body,
             name=name if name is not None else path.stem,
             source=str(path),
@@ -230,8 +328,59 @@ class HandModel:
         return self.link_names.index(name)
 
     def default_q(self) -> FloatArray:
-        """The flat, open hand: zeros clipped into the limits ``(J,)``."""
-        return np.clip(np.zeros(self.num_joints), self.joint_limits[:, 0], self.joint_limits[:, 1])
+        """The open hand ``(J,)``: the description's ``open_pose`` (zeros by default), clipped
+        into the limits."""
+        return self._open_q.copy()
+
+    def closing_sign(self, delta: FloatArray, min_motion: float, joints: npt.ArrayLike | None = None) -> FloatArray:
+        """Closing direction (+1, −1, 0) of joints that moved ``delta`` from the open hand:
+        0 where ``|delta| < min_motion``, else the description's ``close_direction`` where it
+        names one, else ``sign(delta)``. ``joints``: the indices ``delta`` is of (default all J)."""
+        delta = np.asarray(delta, dtype=np.float64)
+        direction = np.sign(delta)
+        if self.close_direction is not None:
+            declared = self.close_direction if joints is None else self.close_direction[np.asarray(joints)]
+            direction = declared.astype(np.float64)
+        return np.where(np.abs(delta) >= min_motion, direction, 0.0)
+
+    def synergy(self, kind: Literal["grasp", "touch"] = "grasp") -> FloatArray:
+        """(J, 2) range of each joint's target in the description's ``kind`` synergy (the demo
+        search's finger shapes); joints that follow a coupling have none (zeros).
+
+        Raises:
+            InputError: a free joint has no range (or the hand has no description).
+        """
+        table = getattr(self.description.synergy, kind) if self.description is not None else {}
+        ranges = match_joints(self.joint_names, table)
+        out = np.zeros((self.num_joints, 2))
+        coupled = {c.joint for c in self.couplings}
+        for i, name in enumerate(self.joint_names):
+            if name in ranges:
+                out[i] = ranges[name]
+            elif name not in coupled:
+                raise InputError(self.name, f"synergy.{kind}: no range for joint {name!r} (the demo search needs one for every free joint)")
+        return out
+
+    def fingertip_indices(self) -> list[int]:
+        """Link indices of the fingertips: the description's ``fingertip_links``, else the
+        tree's leaves, in link order."""
+        if self.fingertip_links:
+            return sorted(self.link_index(n) for n in self.fingertip_links)
+        parents = {int(i) for i in self.link_parents if i >= 0}
+        return [i for i in range(self.num_links) if i not in parents]
+
+    def finger_links(self) -> dict[int, npt.NDArray[np.int64]]:
+        """Each finger as its base link → the links of its subtree (base order); links under no
+        finger base (e.g. a frame body beside the fingers) belong to none."""
+        bases = set(self.finger_bases.values())
+        out: dict[int, list[int]] = {b: [] for b in sorted(bases)}
+        for link in range(1, self.num_links):
+            a = link
+            while a not in bases and a != 0:
+                a = int(self.link_parents[a])
+            if a != 0:
+                out[a].append(link)
+        return {b: np.asarray(v, dtype=np.int64) for b, v in out.items()}
 
     def expand(self, q_free: torch.Tensor) -> torch.Tensor:
         """Free joints ``(..., F)`` (order :attr:`free_joint_names`) → joint vector ``(..., J)``.
@@ -379,3 +528,29 @@ class HandModel:
             f"HandModel(name={self.name!r}, root={self.root_body!r}, links={self.num_links}, "
             f"joints={self.num_joints}, couplings={len(self.couplings)}, primitives={len(self.primitives)})"
         )
+
+
+def _compile(path: Path) -> mujoco.MjModel:
+    """Compile an MJCF (or URDF) file; an :class:`InputError` naming it if MuJoCo cannot."""
+    if not path.is_file():
+        raise InputError(path, "no such file")
+    try:
+        return mujoco.MjModel.from_xml_path(str(path))
+    except ValueError as exc:
+        first = str(exc).strip().splitlines()[0] if str(exc).strip() else "unknown error"
+        raise InputError(path, f"mujoco cannot compile it: {first}") from None
+
+
+def _palm_frame(palm_normal: Sequence[float] | None, finger_axis: Sequence[float], source: str) -> FloatArray:
+    """(3, 3) ``R_root_palm`` (:attr:`HandModel.R_root_palm`); the identity without a palm normal."""
+    if palm_normal is None:
+        return np.eye(3)
+    y = -np.asarray(palm_normal, dtype=np.float64)
+    z = np.asarray(finger_axis, dtype=np.float64)
+    z = z - float(z @ y) * y
+    if np.linalg.norm(z) < 1e-6:
+        raise InputError(source, "finger_axis: must not be parallel to palm_normal")
+    z = z / np.linalg.norm(z)
+    R = np.stack([np.cross(y, z), y, z], axis=1)
+    R[np.abs(R) < 1e-15] = 0.0
+    return R

@@ -67,7 +67,8 @@ from sparsedff.hand.model import HandModel
 from sparsedff.hand.pose import HandPose
 from sparsedff.hand.result import OptimizeResult, Snapshot, best_trajectory
 from sparsedff.hand.schedule import HALVING, Adam, better_half, halving_steps, lr_factor
-from sparsedff.hand.surface import SurfaceSamplingConfig, sample_query_points
+from sparsedff.hand.surface import sample_query_points
+from sparsedff.hand.surface_config import SurfaceSamplingConfig
 from sparsedff.transforms import matrix_to_rotation_6d, rotation_6d_to_matrix
 
 FloatArray = npt.NDArray[np.float64]
@@ -151,8 +152,9 @@ def default_threads() -> int:
 
 
 def query_points(hand: HandModel, config: OptimizeConfig | None = None) -> LinkPoints:
-    """The Q query points of ``config.surface`` (:func:`~sparsedff.hand.surface.sample_query_points`)."""
-    return sample_query_points(hand, (config or OptimizeConfig()).surface)
+    """The Q query points (:func:`~sparsedff.hand.surface.sample_query_points`) of the hand's
+    own settings (its description's ``query_points``), else of ``config.surface``."""
+    return sample_query_points(hand, hand.query_points or (config or OptimizeConfig()).surface)
 
 
 def pose_tensors(

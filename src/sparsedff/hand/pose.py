@@ -3,7 +3,7 @@
 ```json
 {"format": "sparsedff-hand-pose/1", "hand": "shadow",
  "wrist": {"position": [x, y, z], "quaternion_wxyz": [w, x, y, z]},
- "joints": {"FFJ3": 0.0, "...": 0.0}}
+ "joints": {"<joint>": 0.0, "...": 0.0}}
 ```
 
 ``wrist`` is the world pose of the hand's root frame (the ``palm`` body for the Shadow Hand),
@@ -17,7 +17,7 @@ Reading checks the structure (:func:`read_pose`); :meth:`HandPose.validate` chec
 against a :class:`~sparsedff.hand.model.HandModel`:
 
 * every joint of the model's joint vector must be present, and no name may be unknown;
-* a locked joint (Shadow: WRJ1, WRJ0) may appear; its value must lie inside its range
+* a locked joint (the Shadow Hand's wrist joints) may appear; its value must lie inside its range
   (0 is the canonical value). It does not move the hand: the wrist pose is the root frame's
   pose, which already contains the locked joints. Writers leave locked joints out;
 * numbers must be finite; the quaternion must be non-zero and is normalised;
@@ -39,7 +39,7 @@ import numpy.typing as npt
 
 from sparsedff.atomic import atomic_file
 from sparsedff.errors import InputError
-from sparsedff.hand.constants import SHADOW_HAND_NAME
+from sparsedff.hand.description import DEFAULT_HAND
 from sparsedff.transforms import matrix_to_quat_np, quat_to_matrix_np
 
 if TYPE_CHECKING:
@@ -75,7 +75,7 @@ class HandPose:
     position: FloatArray
     quaternion_wxyz: FloatArray
     joints: dict[str, float]
-    hand: str = SHADOW_HAND_NAME
+    hand: str = DEFAULT_HAND
     energy: dict[str, float] | None = None
     restarts: list[float] | None = None
     iterations: int | None = None
@@ -134,7 +134,7 @@ class HandPose:
         their limits.
         """
         if self.hand != hand.name:
-            raise InputError(source, f"pose is for hand {self.hand!r}, the model is {hand.name!r}")
+            raise InputError(source, f"pose is for hand {self.hand!r}, not {hand.name!r} (--hand {self.hand} if it is a built-in hand)")
         if not np.all(np.isfinite(self.position)) or not np.all(np.isfinite(self.quaternion_wxyz)):
             raise InputError(source, "wrist: non-finite number")
         norm = float(np.linalg.norm(self.quaternion_wxyz))

@@ -21,38 +21,12 @@ even it out again).
 
 from __future__ import annotations
 
-from typing import Literal
-
 import numpy as np
 import numpy.typing as npt
-from pydantic import BaseModel, ConfigDict, Field
 
 from sparsedff.hand.geometry import FloatArray, IntArray, LinkMesh, LinkPoints
 from sparsedff.hand.model import HandModel
-
-
-class SurfaceSamplingConfig(BaseModel):
-    """How the query points are placed on the hand."""
-
-    model_config = ConfigDict(frozen=True, extra="forbid")
-
-    num_points: int = Field(
-        500, ge=1, description="Q, the number of query points (500 as in the reference code)."
-    )
-    level_weights: tuple[float, ...] = Field(
-        (4.0, 4.0, 2.0),
-        description="Density weight by geometric height: distal, middle, proximal phalanges.",
-    )
-    base_weight: float = Field(
-        1.0, gt=0, description="Density weight of the root (palm) and of links further from the tips."
-    )
-    oversample: int = Field(
-        10, ge=1, description="Candidates per kept point before farthest-point thinning."
-    )
-    source: Literal["visual", "collision"] = Field(
-        "visual", description="Sample the visual meshes or the tessellated collision primitives."
-    )
-    seed: int = Field(0, description="Seed of the candidate draw.")
+from sparsedff.hand.surface_config import SurfaceSamplingConfig
 
 
 def geometric_height(hand: HandModel, has_surface: npt.NDArray[np.bool_]) -> IntArray:

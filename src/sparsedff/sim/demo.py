@@ -16,9 +16,10 @@ from typing import Any
 import numpy as np
 
 from sparsedff.errors import InputError
-from sparsedff.hand.model import shadow_hand
+from sparsedff.hand.description import DEFAULT_HAND
+from sparsedff.hand.hands import load_hand
 from sparsedff.hand.pose import HandPose
-from sparsedff.sim.demo_config import DemoConfig
+from sparsedff.sim.demo_config import DemoConfig, hand_search_config
 from sparsedff.sim.demo_search import perturb, synthesize_demo
 from sparsedff.sim.demo_store import (
     DEMO_OBJECTS,
@@ -42,6 +43,7 @@ def regenerate_demos(
     attempts: int = 3,
     workers: int = 1,
     log: Callable[[str], None] | None = None,
+    hand: str = DEFAULT_HAND,
 ) -> dict[str, dict[str, Any]]:
     """Re-make the stored demos: search each object's demo on its canonical source scene,
     keep it only if it passes ``check_trials`` re-placements, and write ``<name>.json``. A name
@@ -52,11 +54,15 @@ def regenerate_demos(
     A search that finds nothing, or a demo that fails a re-placement, moves on to the next
     seed (at most ``attempts`` seeds; the last demo found is kept whatever its re-placement
     score, which its record shows; none found at all is an :class:`InputError`). Objects run in ``workers`` processes. Returns per object the search record with
-    the re-placement successes; ``log`` gets one line per finished object. ``out_dir``
-    defaults to the package's ``data/demos``.
+    the re-placement successes; ``log`` gets one line per finished object. ``hand`` is a
+    built-in hand name or a description file; ``out_dir`` defaults to the package's
+    ``data/demos`` (``data/demos/<hand>`` for another hand than the default). ``config``
+    defaults to the hand's search settings (:func:`~sparsedff.sim.demo_config.hand_search_config`).
     """
-    out = Path(out_dir) if out_dir is not None else demo_path(DEMO_OBJECTS[0]).parent
-    jobs = [(name, out, seed, config if ":" not in name else None, check_trials, attempts) for name in names]
+    hand_name = load_hand(hand).name
+    out = Path(out_dir) if out_dir is not None else demo_path(DEMO_OBJECTS[0], None, hand_name).parent
+    out.mkdir(parents=True, exist_ok=True)
+    jobs = [(name, out, seed, config if ":" not in name else None, check_trials, attempts, str(hand)) for name in names]
     summary: dict[str, dict[str, Any]] = {}
     if workers > 1:
         with ProcessPoolExecutor(max_workers=workers) as pool:
@@ -82,22 +88,24 @@ REGENERATE_TOUCH_COMMAND = "python -m sparsedff.sim.demo --workers 2 " + " ".joi
 
 
 def _regenerate_one(
-    job: tuple[str, Path, int, DemoConfig | None, int, int],
+    job: tuple[str, Path, int, DemoConfig | None, int, int, str],
 ) -> tuple[str, dict[str, Any] | None, str | None]:
     """One object of :func:`regenerate_demos` → (name, record, None) or (name, None, error)."""
-    name, out, seed, config, check_trials, attempts = job
+    name, out, seed, config, check_trials, attempts, hand_spec = job
+    hand = load_hand(hand_spec)
     obj, _, part = name.partition(":")
     request = canonical_source_request(obj)
     gt = settled_gt(request)
     demo, outcomes, wins, error = None, [], 0, None
     for attempt in range(attempts):
         try:
-            found = synthesize_demo(gt, seed + attempt, config) if not part else synthesize_touch_demo(gt, part, seed + attempt)
+            found = (synthesize_demo(gt, seed + attempt, config, hand) if not part
+                     else synthesize_touch_demo(gt, part, seed + attempt, hand=hand))
         except InputError as exc:
             error = exc.problem
             continue
         demo = found
-        outcomes = replacement_trials(request, demo, check_trials, seed=seed, part=part or None)
+        outcomes = replacement_trials(request, demo, check_trials, seed=seed, part=part or None, hand=hand)
         wins = sum(o.success for o in outcomes)
         if wins == check_trials:
             break
@@ -112,25 +120,27 @@ def _regenerate_one(
         **({"lift_m": [round(o.lift_m, 4) for o in outcomes]} if not part else
            {"reasons": [o.reason for o in outcomes]}),
     }
+    hand_flag = "" if hand_spec == DEFAULT_HAND else f" --hand {hand_spec}"
     if part:
-        record["regenerate"] = REGENERATE_TOUCH_COMMAND
+        record["regenerate"] = REGENERATE_TOUCH_COMMAND + hand_flag
     else:
-        joint = (config or DemoConfig()).perturb_joint_rad
+        joint = (config or hand_search_config(hand)).perturb_joint_rad
         record["regenerate"] = f"{REGENERATE_COMMAND} {name}" + (
-            f" --perturb-joint-rad {joint:g}" if joint != DemoConfig().perturb_joint_rad else "")
+            f" --perturb-joint-rad {joint:g}" if joint != DemoConfig().perturb_joint_rad else "") + hand_flag
     final = HandPose(position=demo.position, quaternion_wxyz=demo.quaternion_wxyz, joints=demo.joints,
                      hand=demo.hand, extra={"demo": record})
-    final.write(out / demo_path(obj, part or None).name)
+    final.write(out / demo_path(obj, part or None, hand.name).name)
     return name, record, None
 
 
 def perturbation_check(name: str, trials: int = 16, seed: int = 123, config: DemoConfig | None = None,
-                       demo: HandPose | None = None) -> int:
-    """How many of ``trials`` perturbed copies of a demo (the stored one of ``name``, or
-    ``demo``) still lift the object on its canonical scene: the search's robustness check
-    (:func:`perturb` with ``config``'s palm and joint errors) on a larger, fixed sample."""
-    config = config or DemoConfig()
-    hand = shadow_hand()
+                       demo: HandPose | None = None, hand: str = DEFAULT_HAND) -> int:
+    """How many of ``trials`` perturbed copies of a demo (the stored one of ``name`` for
+    ``hand``, or ``demo``) still lift the object on its canonical scene: the search's
+    robustness check (:func:`perturb` with ``config``'s palm and joint errors) on a larger,
+    fixed sample."""
+    hand = load_hand(hand)
+    config = config or hand_search_config(hand)
     sim = build_grasp_sim(settled_gt(canonical_source_request(name)), config.grasp, hand)
     demo = demo or stored_demo(name, hand)
     rng = np.random.default_rng(seed)
@@ -147,15 +157,18 @@ def main(argv: Sequence[str] | None = None) -> None:
     parser.add_argument("--out", type=Path, default=None, help="directory to write (default: the package data)")
     parser.add_argument("--perturb-joint-rad", type=float, default=DemoConfig().perturb_joint_rad,
                         help="σ of the joint errors of the robustness check, radians (0: the check before issue 14)")
+    parser.add_argument("--hand", default=DEFAULT_HAND,
+                        help="the hand: a built-in name (shadow, inspire, panda-gripper) or a sparsedff-hand/1 file")
     parser.add_argument("--check", action="store_true",
                         help="only check the stored demos: perturbed lifts out of 16 (no search, nothing written)")
     args = parser.parse_args(argv)
-    config = DemoConfig(perturb_joint_rad=args.perturb_joint_rad)
+    config = hand_search_config(load_hand(args.hand)).model_copy(update={"perturb_joint_rad": args.perturb_joint_rad})
     if args.check:
         for name in args.names:
-            print(f"{name}: {perturbation_check(name, config=config)}/16 lifted under 5 mm, 5° and σ {config.perturb_joint_rad:g} rad")
+            passed = perturbation_check(name, config=config, hand=args.hand)
+            print(f"{name}: {passed}/16 lifted under 5 mm, 5° and σ {config.perturb_joint_rad:g} rad")
         return
-    regenerate_demos(args.names, out_dir=args.out, workers=args.workers, log=print, config=config)
+    regenerate_demos(args.names, out_dir=args.out, workers=args.workers, log=print, config=config, hand=args.hand)
 
 
 if __name__ == "__main__":

@@ -1,44 +1,16 @@
-"""Settings of the demo searches: where on an object a demo should be, the fingers' synergies,
-and the search settings of grasps (:class:`DemoConfig`) and touches (:class:`TouchDemoConfig`).
+"""Settings of the demo searches: where on an object a demo should be and the search settings of grasps (:class:`DemoConfig`) and touches (:class:`TouchDemoConfig`).
 """
 
 from __future__ import annotations
 
-from pydantic import BaseModel, ConfigDict, Field
+from pydantic import BaseModel, ConfigDict, Field, ValidationError
+
+from sparsedff.errors import InputError
+from sparsedff.hand.model import HandModel
 
 from sparsedff.sim.grasp_config import GraspConfig
 from sparsedff.sim.touch_config import TouchConfig
-
-#: Finger shapes of a touch (a caress, a pat): the range of each joint's target, as
-#: :data:`SHADOW_SYNERGY`: slightly curled fingers, the thumb along the palm.
-TOUCH_SYNERGY: dict[str, tuple[float, float]] = {
-    "J3": (-0.2, 0.2),
-    "J2": (0.0, 0.8),
-    "J1": (0.0, 0.8),
-    "LFJ4": (0.0, 0.3),
-    "THJ4": (0.0, 0.8),
-    "THJ3": (0.0, 0.6),
-    "THJ2": (-0.2, 0.2),
-    "THJ1": (-0.3, 0.3),
-    "THJ0": (-0.5, 0.0),
-}
-
-#: Closing synergy of the Shadow Hand: the range each joint's closed target is drawn from,
-#: radians, keyed by full joint name or by the finger joint suffix (``J3``: spread, ``J2``
-#: proximal, ``J1`` middle flexion; J0 follows J1 through the coupling). The thumb rotates
-#: into opposition (THJ4, THJ3) and curls (THJ1, THJ0 toward −).
-SHADOW_SYNERGY: dict[str, tuple[float, float]] = {
-    "J3": (-0.2, 0.2),
-    "J2": (0.9, 1.5),
-    "J1": (0.6, 1.4),
-    "LFJ4": (0.0, 0.5),
-    "THJ4": (0.6, 1.047),
-    "THJ3": (0.6, 1.3),
-    "THJ2": (-0.26, 0.26),
-    "THJ1": (-0.5, 0.5),
-    "THJ0": (-1.0, 0.0),
-}
-
+from sparsedff.validation import validation_problem
 
 class RegionPrior(BaseModel):
     """Where on an object a demo grasp should be.
@@ -112,11 +84,16 @@ class DemoConfig(BaseModel):
     sweep_s: float = Field(0.8, gt=0.0)
     """Duration of the closing sweep, seconds."""
     min_fingers: int = Field(3, ge=1)
-    """Fingers (thumb included) that must touch the object after the sweep."""
+    """Fingers (thumb included) that must touch the object after the sweep (at most the
+    hand's number of fingers)."""
     require_thumb: bool = True
-    """Whether the thumb must be one of them (an opposing grasp)."""
+    """Whether the thumb must be one of them (an opposing grasp; for a hand whose description
+    names a thumb)."""
     grasp: GraspConfig = GraspConfig()
     """The execution protocol the candidates are judged by (the benchmark's)."""
+    regions: dict[str, RegionPrior] = Field(default_factory=dict)
+    """Region priors that replace :data:`REGION_PRIORS` entries (by object or category name)
+    for this search, e.g. a top grasp of a box for a parallel gripper."""
 
 
 class TouchDemoConfig(BaseModel):
@@ -126,7 +103,7 @@ class TouchDemoConfig(BaseModel):
     The palm is aimed as in :class:`DemoConfig` (the aim point in front of it), then the flat
     hand is lowered along the palm normal from the pre-touch until it first touches the object
     and pressed ``press_m`` further (a palm laid on the part, not sunk into a bulge beside it);
-    the fingers curl from the flat hand toward a random :data:`TOUCH_SYNERGY` shape until they
+    the fingers curl from the flat hand toward a random shape of the hand's touch synergy (its description's ``synergy.touch``) until they
     touch, and the pose must pass the touch test (:func:`~sparsedff.sim.touch.run_touch`) and
     ``perturbations`` perturbed copies of it with at most ``allowed_failures`` failures.
     """
@@ -171,6 +148,21 @@ class TouchDemoConfig(BaseModel):
 
 
 
-def region_prior(name: str, category: str) -> RegionPrior:
-    """The region prior of an object (by library name, else by category)."""
-    return REGION_PRIORS.get(name) or REGION_PRIORS.get(category) or REGION_PRIORS["mesh"]
+def region_prior(name: str, category: str, overrides: dict[str, RegionPrior] | None = None) -> RegionPrior:
+    """The region prior of an object (by library name, else by category; ``overrides`` first,
+    :attr:`DemoConfig.regions`)."""
+    table = {**REGION_PRIORS, **(overrides or {})}
+    return table.get(name) or table.get(category) or table["mesh"]
+
+
+def hand_search_config(hand: HandModel, touch: bool = False) -> DemoConfig | TouchDemoConfig:
+    """The demo search's settings for ``hand``: the defaults with its description's
+    ``demo_search`` (or, for a touch, ``touch_search``) overrides; one :class:`InputError`
+    naming the hand and the field if they do not fit."""
+    cls = TouchDemoConfig if touch else DemoConfig
+    field = "touch_search" if touch else "demo_search"
+    overrides = getattr(hand.description, field) if hand.description is not None else {}
+    try:
+        return cls(**overrides)
+    except ValidationError as exc:
+        raise InputError(hand.spec or hand.name, f"{field}: {validation_problem(exc)}") from None

@@ -11,7 +11,7 @@ simulator side (it reads ``gt.json``; the method never does):
 2. reject poses where the open hand at the grasp pose or at the pre-grasp penetrates the
    object or the table;
 3. close the fingers in simulation, the hand held still, from the open hand toward a random
-   closing synergy (:data:`SHADOW_SYNERGY`); when a link touches anything, the joints from the
+   closing synergy (the hand description's ``synergy.grasp``); when a link touches anything, the joints from the
    finger's base to that link stop where they are (the rest of the finger goes on curling), so
    the recorded joints are the angles at contact;
 4. run the lift test (:func:`~sparsedff.sim.grasp.run_trial`, the protocol every method is
@@ -40,18 +40,18 @@ import time
 from collections.abc import Callable, Iterable, Sequence
 from dataclasses import dataclass
 from pathlib import Path
-from typing import Any, TypeVar
+from typing import Any, Literal, TypeVar
 
 import mujoco
 import numpy as np
 import numpy.typing as npt
-import torch
 
 from sparsedff.errors import InputError
-from sparsedff.hand.model import HandModel, shadow_hand
+from sparsedff.hand.hands import load_hand
+from sparsedff.hand.model import HandModel
 from sparsedff.hand.pose import HandPose
 from sparsedff.sim.assets import VisualPart
-from sparsedff.sim.demo_config import SHADOW_SYNERGY, DemoConfig, RegionPrior, TouchDemoConfig, region_prior
+from sparsedff.sim.demo_config import DemoConfig, RegionPrior, TouchDemoConfig, hand_search_config, region_prior
 from sparsedff.sim.grasp import GraspOutcome, run_trial
 from sparsedff.sim.handsim import Contact, GraspSim, HAND_PREFIX, build_grasp_sim, couple_joints, load_gt, open_joints, sample_triangles
 from sparsedff.transforms import matrix_to_quat_np, mean_rotation_np, rotvec_to_matrix_np
@@ -64,10 +64,10 @@ T = TypeVar("T")
 class HandChains:
     """The hand's fingers: for each joint and collision geom, its finger and link.
 
-    ``finger`` indexes the root's child links (the Shadow Hand's knuckles, ``lfmetacarpal`` and
-    ``thbase``); ``stop[l]`` lists the joints to freeze when link ``l`` touches something (the
-    joints from the finger's base down to ``l``). The thumb is the finger whose base lies
-    farthest toward the root frame's +x (the thumb side of the Shadow Hand's palm).
+    ``fingers`` are the base links of the hand's fingers (:meth:`HandModel.finger_links`), in
+    link order; ``joint_finger`` gives each joint's finger (−1: none); ``stop[l]`` lists the
+    joints to freeze when link ``l`` touches something (the joints from the finger's base down
+    to ``l``). ``thumb`` indexes the description's thumb (−1: the hand has none).
     """
 
     fingers: tuple[str, ...]
@@ -80,15 +80,14 @@ class HandChains:
 def hand_chains(sim: GraspSim) -> HandChains:
     hand, m = sim.hand, sim.model
     parents = hand.link_parents
+    finger_links = hand.finger_links()
+    bases = list(finger_links)
     base = np.zeros(hand.num_links, dtype=np.int64)
-    for link in range(1, hand.num_links):
-        a = link
-        while parents[a] != 0:
-            a = int(parents[a])
-        base[link] = a
-    fingers = tuple(hand.link_names[b] for b in sorted(set(base[1:].tolist())))
+    for b, links in finger_links.items():
+        base[links] = b
+    fingers = tuple(hand.link_names[b] for b in bases)
     joint_link = np.asarray([j.link for j in hand.joints], dtype=np.int64)
-    joint_finger = np.asarray([fingers.index(hand.link_names[base[lk]]) for lk in joint_link], dtype=np.int64)
+    joint_finger = np.asarray([bases.index(int(base[lk])) if base[lk] else -1 for lk in joint_link], dtype=np.int64)
     stop: dict[int, npt.NDArray[np.int64]] = {}
     for link in range(1, hand.num_links):
         path = set()
@@ -99,24 +98,13 @@ def hand_chains(sim: GraspSim) -> HandChains:
         stop[link] = np.flatnonzero(np.isin(joint_link, list(path)))
     names = {n: i for i, n in enumerate(hand.link_names)}
     geom_link = {int(g): names[m.body(m.geom_bodyid[g]).name.removeprefix(HAND_PREFIX)] for g in sim.hand_geoms}
-    identity = torch.eye(3, dtype=torch.float64)[None]
-    T = hand.forward(torch.zeros(1, 3, dtype=torch.float64), identity, torch.as_tensor(hand.default_q())[None])[0]
-    thumb = max(range(len(fingers)), key=lambda f: float(T[names[fingers[f]], 0, 3]))
+    thumb = fingers.index(hand.link_names[hand.finger_bases[hand.thumb]]) if hand.thumb is not None else -1
     return HandChains(fingers, joint_finger, geom_link, stop, thumb)
 
 
-def synergy_ranges(hand: HandModel, synergy: dict[str, tuple[float, float]] = SHADOW_SYNERGY) -> FloatArray:
-    """(J, 2) range of each joint's closed target (:data:`SHADOW_SYNERGY` or another synergy)."""
-    out = np.zeros((hand.num_joints, 2))
-    coupled = {c.joint for c in hand.couplings}
-    for i, name in enumerate(hand.joint_names):
-        key = name if name in synergy else name[-2:]
-        if key in synergy:
-            out[i] = synergy[key]
-        elif name not in coupled:
-            raise InputError(name, "demo synthesis knows the closing synergy of the Shadow Hand only")
-    return out
-
+def synergy_ranges(hand: HandModel, kind: Literal["grasp", "touch"] = "grasp") -> FloatArray:
+    """(J, 2) range of each joint's target in the hand's ``kind`` synergy (:meth:`HandModel.synergy`)."""
+    return hand.synergy(kind)
 
 
 # ---------------------------------------------------------------------- search pieces
@@ -164,9 +152,13 @@ def _aim_points(sim: GraspSim, parts: Sequence[str], rng: np.random.Generator, n
 
 def sample_palm(
     point: FloatArray, normal: FloatArray, rng: np.random.Generator, config: DemoConfig | TouchDemoConfig,
-    palm_face_y: float,
+    palm_face_y: float, hand: HandModel | None = None,
 ) -> tuple[FloatArray, FloatArray] | None:
-    """A palm pose ``(position, R_world_palm)`` aiming at ``point`` on a surface of ``normal``."""
+    """A hand pose ``(position, R_world_root)`` aiming at ``point`` on a surface of ``normal``.
+
+    Drawn in the hand's palm frame (:attr:`HandModel.R_root_palm`: x across the palm, y its
+    back, z toward the fingertips; the root frame for the Shadow Hand): the palm faces the
+    surface, the aim point is at ``(offset_x, palm_face_y − standoff, along)``."""
     tilt = np.deg2rad(config.approach_tilt_deg)
     a = -normal + rng.normal(size=3) * tilt
     a /= np.linalg.norm(a)
@@ -180,14 +172,16 @@ def sample_palm(
     aim = np.array(
         [rng.uniform(*config.offset_x_m), palm_face_y - rng.uniform(*config.standoff_m), rng.uniform(*config.along_m)]
     )
-    return point - R @ aim, R
+    return point - R @ aim, (R if hand is None else hand.palm_to_root(R))
 
 
 def palm_face_y(hand: HandModel) -> float:
-    """Palm-frame y of the root link's collision face on the palm side (its most negative y)."""
+    """Palm-frame y (:attr:`HandModel.R_root_palm`) of the root link's collision face on the
+    palm side (its most negative y)."""
     prims = hand.primitives
+    y = hand.R_root_palm[:, 1]
     lows = [
-        prims.T_link_geom[i, 1, 3] - float(np.abs(prims.T_link_geom[i, 1, :3]) @ prims.half_extents[i])
+        float(y @ prims.T_link_geom[i, :3, 3]) - float(np.abs(y @ prims.T_link_geom[i, :3, :3]) @ prims.half_extents[i])
         for i in range(len(prims)) if prims.links[i] == 0
     ]
     return float(min(lows)) if lows else 0.0
@@ -206,7 +200,7 @@ def hand_fits(sim: GraspSim, positions: Iterable[FloatArray], R: FloatArray, q: 
 
 def _open_hand_clear(sim: GraspSim, position: FloatArray, R: FloatArray, config: DemoConfig) -> bool:
     """Whether the open hand fits at the grasp pose and at its pre-grasp."""
-    pre = position + config.grasp.backoff_m * R[:, 1]
+    pre = position + config.grasp.backoff_m * sim.hand.back_world(R)
     return hand_fits(sim, (position, 0.5 * (position + pre), pre), R, open_joints(sim.hand), config.clearance_m)
 
 
@@ -279,7 +273,7 @@ def perturb(pose: HandPose, rng: np.random.Generator, translation_m: float, rota
     dR = rotvec_to_matrix_np(np.deg2rad(rotation_deg) * w / np.linalg.norm(w))
     joints = dict(pose.joints)
     if joint_rad > 0:
-        hand = hand or shadow_hand()
+        hand = hand or load_hand()
         for name in hand.free_joint_names:
             joints[name] = joints[name] + float(rng.normal(0.0, joint_rad))
     return HandPose(
@@ -357,7 +351,8 @@ def synthesize_demo(
         scene: the scene directory (its ``gt.json`` is read), or the parsed ``gt.json``.
         seed: seed of the search.
         config: search settings.
-        hand: the hand (default: the Shadow Hand; the closing synergy is the Shadow Hand's).
+        hand: the hand (default: the default hand); its description's ``synergy.grasp`` gives
+            the closed shapes.
         progress: called after every candidate with the running counts (``candidates``,
             ``clear``, ``swept``, ``lifted``, ``in_region``, ``robust``).
 
@@ -368,12 +363,12 @@ def synthesize_demo(
     Raises:
         InputError: no robust grasp within ``config.max_candidates`` candidates.
     """
-    config = config or DemoConfig()
-    hand = hand or shadow_hand()
+    hand = hand or load_hand()
+    config = config or hand_search_config(hand)
     t0 = time.perf_counter()
     gt = load_gt(scene)
     sim = build_grasp_sim(gt, config.grasp, hand)
-    prior = region_prior(sim.request.object if not sim.request.is_mesh else "", sim.asset.category)
+    prior = region_prior(sim.request.object if not sim.request.is_mesh else "", sim.asset.category, config.regions)
     rng = np.random.default_rng(seed)
     sim.reset()
     mujoco.mj_forward(sim.model, sim.data)
@@ -413,7 +408,7 @@ def _search_grasps(
         counts["clear"] += 1
         return _judge_grasp(sim, sampled, q_closed, chains, prior, rng, config, need, counts)
 
-    return search_candidates(hand, aims, synergy_ranges(hand), rng, config, counts, progress, judge)
+    return search_candidates(hand, aims, synergy_ranges(hand, "grasp"), rng, config, counts, progress, judge)
 
 
 def search_candidates(
@@ -438,7 +433,7 @@ def search_candidates(
             progress(dict(counts))
         counts["candidates"] += 1
         i = int(rng.integers(len(points)))
-        sampled = sample_palm(points[i], normals[i], rng, config, face_y)
+        sampled = sample_palm(points[i], normals[i], rng, config, face_y, hand)
         q = couple_joints(hand, rng.uniform(ranges[:, 0], ranges[:, 1]))
         if sampled is None:
             continue
@@ -468,7 +463,8 @@ def _judge_grasp(
     hand = sim.hand
     position, R = palm
     q, touched = close_until_contact(sim, position, R, q_closed, config.sweep_s, chains)
-    if len(touched) < config.min_fingers or (config.require_thumb and chains.thumb not in touched):
+    need_fingers = min(config.min_fingers, len(chains.fingers))
+    if len(touched) < need_fingers or (config.require_thumb and chains.thumb >= 0 and chains.thumb not in touched):
         return None
     counts["swept"] += 1
     pose = HandPose(position=position, quaternion_wxyz=matrix_to_quat_np(R),

@@ -14,7 +14,9 @@ import numpy as np
 import numpy.typing as npt
 
 from sparsedff.errors import InputError
-from sparsedff.hand.model import HandModel, shadow_hand
+from sparsedff.hand.description import DEFAULT_HAND
+from sparsedff.hand.hands import load_hand
+from sparsedff.hand.model import HandModel
 from sparsedff.hand.pose import HandPose, read_pose
 from sparsedff.sim.grasp import GraspOutcome, run_trial
 from sparsedff.sim.grasp_config import GraspConfig
@@ -40,21 +42,26 @@ def canonical_source_request(name: str) -> SceneRequest:
     return SceneRequest(object=name, articulation=0 if make_object(name).articulated else None)
 
 
-def demo_path(name: str, part: str | None = None) -> Path:
-    """Where the stored demo of library object ``name`` lives (package data): its grasp, or
-    with ``part`` its touch of that body part (``<name>.touch-<part>.json``)."""
+def demo_path(name: str, part: str | None = None, hand: str = DEFAULT_HAND) -> Path:
+    """Where the stored demo of library object ``name`` for hand ``hand`` (a hand name) lives
+    (package data): its grasp, or with ``part`` its touch of that body part
+    (``<name>.touch-<part>.json``); the default hand's in ``data/demos/``, another's in
+    ``data/demos/<hand>/``."""
     stem = name if part is None else f"{name}.touch-{part}"
-    return Path(str(importlib.resources.files("sparsedff").joinpath("data", "demos", f"{stem}.json")))
+    folder = ("data", "demos") if hand == DEFAULT_HAND else ("data", "demos", hand)
+    return Path(str(importlib.resources.files("sparsedff").joinpath(*folder, f"{stem}.json")))
 
 
 def stored_demo(name: str, hand: HandModel | None = None, part: str | None = None) -> HandPose:
-    """The stored demo of a library object (its grasp, or its touch of ``part``), on its
-    :func:`canonical_source_request` scene."""
-    path = demo_path(name, part)
+    """The stored demo of a library object (its grasp, or its touch of ``part``) for ``hand``
+    (default: the default hand), on its :func:`canonical_source_request` scene."""
+    hand = hand or load_hand()
+    path = demo_path(name, part, hand.name)
     if not path.is_file():
         known = ", ".join(DEMO_OBJECTS) if part is None else ", ".join(f"{o} {p}" for o, p in TOUCH_DEMOS)
-        raise InputError(name, f"no stored {'demo' if part is None else f'touch demo of the {part}'} (they exist for {known})")
-    return read_pose(path, hand or shadow_hand())[0]
+        what = "demo" if part is None else f"touch demo of the {part}"
+        raise InputError(name, f"no stored {what} for hand {hand.name!r} (the default hand's exist for {known})")
+    return read_pose(path, hand)[0]
 
 
 def replace_demo(demo: HandPose, T_world_old: FloatArray, T_world_new: FloatArray) -> HandPose:
@@ -76,12 +83,13 @@ def replacement_trials(
     xy_m: float = 0.08,
     config: GraspConfig | None = None,
     part: str | None = None,
+    hand: HandModel | None = None,
 ) -> list[GraspOutcome] | list[TouchOutcome]:
     """Execute a demo after re-placing its source object: random x/y in ±``xy_m`` and yaw.
 
     Each trial settles the object at the new placement (same articulation), moves the demo
     with the object's settled pose, and runs the lift test (or, with ``part``, the touch test
-    of that body part).
+    of that body part) with ``hand`` (default: the default hand).
     """
     config = config or GraspConfig()
     T_old = np.asarray(settled_gt(request)["object"]["world_from_object"])
@@ -92,6 +100,6 @@ def replacement_trials(
         moved = request.model_copy(update={"position": (float(x), float(y), 0.0), "yaw_deg": float(rng.uniform(0, 360))})
         gt = settled_gt(moved)
         pose = replace_demo(demo, T_old, np.asarray(gt["object"]["world_from_object"]))
-        sim = build_grasp_sim(gt, config)
+        sim = build_grasp_sim(gt, config, hand)
         out.append(run_trial(sim, pose, config) if part is None else run_touch(sim, pose, part))
     return out

@@ -38,7 +38,8 @@ import numpy.typing as npt
 from pydantic import ConfigDict
 
 from sparsedff._version import __version__
-from sparsedff.hand.model import HandModel, shadow_hand
+from sparsedff.hand.hands import load_hand
+from sparsedff.hand.model import HandModel
 from sparsedff.hand.pose import HandPose
 from sparsedff.sim import builder
 from sparsedff.sim.grasp_config import GraspConfig
@@ -107,13 +108,18 @@ _BUILD_FIELDS = ("finger_kp", "weld_solref")
 def squeezed_joints(hand: HandModel, q_pose: FloatArray, config: GraspConfig) -> FloatArray:
     """(J,) the squeeze targets: each joint moved on past the pose in its closing direction.
 
-    The closing direction of a joint is the sign of ``q_pose − q_open``; joints that move less
-    than ``squeeze_min_motion_rad`` keep the pose's value. Coupled joints (J0 = 1.14·J1) are
+    The closing direction of a joint is the sign of ``q_pose − q_open`` (or the hand
+    description's ``close_direction``, :meth:`HandModel.closing_sign`); joints that move less
+    than ``squeeze_min_motion_rad`` keep the pose's value (both sizes in joint units, and the
+    hand description's ``actuation`` may set its own). Coupled joints (J0 = 1.14·J1) are
     recomputed from the joints they follow so that the servos never fight the tendon. The
     result is clipped into the joint limits.
     """
+    own = hand.description.actuation if hand.description is not None else None
+    squeeze = own.squeeze if own is not None and own.squeeze is not None else config.squeeze_rad
+    motion = own.squeeze_min_motion if own is not None and own.squeeze_min_motion is not None else config.squeeze_min_motion_rad
     delta = q_pose - open_joints(hand)
-    step = np.where(np.abs(delta) >= config.squeeze_min_motion_rad, np.sign(delta) * config.squeeze_rad, 0.0)
+    step = hand.closing_sign(delta, motion) * squeeze
     return couple_joints(hand, q_pose + step)
 
 
@@ -190,7 +196,7 @@ def _lift_test(sim: GraspSim, pose: HandPose, q_pose: FloatArray, config: GraspC
 
     sim.reset()
     p_grasp = pose.position.copy()
-    p_pre = pregrasp_position(pose, config.backoff_m)
+    p_pre = pregrasp_position(pose, config.backoff_m, sim.hand)
     sim.place_hand(p_pre, R, q_open)
     rest = sim.object_centre()
     q_squeeze = squeezed_joints(hand, q_pose, config)
@@ -281,7 +287,7 @@ def execute_grasp(
         source: the pose's file, named in errors and recorded in ``inputs``.
     """
     config = config or GraspConfig()
-    hand = hand or shadow_hand()
+    hand = hand or load_hand()
     pose, notes = pose.validate(hand, source or "pose", clamp=True)
     gt = load_gt(scene)
     sim = build_grasp_sim(gt, config, hand)

@@ -37,7 +37,7 @@ class GraspConfig(BaseModel):
     squeeze_min_motion_rad: float = Field(0.05, ge=0.0)
     """Joints that the closing (open hand → pose) moves less than this are not squeezed."""
     finger_kp: float = Field(3.0, gt=0.0)
-    """Gain of the finger position servos, N·m/rad (1, the adroit value, is too weak)."""
+    """Gain of the finger position servos, N·m/rad (the Shadow Hand MJCF's own 1 is too weak)."""
     weld_solref: tuple[float, float] = (0.01, 1.0)
     """Time constant and damping ratio of the weld between the mocap body and the palm."""
     success_lift_m: float = Field(0.10, gt=0.0)

@@ -1,16 +1,16 @@
-"""The Shadow Hand mounted in a scene's simulation: what the lift test (:mod:`sparsedff.sim.grasp`)
+"""The hand mounted in a scene's simulation: what the lift test (:mod:`sparsedff.sim.grasp`)
 and the touch test (:mod:`sparsedff.sim.touch`) execute poses on.
 
 Mounting (DESIGN §6.1): the hand's root body and everything below it are attached from the
 hand's MJCF with :meth:`mujoco.MjsFrame.attach_body` under the prefix ``hand/``. The root
-body's own joints (the Shadow Hand's WRJ0; WRJ1 sits on ``wrist``, above it, and does not come
-along) and the actuators and tendons on them are removed, so the palm is at the root pose
-exactly as in the optimiser's kinematics. The palm gets a free joint and is welded to a mocap
-body, which the protocol moves. Finger actuators become position servos of gain
-``finger_kp`` whose control range is the joint range (the adroit ``A_THJ4`` has none and
-would otherwise be clipped to ±1 rad). Collision geoms that the hand model leaves out of its
-primitives (the 1 mm ``V_thbase``/``V_thhub`` boxes) are disabled, and the hand's contacts use
-the scene's friction and solref (:class:`~sparsedff.sim.builder.PhysicsConfig`).
+body's own joints (e.g. a Shadow Hand wrist joint) and the actuators and tendons on them are
+removed, so the palm is at the root pose exactly as in the optimiser's kinematics. The palm
+gets a free joint and is welded to a mocap body, which the protocol moves. Finger actuators
+become position servos of gain ``finger_kp`` (or the description's ``actuation.kp``) whose
+control range is the joint range. Collision geoms the hand model leaves out
+(``collision.exclude_geoms``) are disabled; a colliding mesh stays a mesh (MuJoCo collides its
+convex hull; the optimiser uses its fitted primitive). The hand's contacts use the scene's
+friction and solref (:class:`~sparsedff.sim.builder.PhysicsConfig`).
 
 Also here: the motion helpers both protocols share (minimum-jerk profiles, the pre-pose, one
 phase of the protocol, pictures of the phases) and the reader of a scene's ``gt.json``.
@@ -36,7 +36,8 @@ from pydantic import BaseModel, ConfigDict
 from scipy.spatial import cKDTree
 
 from sparsedff.errors import InputError
-from sparsedff.hand.model import HandModel, shadow_hand
+from sparsedff.hand.hands import load_hand
+from sparsedff.hand.model import HandModel
 from sparsedff.hand.pose import HandPose
 from sparsedff.sim import builder
 from sparsedff.sim.assets import ObjectAsset, VisualPart
@@ -363,14 +364,16 @@ def mount_hand(spec: mujoco.MjSpec, hand: HandModel, config: GraspConfig, physic
         else:
             geom.contype, geom.conaffinity = 0, 0
     limits = {j.name: (j.lower, j.upper) for j in hand.joints}
+    own = hand.description.actuation.kp if hand.description is not None else None
+    kp = own if own is not None else config.finger_kp
     for actuator in spec.actuators:
         joint = actuator.target.removeprefix(HAND_PREFIX)
         if not actuator.name.startswith(HAND_PREFIX) or joint not in limits:
             continue
         actuator.gaintype = mujoco.mjtGain.mjGAIN_FIXED
         actuator.biastype = mujoco.mjtBias.mjBIAS_AFFINE
-        actuator.gainprm[0] = config.finger_kp
-        actuator.biasprm[:3] = [0.0, -config.finger_kp, 0.0]
+        actuator.gainprm[0] = kp
+        actuator.biasprm[:3] = [0.0, -kp, 0.0]
         actuator.ctrllimited = mujoco.mjtLimited.mjLIMITED_TRUE
         actuator.ctrlrange = list(limits[joint])
 
@@ -445,7 +448,7 @@ def build_grasp_sim(
     """Recreate a scene's settled simulation from its parsed ``gt.json`` with the hand mounted."""
     t0 = time.perf_counter()
     config = config or GraspConfig()
-    hand = hand or shadow_hand()
+    hand = hand or load_hand()
     physics = physics or builder.PhysicsConfig()
     if gt.get("format") != GT_FORMAT:
         raise InputError("gt.json", f"unknown format {gt.get('format')!r}, expected {GT_FORMAT!r}")
@@ -518,10 +521,12 @@ def couple_joints(hand: HandModel, q: FloatArray) -> FloatArray:
     return np.clip(q, hand.joint_limits[:, 0], hand.joint_limits[:, 1])
 
 
-def pregrasp_position(pose: HandPose, backoff_m: float) -> FloatArray:
+def pregrasp_position(pose: HandPose, backoff_m: float, hand: HandModel | None = None) -> FloatArray:
     """World position of the palm at the pre-grasp (or pre-touch): backed off ``backoff_m``
-    along the palm's +y axis."""
-    return pose.position + backoff_m * pose.rotation[:, 1]
+    toward the back of the hand (``hand``'s :meth:`~HandModel.back_world`; the root's +y
+    without a hand, the Shadow Hand's)."""
+    back = pose.rotation[:, 1] if hand is None else hand.back_world(pose.rotation)
+    return pose.position + backoff_m * back
 
 
 def run_phase(sim: GraspSim, phase: str, seconds: float, update: Callable[[float], None],

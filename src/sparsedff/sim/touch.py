@@ -7,7 +7,7 @@ test (:mod:`sparsedff.sim.grasp`) run this protocol:
 1. settle ``settle_s`` at the pre-touch: the palm backed off ``backoff_m`` along its +y axis,
    the fingers already at the pose's joints (a touch is a hand shape, not a closing);
 2. approach the pose with a minimum-jerk profile over ``approach_s``;
-3. press: a guarded move on along the palm normal (−y) at ``press_speed_mps``, stopped as soon
+3. press: a guarded move on along the palm normal at ``press_speed_mps``, stopped as soon
    as the palm touches anything, at most ``press_m`` (the touch's counterpart of the grasp's
    squeeze: a pose whose palm ends a few millimetres above the surface still lays it on);
    with ``guard_approach`` the approach is guarded the same way, and a palm that touches on
@@ -41,7 +41,8 @@ from pydantic import BaseModel, ConfigDict
 from sparsedff._version import __version__
 from sparsedff.errors import InputError
 from sparsedff.hand.closing import fingers
-from sparsedff.hand.model import HandModel, shadow_hand
+from sparsedff.hand.hands import load_hand
+from sparsedff.hand.model import HandModel
 from sparsedff.hand.pose import HandPose
 from sparsedff.sim import builder
 from sparsedff.sim.assets import BodyRegion
@@ -98,10 +99,10 @@ def finger_bases(hand: HandModel) -> dict[str, str]:
     """Each non-root link's finger, named by the finger's base link (a child of the root;
     :func:`sparsedff.hand.closing.fingers`).
 
-    A finger touches when a link below its base does: the bases (the Shadow Hand's knuckles,
-    ``lfmetacarpal`` and ``thbase``) sit in the palm."""
+    A finger touches when a link below its base does: the bases (the Shadow Hand's knuckles)
+    sit in the palm."""
     base_of = {int(link): base for base, links in fingers(hand).items() for link in links}
-    return {hand.link_names[link]: hand.link_names[base_of[link]] for link in range(1, hand.num_links)}
+    return {hand.link_names[link]: hand.link_names[base] for link, base in sorted(base_of.items())}
 
 
 def region_of(sim: GraspSim, part: str) -> BodyRegion:
@@ -144,7 +145,7 @@ def touch_contacts(sim: GraspSim, region: BodyRegion) -> list[TouchContact]:
 def judge(hand: HandModel, contacts: list[TouchContact], config: TouchConfig) -> tuple[bool, str, bool, list[str], list[str], float]:
     """(success, reason, palm on part, fingers on part, elsewhere, deepest contact) of a touch."""
     bases = finger_bases(hand)
-    palm = any(c.on_part and c.hand_link == hand.root_body for c in contacts)
+    palm = any(c.on_part and c.hand_link in hand.palm_links for c in contacts)
     fingers = sorted({bases[c.hand_link] for c in contacts
                       if c.on_part and c.hand_link in bases and bases[c.hand_link] != c.hand_link})
     elsewhere = sorted({c.other if c.other != "object" else f"object/{c.body}" for c in contacts if not c.on_part})
@@ -190,7 +191,8 @@ def run_touch(sim: GraspSim, pose: HandPose, part: str, config: TouchConfig | No
                             timing_s={"build": sim.build_s, "simulate": time.perf_counter() - t0}, **common)
     sim.reset()
     p_pose = pose.position.copy()
-    p_pre = pregrasp_position(pose, config.backoff_m)
+    p_pre = pregrasp_position(pose, config.backoff_m, sim.hand)
+    back = sim.hand.back_world(R)
     sim.place_hand(p_pre, R, q)
     palm_touches = False
 
@@ -210,7 +212,7 @@ def run_touch(sim: GraspSim, pose: HandPose, part: str, config: TouchConfig | No
 
     steps = [(config.settle_s, lambda tau: None),
              (config.approach_s, approach),
-             (config.press_m / config.press_speed_mps, lambda tau: guarded(p_pose - tau * config.press_m * R[:, 1])),
+             (config.press_m / config.press_speed_mps, lambda tau: guarded(p_pose - tau * config.press_m * back)),
              (config.dwell_s, lambda tau: None)]
     for phase, (seconds, update) in zip(TOUCH_PHASES, steps, strict=True):
         run_phase(sim, phase, seconds, update, on_phase)
@@ -249,7 +251,7 @@ def execute_touch(
         source: the pose's file, named in errors and recorded in ``inputs``.
     """
     config = config or TouchConfig()
-    hand = hand or shadow_hand()
+    hand = hand or load_hand()
     pose, notes = pose.validate(hand, source or "pose", clamp=True)
     sim = build_grasp_sim(load_gt(scene), GraspConfig(), hand, builder.PhysicsConfig())
     return run_touch(sim, pose, part, config, notes).with_inputs(scene, source, out)

@@ -18,9 +18,10 @@ import numpy as np
 import numpy.typing as npt
 
 from sparsedff.errors import InputError
-from sparsedff.hand.model import HandModel, shadow_hand
+from sparsedff.hand.hands import load_hand
+from sparsedff.hand.model import HandModel
 from sparsedff.hand.pose import HandPose
-from sparsedff.sim.demo_config import TOUCH_SYNERGY, TouchDemoConfig
+from sparsedff.sim.demo_config import TouchDemoConfig, hand_search_config
 from sparsedff.sim.demo_search import (
     HandChains,
     close_until_contact,
@@ -64,16 +65,16 @@ def _pretouch_clear(sim: GraspSim, pose: HandPose, config: TouchDemoConfig) -> b
     """Whether the hand, shaped as the pose, fits at the pre-touch and half-way in."""
     q = np.asarray([pose.joints[n] for n in sim.hand.joint_names])
     backs = (config.touch.backoff_m, 0.5 * config.touch.backoff_m)
-    return hand_fits(sim, (pregrasp_position(pose, b) for b in backs), pose.rotation, q, config.clearance_m)
+    return hand_fits(sim, (pregrasp_position(pose, b, sim.hand) for b in backs), pose.rotation, q, config.clearance_m)
 
 
 def _land_palm(sim: GraspSim, position: FloatArray, R: FloatArray, config: TouchDemoConfig) -> FloatArray | None:
-    """Lower the flat hand along the palm normal (−y) from the pre-touch until it first touches
+    """Lower the flat hand along the palm normal from the pre-touch until it first touches
     the object; the palm position there, or ``None`` if the table or nothing comes first."""
     q_open = open_joints(sim.hand)
     back = config.touch.backoff_m
     for k in range(int(2 * back / config.landing_step_m) + 1):
-        p = position + (back - k * config.landing_step_m) * R[:, 1]
+        p = position + (back - k * config.landing_step_m) * sim.hand.back_world(R)
         sim.reset()
         sim.place_hand(p, R, q_open)
         obj, table = sim.penetration()
@@ -95,7 +96,7 @@ def synthesize_touch_demo(
     """Search a demonstration touch of body part ``part`` that passes the touch test robustly.
 
     The palm is aimed at a random point of the part (:func:`sample_palm`, pressed in by
-    ``standoff_m``), the fingers curl toward a random :data:`TOUCH_SYNERGY` shape until they
+    ``standoff_m``), the fingers curl toward a random shape of the hand's touch synergy until they
     touch something (:func:`close_until_contact`), and the pose must pass
     :func:`~sparsedff.sim.touch.run_touch` and its perturbed copies. The best robust candidate
     (most perturbation passes, then most fingers on the part, then the shallowest contact) among
@@ -104,8 +105,8 @@ def synthesize_touch_demo(
     Raises:
         InputError: the object has no such part, or no robust touch within ``max_candidates``.
     """
-    config = config or TouchDemoConfig()
-    hand = hand or shadow_hand()
+    hand = hand or load_hand()
+    config = config or hand_search_config(hand, touch=True)
     t0 = time.perf_counter()
     gt = load_gt(scene)
     sim = build_grasp_sim(gt, GraspConfig(), hand)
@@ -161,7 +162,7 @@ def _search_touches(
     def judge(sampled: tuple[FloatArray, FloatArray], q_shape: FloatArray) -> _Touch | None:
         return _judge_touch(sim, sampled, q_shape, chains, part, rng, config, need, counts)
 
-    return search_candidates(hand, aims, synergy_ranges(hand, TOUCH_SYNERGY), rng, config, counts, progress, judge)
+    return search_candidates(hand, aims, synergy_ranges(hand, "touch"), rng, config, counts, progress, judge)
 
 
 def _judge_touch(
@@ -183,7 +184,7 @@ def _judge_touch(
     landed = _land_palm(sim, position, R, config)
     if landed is None:
         return None
-    position = landed - rng.uniform(*config.press_m) * R[:, 1]
+    position = landed - rng.uniform(*config.press_m) * hand.back_world(R)
     q, _ = close_until_contact(sim, position, R, q_shape, config.sweep_s, chains)
     pose = HandPose(position=position, quaternion_wxyz=matrix_to_quat_np(R),
                     joints={n: float(v) for n, v in zip(hand.joint_names, q, strict=True)}, hand=hand.name)

@@ -57,17 +57,16 @@ def _side(model: FieldModel, scene: Scene) -> _Side:
 
 def demo_region_feature(model: FieldModel, radius_m: float = 0.04) -> npt.NDArray[np.float64]:
     """(D,) mean refined feature of the source points within ``radius_m`` of the demo hand's
-    fingertips (the nearest 50 points if none is that close)."""
+    fingertips (:meth:`HandModel.fingertip_indices`; the nearest 50 points if none is that close)."""
     import torch
 
-    from sparsedff.hand import shadow_hand
+    from sparsedff.hand.hands import recorded_hand
 
-    hand = shadow_hand()
+    hand = recorded_hand(model.info)
     p, R, q = model.demo.to_arrays(hand)
     with torch.no_grad():
         T = hand.forward(torch.as_tensor(p)[None], torch.as_tensor(R)[None], torch.as_tensor(q)[None])[0]
-    parents = {int(i) for i in hand.link_parents if i >= 0}
-    tips = T[[i for i in range(hand.num_links) if i not in parents], :3, 3].numpy()
+    tips = T[hand.fingertip_indices(), :3, 3].numpy()
     d = np.linalg.norm(model.source.points[:, None, :] - tips[None], axis=-1).min(1)
     near = d < radius_m
     if not near.any():

@@ -67,7 +67,7 @@ def field_html(model: Any, views: Any, path: Path, title: str = "sparsedff field
     """Write :func:`field_html` of the module docstring from :class:`~sparsedff.viz.field.FieldViews`."""
     import plotly.graph_objects as go
 
-    from sparsedff.hand import shadow_hand
+    from sparsedff.hand.hands import recorded_hand
 
     traces, groups = [], []
     shift = {}
@@ -89,7 +89,7 @@ def field_html(model: Any, views: Any, path: Path, title: str = "sparsedff field
         ):
             traces.append(_points(points, colors, f"{name} · {group}", visible=group == "refined"))
             groups.append(group)
-    demo_hand = hand_mesh(shadow_hand(), model.demo, "orange", "demo hand")
+    demo_hand = hand_mesh(recorded_hand(model.info), model.demo, "orange", "demo hand")
     demo_hand.update(x=np.asarray(demo_hand.x) + shift["source"][0])
     traces.append(demo_hand)
     groups.append("hand")
@@ -104,13 +104,14 @@ def field_html(model: Any, views: Any, path: Path, title: str = "sparsedff field
 
 
 def transfer_html(model: Any, source_points: Any, source_colors: Any, target_points: Any, target_colors: Any, pose: Any,
-                  restart_ends: Any, path: Path, title: str = "sparsedff transfer") -> Path:
-    """Write :func:`transfer_html` of the module docstring (colours in [0, 1])."""
+                  restart_ends: Any, path: Path, title: str = "sparsedff transfer", hand: Any = None) -> Path:
+    """Write :func:`transfer_html` of the module docstring (colours in [0, 1]; ``hand``: the
+    hand model, default the one the model recorded)."""
     from plotly.subplots import make_subplots
 
-    from sparsedff.hand import shadow_hand
+    from sparsedff.hand.hands import recorded_hand
 
-    hand = shadow_hand()
+    hand = hand or recorded_hand(model.info)
     fig = make_subplots(rows=1, cols=2, specs=[[{"type": "scene"}, {"type": "scene"}]],
                         subplot_titles=("source: demo hand", "target: optimised hand"))
     fig.add_trace(_points(source_points, source_colors, "source cloud"), row=1, col=1)

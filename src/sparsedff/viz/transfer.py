@@ -61,14 +61,16 @@ def energy_plot(history: dict[str, list[float | None]], size: tuple[int, int] = 
     return np.asarray(canvas.buffer_rgba())[..., :3].copy()
 
 
-def transfer_pictures(result_path: Path, out: Path, size: tuple[int, int] = (480, 400), html: bool = False) -> list[Path]:
+def transfer_pictures(result_path: Path, out: Path, size: tuple[int, int] = (480, 400), html: bool = False,
+                      hand: str | Path | None = None) -> list[Path]:
     """Write the pictures of the module docstring for a ``transfer`` result; returns their paths.
-    ``html`` adds ``transfer.html`` (:func:`sparsedff.viz.html.transfer_html`).
+    ``html`` adds ``transfer.html`` (:func:`sparsedff.viz.html.transfer_html`); ``hand`` is the
+    hand (a built-in name or description file; default: the one the model recorded).
 
     Raises:
         InputError: when the result does not name a readable model and scene (``inputs``).
     """
-    from sparsedff.hand import shadow_hand
+    from sparsedff.hand.hands import recorded_hand
     from sparsedff.hand.pose import read_pose
     from sparsedff.model import load_model
     from sparsedff.outputs import output_folder
@@ -76,13 +78,14 @@ def transfer_pictures(result_path: Path, out: Path, size: tuple[int, int] = (480
     from sparsedff.scene.io import read_scene
 
     result_path = Path(result_path)
-    hand = shadow_hand()
-    pose, _ = read_pose(result_path, hand)
+    pose, _ = read_pose(result_path)
     raw = json.loads(result_path.read_text())
     inputs = raw.get("inputs") or {}
     if "model" not in inputs or "scene" not in inputs:
         raise InputError(result_path, "no inputs.model / inputs.scene: not a transfer result")
     model = load_model(Path(inputs["model"]))
+    hand_model = recorded_hand(model.info, hand)
+    pose, _ = pose.validate(hand_model, result_path)
     target = read_scene(Path(inputs["scene"]))
     out = output_folder(Path(out))
     written, panels = [], []
@@ -97,12 +100,12 @@ def transfer_pictures(result_path: Path, out: Path, size: tuple[int, int] = (480
     if (source_dir / "scene.json").is_file():
         cloud = cleaned_cloud(read_scene(source_dir), model.config)
         src_points, src_colors = cloud.points, cloud.colors / 255.0
-    demo = hand_surface_points(hand, model.demo)
+    demo = hand_surface_points(hand_model, model.demo)
     save("source_demo", cloud_image(src_points, src_colors, "source: demo hand", size,
                                     overlay=(demo, np.tile(DEMO_RGB, (len(demo), 1)))))
 
     tgt = cleaned_cloud(target, model.config)
-    mine = hand_surface_points(hand, pose)
+    mine = hand_surface_points(hand_model, pose)
     extra = [mine]
     colours = [np.tile(RESULT_RGB, (len(mine), 1))]
     record = raw.get("optimization") or {}
@@ -124,5 +127,5 @@ def transfer_pictures(result_path: Path, out: Path, size: tuple[int, int] = (480
 
         ends = np.asarray(record["restart_positions"]) if record.get("restart_positions") else None
         written.append(transfer_html(model, src_points, src_colors, tgt.points, tgt.colors / 255.0, pose, ends,
-                                     out / "transfer.html"))
+                                     out / "transfer.html", hand=hand_model))
     return written

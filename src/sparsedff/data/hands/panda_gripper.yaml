@@ -1,0 +1,55 @@
+# The Franka Panda parallel-jaw gripper of robosuite 1.5.2 (MIT): two slide joints, one per
+# finger, each with its own position actuator; mesh collision plus a box pad on each finger.
+# docs/hand.md ("Hand descriptions") explains every field; the root frame is right_gripper's.
+format: sparsedff-hand/1
+name: panda-gripper
+mjcf: robosuite:models/assets/grippers/panda_gripper.xml
+mjcf_install: pip install --no-deps robosuite==1.5.2
+root_body: right_gripper
+palm_normal: [0.0, 0.0, 1.0]      # the jaws close in front of the hand, along +z
+finger_axis: [0.0, 1.0, 0.0]      # across the jaws (they slide along x)
+couplings:
+  # the two jaws move symmetrically (the MJCF drives each by its own servo)
+  - {joint: finger_joint2, source: finger_joint1, coef: -1.0}
+open_pose: {finger_joint1: 0.04, finger_joint2: -0.04}
+close_direction: {finger_joint1: -1, finger_joint2: 1}
+collision:
+  meshes: fit
+actuation:
+  kp: 1000.0                      # N/m, the MJCF's own servo gain (the protocol's 3 is for hinges)
+  squeeze: 0.02                   # m: the jaws are driven 2 cm past the pose
+  squeeze_min_motion: 0.002       # m
+# the jaws face each other across the gap by design: no self-penetration between them
+self_collision_exclude:
+  - [leftfinger, rightfinger]
+  - [finger_joint1_tip, finger_joint2_tip]
+  - [leftfinger, finger_joint2_tip]
+  - [rightfinger, finger_joint1_tip]
+fingers:
+  left: leftfinger
+  right: rightfinger
+thumb: left                       # the opposing jaw
+palm_links: [right_gripper]
+fingertip_links: [finger_joint1_tip, finger_joint2_tip]
+demo_search:
+  # the aim point between the jaw pads: centred across and along, the pads 1-2.5 cm past it
+  offset_x_m: [-0.005, 0.005]
+  along_m: [-0.01, 0.01]
+  standoff_m: [0.0, 0.015]
+  perturb_joint_rad: 0.003        # joint units: 3 mm of jaw error (0.05 is for hinges, radians)
+  # 1 cm of clearance beside each jaw: a 5° tilt puts a jaw into the object at the pose in
+  # about one perturbation of four (box1's top grasps: 6 of 8 pass), so two of eight may fail
+  allowed_failures: 2
+  # a parallel gripper's jaws must straddle the part: approaches within ~10° of the surface
+  # normal (25° for the hands: 123 lifting top grasps of box1, none robust)
+  approach_tilt_deg: 10.0
+  regions:
+    # a box is taken from above, the jaws on its faces (the hand's aim: the top face); from
+    # the side, the 1.6 cm pads hold a 16 cm box by its edge and no grasp survives the
+    # robustness check (22 of 12000 candidates lift, none robust, 3 seeds)
+    box: {target_parts: [top], allowed_parts: [top, large_face, narrow_side]}
+synergy:
+  grasp:
+    finger_joint1: [0.0, 0.0]     # close fully; the sweep stops at contact
+  touch:
+    finger_joint1: [0.02, 0.04]
