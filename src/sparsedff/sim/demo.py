@@ -120,13 +120,13 @@ def _regenerate_one(
         **({"lift_m": [round(o.lift_m, 4) for o in outcomes]} if not part else
            {"reasons": [o.reason for o in outcomes]}),
     }
-    hand_flag = "" if hand_spec == DEFAULT_HAND else f" --hand {hand_spec}"
+    hand_flag = ("" if hand_spec == DEFAULT_HAND else f" --hand {hand_spec}") + (f" --seed {seed}" if seed else "")
     if part:
         record["regenerate"] = REGENERATE_TOUCH_COMMAND + hand_flag
     else:
         joint = (config or hand_search_config(hand)).perturb_joint_rad
         record["regenerate"] = f"{REGENERATE_COMMAND} {name}" + (
-            f" --perturb-joint-rad {joint:g}" if joint != DemoConfig().perturb_joint_rad else "") + hand_flag
+            f" --perturb-joint-rad {joint:g}" if joint != hand_search_config(hand).perturb_joint_rad else "") + hand_flag
     final = HandPose(position=demo.position, quaternion_wxyz=demo.quaternion_wxyz, joints=demo.joints,
                      hand=demo.hand, extra={"demo": record})
     final.write(out / demo_path(obj, part or None, hand.name).name)
@@ -155,20 +155,25 @@ def main(argv: Sequence[str] | None = None) -> None:
                         help="library objects, or object:part for a touch demo (default: the benchmark's grasp sources)")
     parser.add_argument("--workers", type=int, default=1, help="objects searched in parallel processes")
     parser.add_argument("--out", type=Path, default=None, help="directory to write (default: the package data)")
-    parser.add_argument("--perturb-joint-rad", type=float, default=DemoConfig().perturb_joint_rad,
-                        help="σ of the joint errors of the robustness check, radians (0: the check before issue 14)")
+    parser.add_argument("--perturb-joint-rad", type=float, default=None,
+                        help="σ of the joint errors of the robustness check, joint units (default: the hand's search "
+                             "setting, 0.05 rad for the built-in hands, 3 mm for the gripper; 0: the check before issue 14)")
+    parser.add_argument("--seed", type=int, default=0, help="the first search seed (the next ones follow it)")
     parser.add_argument("--hand", default=DEFAULT_HAND,
                         help="the hand: a built-in name (shadow, inspire, panda-gripper) or a sparsedff-hand/1 file")
     parser.add_argument("--check", action="store_true",
                         help="only check the stored demos: perturbed lifts out of 16 (no search, nothing written)")
     args = parser.parse_args(argv)
-    config = hand_search_config(load_hand(args.hand)).model_copy(update={"perturb_joint_rad": args.perturb_joint_rad})
+    config = hand_search_config(load_hand(args.hand))
+    if args.perturb_joint_rad is not None:
+        config = config.model_copy(update={"perturb_joint_rad": args.perturb_joint_rad})
     if args.check:
         for name in args.names:
             passed = perturbation_check(name, config=config, hand=args.hand)
             print(f"{name}: {passed}/16 lifted under 5 mm, 5° and σ {config.perturb_joint_rad:g} rad")
         return
-    regenerate_demos(args.names, out_dir=args.out, workers=args.workers, log=print, config=config, hand=args.hand)
+    regenerate_demos(args.names, out_dir=args.out, seed=args.seed, workers=args.workers, log=print, config=config,
+                     hand=args.hand)
 
 
 if __name__ == "__main__":

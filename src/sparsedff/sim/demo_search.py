@@ -216,7 +216,7 @@ def close_until_contact(
 
     Each servo target moves linearly from the open hand to ``q_closed`` over ``sweep_s``; when a
     link touches anything but the hand, the joints from its finger's base to it keep the angles
-    they have. Returns the joint angles at the end (J,) and the fingers that touched the object
+    they have. Returns the joint angles at the end (J,; clipped into the limits) and the fingers that touched the object
     (indices into the root's child links). ``chains`` caches :func:`hand_chains` of ``sim``.
     """
     chains = chains or hand_chains(sim)
@@ -247,7 +247,9 @@ def close_until_contact(
                     frozen[newly] = True
                 if og in objects:
                     touched.add(int(chains.joint_finger[stop[-1]]) if stop.size else -1)
-    return sim.hand_joints(), touched
+    # the servos may overshoot a limit by a hair (a jaw 0.05 mm past its stop): the pose keeps
+    # the limit, so that it validates
+    return np.clip(sim.hand_joints(), sim.hand.joint_limits[:, 0], sim.hand.joint_limits[:, 1]), touched
 
 
 def _finger_fraction(contacts: Iterable[Contact], prior: RegionPrior, root: str) -> tuple[float, float]:

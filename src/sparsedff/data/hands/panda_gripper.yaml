@@ -37,17 +37,6 @@ demo_search:
   along_m: [-0.01, 0.01]
   standoff_m: [0.0, 0.015]
   perturb_joint_rad: 0.003        # joint units: 3 mm of jaw error (0.05 is for hinges, radians)
-  # 1 cm of clearance beside each jaw: a 5° tilt puts a jaw into the object at the pose in
-  # about one perturbation of four (box1's top grasps: 6 of 8 pass), so two of eight may fail
-  allowed_failures: 2
-  # a parallel gripper's jaws must straddle the part: approaches within ~10° of the surface
-  # normal (25° for the hands: 123 lifting top grasps of box1, none robust)
-  approach_tilt_deg: 10.0
-  regions:
-    # a box is taken from above, the jaws on its faces (the hand's aim: the top face); from
-    # the side, the 1.6 cm pads hold a 16 cm box by its edge and no grasp survives the
-    # robustness check (22 of 12000 candidates lift, none robust, 3 seeds)
-    box: {target_parts: [top], allowed_parts: [top, large_face, narrow_side]}
 synergy:
   grasp:
     finger_joint1: [0.0, 0.0]     # close fully; the sweep stops at contact
