@@ -12,7 +12,6 @@ from sparsedff.hand.closing import (
     _naive_link_clearance,
     close_onto,
     demo_contacts,
-    fingers,
     link_clearance,
 )
 from sparsedff.hand.model import HandModel
@@ -142,5 +141,5 @@ def test_closing_moves_with_the_scene_and_can_be_turned_off(shadow: HandModel, r
 def test_demo_contacts_are_the_links_at_the_source_surface(shadow: HandModel) -> None:
     pose = _flat(shadow)
     touching = demo_contacts(shadow, pose, _palm_plane(shadow, 0.004))
-    assert touching[0] and touching.sum() <= 1 + len(fingers(shadow))
+    assert touching[0] and touching.sum() <= 1 + len(shadow.finger_links())
     assert not demo_contacts(shadow, pose, _palm_plane(shadow, 0.02)).any()

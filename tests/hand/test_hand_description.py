@@ -77,8 +77,6 @@ def test_shadow_description_reproduces_the_hand_of_before() -> None:
 
 
 def test_shadow_grasp_synergy_is_the_table_of_before() -> None:
-    from sparsedff.sim.demo_search import synergy_ranges
-
     hand = load_hand("shadow")
     coupled = {c.joint for c in hand.couplings}
     expected = np.zeros((hand.num_joints, 2))
@@ -88,16 +86,14 @@ def test_shadow_grasp_synergy_is_the_table_of_before() -> None:
             expected[i] = SHADOW_GRASP_BEFORE[key]
         else:
             assert n in coupled
-    assert np.array_equal(synergy_ranges(hand, "grasp"), expected)
+    assert np.array_equal(hand.synergy("grasp"), expected)
 
 
 def test_every_free_joint_of_every_hand_has_a_synergy_range() -> None:
-    from sparsedff.sim.demo_search import synergy_ranges
-
     for name in HANDS:
         hand = load_hand(name)
         for kind in ("grasp", "touch"):
-            ranges = synergy_ranges(hand, kind)
+            ranges = hand.synergy(kind)
             lo, hi = hand.joint_limits[:, 0], hand.joint_limits[:, 1]
             free = [hand.joint_index(n) for n in hand.free_joint_names]
             assert (ranges[free, 0] <= ranges[free, 1]).all()

@@ -16,16 +16,6 @@ def test_check_a_stored_demo_of_another_hand(capsys) -> None:
     assert int(m.group(1)) >= 10  # a robust demo: it passed 7 of 8 in its search
 
 
-def test_a_search_may_replace_an_objects_region_prior() -> None:
-    from sparsedff.sim.demo_config import REGION_PRIORS, DemoConfig, RegionPrior, region_prior
-
-    top = RegionPrior(target_parts=("top",), allowed_parts=("top", "large_face"))
-    config = DemoConfig(regions={"box": top})
-    assert region_prior("box1", "box", config.regions) == top
-    assert region_prior("box1", "box") == REGION_PRIORS["box"]
-    assert region_prior("mug", "mug", config.regions) == REGION_PRIORS["mug"]
-
-
 def test_every_stored_demo_validates_against_its_hand() -> None:
     """Each hand's stored demos are poses of that hand with every joint inside its range (a
     model is fitted from them without ``--clamp``)."""

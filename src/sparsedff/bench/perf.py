@@ -119,21 +119,17 @@ def train_step_speedup(dim: int = 768, steps: int = 30, repeats: int = 3) -> dic
     return out
 
 
-def _grasp_queries(model: Any, radius_m: float = 0.06, min_points: int = 50) -> np.ndarray:
+def _grasp_queries(model: Any, hand: Any, radius_m: float = 0.06, min_points: int = 50) -> np.ndarray:
     """Source-cloud points within ``radius_m`` of the demo palm (the grasp region: the root
     frame's origin). A hand whose root sits far from its grasp (the Inspire's is at the wrist)
     leaves fewer than ``min_points`` there; its region is then the points within ``radius_m``
-    of the demo hand's collision primitives (the model's recorded hand)."""
+    of ``hand``'s collision primitives at the demo."""
     d = np.linalg.norm(model.source.points - model.demo.position[None], axis=1)
     near = model.source.points[d < radius_m]
     if len(near) >= min_points:
         return near
-    import torch
-
-    from sparsedff.hand.hands import recorded_hand
     from sparsedff.hand.penetration import signed_distance
 
-    hand = recorded_hand(model.info)
     p, R, q = model.demo.to_arrays(hand)
     with torch.no_grad():
         T = hand.forward(torch.as_tensor(p)[None], torch.as_tensor(R)[None], torch.as_tensor(q)[None])
@@ -141,13 +137,14 @@ def _grasp_queries(model: Any, radius_m: float = 0.06, min_points: int = 50) -> 
     return model.source.points[sd < radius_m]
 
 
-def correspondence_error_cm(model: Any, target: Any, src_gt: dict[str, Any], tgt_gt: dict[str, Any]) -> float:
-    """Median error (cm) of :func:`sparsedff.pipeline.correspond` on the grasp-region queries,
-    against the rigid motion of the object (evaluation side)."""
+def correspondence_error_cm(model: Any, target: Any, src_gt: dict[str, Any], tgt_gt: dict[str, Any], hand: Any) -> float:
+    """Median error (cm) of :func:`sparsedff.pipeline.correspond` on the grasp-region queries
+    (:func:`_grasp_queries` of the demo of ``hand``), against the rigid motion of the object
+    (evaluation side)."""
     from sparsedff.bench.corr_metrics import rigid_truth
     from sparsedff.pipeline import correspond
 
-    queries = _grasp_queries(model)
+    queries = _grasp_queries(model, hand)
     matched = correspond(model, target, queries)
     truth = rigid_truth(queries, np.asarray(src_gt["object"]["world_from_object"]), np.asarray(tgt_gt["object"]["world_from_object"]))
     return float(100 * np.median(np.linalg.norm(matched - truth, axis=1)))
@@ -207,7 +204,7 @@ def _field_figures(model: Any, result: Any, hand: Any, opt: Any) -> tuple[dict[s
 
 
 def _paper_config_quality(source: Any, target_scene: Any, config: Any, demo: Any, model: Any, result: Any,
-                          paper_step_s: float, src_gt: dict[str, Any], tgt_gt: dict[str, Any]) -> dict[str, Any]:
+                          paper_step_s: float, src_gt: dict[str, Any], tgt_gt: dict[str, Any], hand: Any) -> dict[str, Any]:
     """The correspondence quality of the paper's φ configuration trained for the same wall time
     as ours, on our features (and of no refinement)."""
     from sparsedff.field.refine import RefineConfig
@@ -221,18 +218,16 @@ def _paper_config_quality(source: Any, target_scene: Any, config: Any, demo: Any
     paper_model = fit_features(cloud, raw, config.model_copy(update={"refine": paper_cfg}), demo, opts, label="perf-source")
     paper_train_s = time.perf_counter() - t
     raw_model = fit_features(cloud, raw, config.model_copy(update={"refine": None}), demo, opts, label="perf-source")
-    for other in (paper_model, raw_model):  # the same demo, hence the same hand
-        other.info["hand"] = model.info.get("hand")
     tcloud, traw, _, _ = raw_features(target_scene, config)
     return {
         "metric": "median correspondence error, grasp-region queries, cm",
-        "ours": correspondence_error_cm(model, result.target, src_gt, tgt_gt),
+        "ours": correspondence_error_cm(model, result.target, src_gt, tgt_gt, hand),
         "ours_iterations": config.refine.iterations if config.refine else 0,
         "ours_train_s": ours_train_s,
-        "paper_config": correspondence_error_cm(paper_model, apply_features(paper_model, tcloud, traw), src_gt, tgt_gt),
+        "paper_config": correspondence_error_cm(paper_model, apply_features(paper_model, tcloud, traw), src_gt, tgt_gt, hand),
         "paper_config_iterations": paper_cfg.iterations,
         "paper_config_train_s": paper_train_s,
-        "no_refinement": correspondence_error_cm(raw_model, apply_features(raw_model, tcloud, traw), src_gt, tgt_gt),
+        "no_refinement": correspondence_error_cm(raw_model, apply_features(raw_model, tcloud, traw), src_gt, tgt_gt, hand),
     }
 
 
@@ -264,7 +259,7 @@ def main_perf(out: Path, cache: Path | None = None, quiet: bool = True, hand: st
     field_figures, query = _field_figures(model, result, hand, opt)
     step_figures = train_step_speedup()
     quality = _paper_config_quality(source, target_scene, config, demo, model, result, step_figures["paper_step_s"],
-                                    src_gt, tgt_gt)
+                                    src_gt, tgt_gt, hand)
 
     figures = {
         "hand": hand.record(),

@@ -147,11 +147,6 @@ def _naive_link_clearance(hand: HandModel, T_world_link: torch.Tensor, points: t
     return out
 
 
-def fingers(hand: HandModel) -> dict[int, npt.NDArray[np.int64]]:
-    """Each finger as its base link → the links of its subtree (:meth:`HandModel.finger_links`)."""
-    return hand.finger_links()
-
-
 def _clearance_at(hand: HandModel, position: npt.NDArray[np.float64], rotation: npt.NDArray[np.float64],
                   q: npt.NDArray[np.float64], points: torch.Tensor, config: ClosingConfig) -> torch.Tensor:
     """(B, L) clearances of B poses given as (B, 3) positions, (B, 3, 3) rotations, (B, J) joints,
@@ -222,7 +217,7 @@ def _close_fingers(hand: HandModel, p: npt.NDArray[np.float64], R: npt.NDArray[n
     joint_link = np.asarray([hand.joints[hand.joint_index(n)].link for n in hand.free_joint_names])
     lo, hi = free_joint_limits(hand)
     chosen: dict[int, npt.NDArray[np.int64]] = {}
-    finger_links = fingers(hand)
+    finger_links = hand.finger_links()
     for base, links in finger_links.items():
         joints = np.flatnonzero(np.isin(joint_link, links) & (direction != 0))
         if touching[links].any() and not (clear[links] <= config.contact_m).any() and len(joints):

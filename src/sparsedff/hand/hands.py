@@ -19,6 +19,7 @@ BUILTIN_HANDS: dict[str, str] = {
     "panda-gripper": "panda_gripper.yaml",
 }
 
+
 def description_file(spec: str | Path) -> Path:
     """A built-in name (``shadow``, ``inspire``, ``panda-gripper``) or a description file →
     the description file."""

@@ -34,7 +34,7 @@ import numpy.typing as npt
 import torch
 
 from sparsedff.errors import InputError
-from sparsedff.hand.description import HandDescription, match_joints, mjcf_path
+from sparsedff.hand.description import Actuation, HandDescription, match_joints, mjcf_path
 from sparsedff.hand.geometry import (
     FloatArray,
     LinkMesh,
@@ -102,6 +102,8 @@ class HandModel:
         description: the :class:`~sparsedff.hand.description.HandDescription` it was read
             with, or ``None``.
         spec: the built-in name or description file that loads it (``None``: built otherwise).
+        actuation: how the simulation drives the joints (the description's, else the
+            protocol's defaults throughout).
         finger_bases: finger name → its base link index, in link order.
         thumb: the opposing finger's name, or ``None``.
         palm_links: links that count as the palm (default: the root).
@@ -162,6 +164,8 @@ class HandModel:
         self.spec = spec
         axis = description.finger_axis if description is not None else (0.0, 0.0, 1.0)
         self.R_root_palm = _palm_frame(self.palm_normal, axis, source)
+        self._palm_is_root = bool(np.array_equal(self.R_root_palm, np.eye(3)))
+        self.actuation = description.actuation if description is not None else Actuation()
         root = mujoco.mj_name2id(model, mujoco.mjtObj.mjOBJ_BODY, root_body)
         if root < 0:
             known = ", ".join(model.body(i).name for i in range(model.nbody))
@@ -266,10 +270,6 @@ class HandModel:
     def palm_to_root(self, R_world_palm: FloatArray) -> FloatArray:
         """(3, 3) ``R_world_root`` of a palm-frame rotation ``R_world_palm`` (see :attr:`R_root_palm`)."""
         return R_world_palm if self._palm_is_root else R_world_palm @ self.R_root_palm.T
-
-    @property
-    def _palm_is_root(self) -> bool:
-        return bool(np.array_equal(self.R_root_palm, np.eye(3)))
 
     def record(self) -> dict[str, str | None]:
         """What results record of the hand: its ``name``, the ``spec`` that loads it and its MJCF."""

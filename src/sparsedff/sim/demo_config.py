@@ -1,4 +1,6 @@
-"""Settings of the demo searches: where on an object a demo should be and the search settings of grasps (:class:`DemoConfig`) and touches (:class:`TouchDemoConfig`).
+"""Settings of the demo searches: where on an object a demo should be, and the search settings
+of grasps (:class:`DemoConfig`) and touches (:class:`TouchDemoConfig`), with a hand's own
+overrides (:func:`hand_search_config`).
 """
 
 from __future__ import annotations
@@ -91,9 +93,6 @@ class DemoConfig(BaseModel):
     names a thumb)."""
     grasp: GraspConfig = GraspConfig()
     """The execution protocol the candidates are judged by (the benchmark's)."""
-    regions: dict[str, RegionPrior] = Field(default_factory=dict)
-    """Region priors that replace :data:`REGION_PRIORS` entries (by object or category name)
-    for this search, e.g. a top grasp of a box for a parallel gripper."""
 
 
 class TouchDemoConfig(BaseModel):
@@ -148,11 +147,9 @@ class TouchDemoConfig(BaseModel):
 
 
 
-def region_prior(name: str, category: str, overrides: dict[str, RegionPrior] | None = None) -> RegionPrior:
-    """The region prior of an object (by library name, else by category; ``overrides`` first,
-    :attr:`DemoConfig.regions`)."""
-    table = {**REGION_PRIORS, **(overrides or {})}
-    return table.get(name) or table.get(category) or table["mesh"]
+def region_prior(name: str, category: str) -> RegionPrior:
+    """The region prior of an object (by library name, else by category)."""
+    return REGION_PRIORS.get(name) or REGION_PRIORS.get(category) or REGION_PRIORS["mesh"]
 
 
 def hand_search_config(hand: HandModel, touch: bool = False) -> DemoConfig | TouchDemoConfig:

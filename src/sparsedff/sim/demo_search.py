@@ -40,7 +40,7 @@ import time
 from collections.abc import Callable, Iterable, Sequence
 from dataclasses import dataclass
 from pathlib import Path
-from typing import Any, Literal, TypeVar
+from typing import Any, TypeVar
 
 import mujoco
 import numpy as np
@@ -102,11 +102,6 @@ def hand_chains(sim: GraspSim) -> HandChains:
     return HandChains(fingers, joint_finger, geom_link, stop, thumb)
 
 
-def synergy_ranges(hand: HandModel, kind: Literal["grasp", "touch"] = "grasp") -> FloatArray:
-    """(J, 2) range of each joint's target in the hand's ``kind`` synergy (:meth:`HandModel.synergy`)."""
-    return hand.synergy(kind)
-
-
 # ---------------------------------------------------------------------- search pieces
 
 
@@ -152,7 +147,7 @@ def _aim_points(sim: GraspSim, parts: Sequence[str], rng: np.random.Generator, n
 
 def sample_palm(
     point: FloatArray, normal: FloatArray, rng: np.random.Generator, config: DemoConfig | TouchDemoConfig,
-    palm_face_y: float, hand: HandModel | None = None,
+    palm_face_y: float, hand: HandModel,
 ) -> tuple[FloatArray, FloatArray] | None:
     """A hand pose ``(position, R_world_root)`` aiming at ``point`` on a surface of ``normal``.
 
@@ -172,7 +167,7 @@ def sample_palm(
     aim = np.array(
         [rng.uniform(*config.offset_x_m), palm_face_y - rng.uniform(*config.standoff_m), rng.uniform(*config.along_m)]
     )
-    return point - R @ aim, (R if hand is None else hand.palm_to_root(R))
+    return point - R @ aim, hand.palm_to_root(R)
 
 
 def palm_face_y(hand: HandModel) -> float:
@@ -370,7 +365,7 @@ def synthesize_demo(
     t0 = time.perf_counter()
     gt = load_gt(scene)
     sim = build_grasp_sim(gt, config.grasp, hand)
-    prior = region_prior(sim.request.object if not sim.request.is_mesh else "", sim.asset.category, config.regions)
+    prior = region_prior(sim.request.object if not sim.request.is_mesh else "", sim.asset.category)
     rng = np.random.default_rng(seed)
     sim.reset()
     mujoco.mj_forward(sim.model, sim.data)
@@ -410,7 +405,7 @@ def _search_grasps(
         counts["clear"] += 1
         return _judge_grasp(sim, sampled, q_closed, chains, prior, rng, config, need, counts)
 
-    return search_candidates(hand, aims, synergy_ranges(hand, "grasp"), rng, config, counts, progress, judge)
+    return search_candidates(hand, aims, hand.synergy("grasp"), rng, config, counts, progress, judge)
 
 
 def search_candidates(

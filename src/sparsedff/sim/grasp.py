@@ -115,9 +115,9 @@ def squeezed_joints(hand: HandModel, q_pose: FloatArray, config: GraspConfig) ->
     recomputed from the joints they follow so that the servos never fight the tendon. The
     result is clipped into the joint limits.
     """
-    own = hand.description.actuation if hand.description is not None else None
-    squeeze = own.squeeze if own is not None and own.squeeze is not None else config.squeeze_rad
-    motion = own.squeeze_min_motion if own is not None and own.squeeze_min_motion is not None else config.squeeze_min_motion_rad
+    own = hand.actuation
+    squeeze = config.squeeze_rad if own.squeeze is None else own.squeeze
+    motion = config.squeeze_min_motion_rad if own.squeeze_min_motion is None else own.squeeze_min_motion
     delta = q_pose - open_joints(hand)
     step = hand.closing_sign(delta, motion) * squeeze
     return couple_joints(hand, q_pose + step)

@@ -364,8 +364,7 @@ def mount_hand(spec: mujoco.MjSpec, hand: HandModel, config: GraspConfig, physic
         else:
             geom.contype, geom.conaffinity = 0, 0
     limits = {j.name: (j.lower, j.upper) for j in hand.joints}
-    own = hand.description.actuation.kp if hand.description is not None else None
-    kp = own if own is not None else config.finger_kp
+    kp = config.finger_kp if hand.actuation.kp is None else hand.actuation.kp
     for actuator in spec.actuators:
         joint = actuator.target.removeprefix(HAND_PREFIX)
         if not actuator.name.startswith(HAND_PREFIX) or joint not in limits:

@@ -40,7 +40,6 @@ from pydantic import BaseModel, ConfigDict
 
 from sparsedff._version import __version__
 from sparsedff.errors import InputError
-from sparsedff.hand.closing import fingers
 from sparsedff.hand.hands import load_hand
 from sparsedff.hand.model import HandModel
 from sparsedff.hand.pose import HandPose
@@ -96,12 +95,12 @@ class TouchOutcome(ExecutionRecord):
 
 
 def finger_bases(hand: HandModel) -> dict[str, str]:
-    """Each non-root link's finger, named by the finger's base link (a child of the root;
-    :func:`sparsedff.hand.closing.fingers`).
+    """Each link of a finger → the finger's base link (the description's finger bases,
+    :meth:`~sparsedff.hand.model.HandModel.finger_links`).
 
     A finger touches when a link below its base does: the bases (the Shadow Hand's knuckles)
     sit in the palm."""
-    base_of = {int(link): base for base, links in fingers(hand).items() for link in links}
+    base_of = {int(link): base for base, links in hand.finger_links().items() for link in links}
     return {hand.link_names[link]: hand.link_names[base] for link, base in sorted(base_of.items())}
 
 

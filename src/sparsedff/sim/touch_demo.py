@@ -30,7 +30,6 @@ from sparsedff.sim.demo_search import (
     oriented,
     perturb,
     search_candidates,
-    synergy_ranges,
     world_triangles,
 )
 from sparsedff.sim.grasp_config import GraspConfig
@@ -162,7 +161,7 @@ def _search_touches(
     def judge(sampled: tuple[FloatArray, FloatArray], q_shape: FloatArray) -> _Touch | None:
         return _judge_touch(sim, sampled, q_shape, chains, part, rng, config, need, counts)
 
-    return search_candidates(hand, aims, synergy_ranges(hand, "touch"), rng, config, counts, progress, judge)
+    return search_candidates(hand, aims, hand.synergy("touch"), rng, config, counts, progress, judge)
 
 
 def _judge_touch(
