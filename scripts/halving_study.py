@@ -63,7 +63,7 @@ def _job(args: tuple) -> dict[str, Any]:
     import torch
 
     from sparsedff.bench.cache import SceneCache
-    from sparsedff.bench.grasp import _model
+    from sparsedff.bench.grasp_trial import _model
     from sparsedff.bench.pose_error import pose_error, truth_pose
     from sparsedff.bench.run_config import Layout, RunSettings
     from sparsedff.bench.suite import has_clutter, load_suite, source_request, target_request

@@ -153,18 +153,20 @@ def test_bad_arguments_are_input_errors_and_write_nothing(tmp_path, kwargs, mess
     assert not (tmp_path / "run").exists()
 
 
-def _square(x: tuple[int]) -> int:
-    if x[0] < 0:
+def _square(x: int) -> int:
+    if x < 0:
         raise InputError("job", "negative")
-    return x[0] * x[0]
+    return x * x
 
 
 def test_worker_processes_return_every_result_and_raise_the_first_error():
-    seen: list[int] = []
-    assert sorted(G._map(_square, [(i,) for i in range(4)], 2, seen.append)) == [0, 1, 4, 9]
-    assert sorted(seen) == [0, 1, 4, 9]
+    from sparsedff.bench.executor import LocalExecutor
+
+    seen: list[tuple] = []
+    LocalExecutor(2).map(_square, [(i,) for i in range(4)], lambda job, r: seen.append((job, r)))
+    assert sorted(seen) == [((i,), i * i) for i in range(4)]
     with pytest.raises(InputError, match="negative"):
-        G._map(_square, [(1,), (-1,)], 2, lambda _r: None)
+        LocalExecutor(2).map(_square, [(1,), (-1,)], lambda _job, _r: None)
 
 
 def test_pose_error_measures_offsets_and_forgives_only_the_symmetry(rng):

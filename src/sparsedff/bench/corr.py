@@ -78,6 +78,7 @@ from sparsedff.bench.corr_metrics import (
     view_consistency,
 )
 from sparsedff.bench.corr_report import aggregate, format_markdown
+from sparsedff.bench.executor import Executor, make_executor
 from sparsedff.bench.corr_tasks import (
     DEFAULT_NOISE,
     SPLIT_SEEDS,
@@ -356,6 +357,9 @@ def main_corr(
     refine: Mapping[str, Any] | None = None,
     prune: Mapping[str, Any] | None = None,
     command: str | None = None,
+    workers: int = 1,
+    executor: str = "local",
+    ray_address: str | None = None,
 ) -> None:
     """Everything ``sparsedff bench corr`` does: run the benchmark and write
     ``OUT/results.json`` and ``OUT/report.md`` (atomically: a failed run leaves no partial
@@ -385,20 +389,26 @@ def main_corr(
             with pruning.
         command: the command line that reproduces the run, quoted at the top of the report
             (the CLI passes its own; ``None`` leaves it out).
+        workers: parallel processes; with more than one (or ``executor="ray"``), each task at
+            each noise level is a job on one worker thread (:func:`corr_job`). One worker runs
+            everything in this process on torch's threads, as before.
+        executor: ``local`` or ``ray`` (:mod:`sparsedff.bench.executor`); Ray workers keep
+            their own cache on their node (``cache`` is the driver's).
+        ray_address: the Ray cluster to join (default ``$RAY_ADDRESS``, else a local instance
+            of ``workers`` CPUs).
     """
 
     out = Path(out)
     task_list, configs, noise, seeds, width, height = _settings(
-        quick, tasks, backbones, methods, noise, seeds, split, poses, width, height, iterations, refine, prune)
-    claim_directory(out, CORR_OUTPUT)  # refuse a foreign --out before the benchmark runs, not after
-    cache_dir = Path(cache) if cache else out.parent / ".sparsedff-corr-cache"
-
+        quick, tasks, backbones, methods, noise, seeds, split, poses, width, height, iterations, refine, prune, workers)
     t0 = time.perf_counter()
-    rows = _run_with_progress(task_list, configs, noise, seeds, cache_dir, width, height, quiet, t0)
+    cache_dir = Path(cache) if cache else out.parent / ".sparsedff-corr-cache"
+    rows, stats = _run_on(executor, workers, ray_address, out, task_list, configs, noise, seeds, cache_dir, width, height, quiet, t0)
     config = {
         "tasks": [asdict(t) for t in task_list], "methods": {k: v.model_dump(mode="json") for k, v in configs.items()},
         "noise_m": noise, "seeds": seeds, "split": split, "width": width, "height": height,
-        "queries": asdict(QuerySpec()), "wall_s": time.perf_counter() - t0,
+        "queries": asdict(QuerySpec()), "wall_s": time.perf_counter() - t0, "workers": workers, "executor": executor,
+        "executor_stats": stats,
     }
     results = {"format": CORR_FORMAT, "bench": "corr", "rows": rows, "aggregate": aggregate(rows), "config": config, "versions": software_versions()}
     report = format_markdown(rows, "Correspondence benchmark")
@@ -424,21 +434,24 @@ class CorrScope(BaseModel):
     """Render resolution, pixels."""
     iterations: int | None = Field(None, ge=1)
     """φ training iterations."""
+    workers: int = Field(1, ge=1)
+    """Parallel worker processes (or a local Ray instance's CPUs)."""
 
 
 def _settings(
     quick: bool, tasks: Sequence[str] | None, backbones: Sequence[str] | None, methods: Sequence[str] | None,
     noise: Sequence[float] | None, seeds: Sequence[int] | None, split: str, poses: int | None, width: int | None,
     height: int | None, iterations: int | None, refine: Mapping[str, Any] | None, prune: Mapping[str, Any] | None,
+    workers: int = 1,
 ) -> tuple[list[CorrTask], dict[str, FitConfig], list[float], list[int], int, int]:
     """:func:`main_corr`'s arguments with their defaults filled in and checked: ``(tasks,
     methods, noise levels, seeds, width, height)``.
 
     Raises:
-        InputError: for an invalid override, split, task or method (naming the option).
+        InputError: for an invalid override, split, task, method or worker count (naming the option).
     """
     try:
-        CorrScope(split=split, poses=poses, width=width, height=height, iterations=iterations)
+        CorrScope(split=split, poses=poses, width=width, height=height, iterations=iterations, workers=workers)
     except ValidationError as exc:
         raise option_error(exc) from None
     base_seed = SPLIT_SEEDS[split]
@@ -486,3 +499,53 @@ def _run_with_progress(task_list: Sequence[CorrTask], configs: Mapping[str, FitC
     with console.status("bench corr") as status:
         return run_corr_bench(task_list, configs, noise, seeds, cache_dir, QuerySpec(), width, height,
                               log=lambda m: status.update(f"bench corr · {m} · {time.perf_counter() - t0:.0f} s"))
+
+
+def _run_on(executor: str, workers: int, ray_address: str | None, out: Path, task_list: Sequence[CorrTask],
+            configs: Mapping[str, FitConfig], noise: Sequence[float], seeds: Sequence[int], cache_dir: Path, width: int,
+            height: int, quiet: bool, t0: float) -> tuple[list[dict[str, Any]], dict[str, Any] | None]:
+    """The benchmark's rows, in this process (one local worker) or as jobs on an executor
+    (:func:`_run_jobs`), with the executor's statistics; ``out`` is claimed once the executor
+    is there (a cluster that cannot be used fails before it)."""
+    pool = None if executor == "local" and workers <= 1 and not ray_address else make_executor(executor, workers, ray_address)
+    try:
+        claim_directory(out, CORR_OUTPUT)  # refuse a foreign --out before the benchmark runs, not after
+        if pool is None:
+            return _run_with_progress(task_list, configs, noise, seeds, cache_dir, width, height, quiet, t0), None
+        return _run_jobs(pool, task_list, configs, noise, seeds, cache_dir, width, height, quiet, t0), asdict(pool.stats)
+    finally:
+        if pool is not None:
+            pool.close()
+
+
+def corr_job(task: CorrTask, methods: Mapping[str, FitConfig], noise: float, seeds: Sequence[int], cache_dir: str | None,
+             width: int, height: int) -> list[dict[str, Any]]:
+    """One task at one noise level, every method and seed (:func:`run_corr_bench`'s rows for
+    them, in its order), with the cache at ``cache_dir`` (``None``: the worker's node's)."""
+    from sparsedff.bench.remote import worker_dir
+
+    return run_corr_bench([task], methods, [noise], seeds, cache_dir or worker_dir() / "corr-cache", QuerySpec(), width, height)
+
+
+def _run_jobs(pool: Executor, task_list: Sequence[CorrTask], configs: Mapping[str, FitConfig], noise: Sequence[float],
+              seeds: Sequence[int], cache_dir: Path, width: int, height: int, quiet: bool, t0: float) -> list[dict[str, Any]]:
+    """:func:`run_corr_bench` as one :func:`corr_job` per task and noise level on ``pool``,
+    the rows in its order; a progress line per finished job on a TTY."""
+    shared = str(cache_dir) if pool.shared_filesystem else None
+    jobs = [(task, dict(configs), level, list(seeds), shared, width, height) for level in noise for task in task_list]
+    results: dict[int, list[dict[str, Any]]] = {}
+    index = {id(job): i for i, job in enumerate(jobs)}
+    show = not quiet and sys.stderr.isatty()
+
+    def done(job: tuple, rows: list[dict[str, Any]]) -> None:
+        results[index[id(job)]] = rows
+        if show:
+            print(f"\r\033[Kbench corr · {job[0].name} · noise {job[2]:g} · {len(results)}/{len(jobs)} jobs · "
+                  f"{pool.name}, {pool.cpus()} CPUs · {time.perf_counter() - t0:.0f} s", end="", file=sys.stderr, flush=True)
+
+    try:
+        pool.map(corr_job, jobs, done)
+    finally:
+        if show:
+            print(file=sys.stderr)
+    return [row for i in range(len(jobs)) for row in results[i]]

@@ -3,6 +3,7 @@ registered ones and the oracles), the run's settings and the layout of its work 
 
 from __future__ import annotations
 
+import json
 from dataclasses import dataclass
 from pathlib import Path
 from typing import Any
@@ -19,6 +20,8 @@ from sparsedff.sim.touch_config import TouchConfig
 from sparsedff.validation import option_error
 
 RUN_FORMAT = "sparsedff-bench-run/1"
+WORKER_FAILED = "worker-failed"
+"""The reason of a trial whose worker died on every attempt (``--executor ray``)."""
 
 
 RUN_OUTPUT = OutputKind(
@@ -144,16 +147,24 @@ class RunSettings(BaseModel):
 
 @dataclass(frozen=True)
 class Layout:
-    """Where a run keeps its work under ``OUT/work`` (created on demand)."""
+    """Where a run keeps its work under ``OUT/work`` (created on demand).
+
+    A Ray worker (:mod:`sparsedff.bench.remote`) keeps the scene cache and the tasks' models
+    in directories of its node shared by its jobs (``cache_root``, ``tasks_root``) and each
+    job's trial files in a directory of its own (``root``)."""
 
     root: Path
+    cache_root: Path | None = None
+    """Scene cache (default ``root/cache``)."""
+    tasks_root: Path | None = None
+    """Per-task demos and fitted models (default ``root/tasks``)."""
 
     @property
     def cache(self) -> Path:
-        return self.root / "cache"
+        return self.cache_root or self.root / "cache"
 
     def task_dir(self, task: str) -> Path:
-        return self.root / "tasks" / task
+        return (self.tasks_root or self.root / "tasks") / task
 
     def model_dir(self, task: str, method: str) -> Path:
         return self.task_dir(task) / "models" / method
@@ -166,3 +177,14 @@ class Layout:
 
     def record(self, task: str, trial: int, method: str) -> Path:
         return self.trial_dir(task, trial) / f"{method}.json"
+
+    def finished(self, task: str, trial: int, method: str) -> bool:
+        """Whether the trial's record for ``method`` is on disk and not a lost worker's (a
+        ``worker-failed`` record is done again by a resumed run)."""
+        path = self.record(task, trial, method)
+        if not path.is_file():
+            return False
+        try:
+            return json.loads(path.read_text()).get("reason") != WORKER_FAILED
+        except (OSError, ValueError, AttributeError):
+            return False

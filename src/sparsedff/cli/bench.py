@@ -44,6 +44,12 @@ def _corr_methods(methods: str | None, variants: str | None) -> list[str] | None
     return mapped
 
 
+ExecutorOption = Annotated[str, typer.Option(
+    "--executor", help="Where the jobs run: local (this machine's processes) or ray (a Ray cluster; pip install 'sparsedff[ray]').")]
+RayAddressOption = Annotated[str | None, typer.Option(
+    "--ray-address", help="With --executor ray: the cluster to join (default: $RAY_ADDRESS, else a local instance of --workers CPUs).")]
+
+
 @bench_app.command("corr")
 def bench_corr(
     out: Annotated[Path, typer.Option("--out", help="Output directory (results.json, report.md).")],
@@ -62,6 +68,9 @@ def bench_corr(
     cache: Annotated[Path | None, typer.Option(help="Cache of scenes, features and trained φ.")] = None,
     refine: Annotated[list[str] | None, typer.Option(help="Override a RefineConfig field: KEY=VALUE (repeatable).")] = None,
     prune: Annotated[list[str] | None, typer.Option(help="Override a PruneConfig field: KEY=VALUE (repeatable).")] = None,
+    workers: Annotated[int, typer.Option(help="Parallel worker processes, one job per task and noise level (1: all in this process).")] = 1,
+    executor: ExecutorOption = "local",
+    ray_address: RayAddressOption = None,
     quiet: Annotated[bool, typer.Option("--quiet", help="Print nothing.")] = False,
 ) -> None:
     """Dense correspondence against the simulation's ground truth, per backbone and ablation."""
@@ -73,6 +82,7 @@ def bench_corr(
         methods=_corr_methods(methods, variants), noise=_csv(noise, "--noise", float), seeds=_csv(seeds, "--seeds", int),
         split=split, poses=poses, width=width, height=height, iterations=iterations, cache=cache, quiet=quiet,
         refine=parse_overrides(refine or [], "--refine"), prune=parse_overrides(prune or [], "--prune"), command=command,
+        workers=workers, executor=executor, ray_address=ray_address,
     )
     _say(quiet, f"wrote {out}/results.json and {out}/report.md")
 
@@ -120,6 +130,8 @@ def bench_run(
     touch: Annotated[list[str] | None, typer.Option(help="Override a TouchConfig field of the touch tasks: KEY=VALUE (repeatable).")] = None,
     html: Annotated[bool, typer.Option("--html", help="Also write report.html (table, chart, trial gallery).")] = False,
     hand: HandOption = None,
+    executor: ExecutorOption = "local",
+    ray_address: RayAddressOption = None,
     quiet: Annotated[bool, typer.Option("--quiet", help="Print nothing.")] = False,
 ) -> None:
     """Run a grasp-transfer suite in simulation: fit, transfer and execute every trial and method."""
@@ -142,7 +154,7 @@ def bench_run(
         raise option_error(exc, RUN_FLAGS, override={"touch": "--touch"}) from None
     command = "sparsedff " + " ".join(sys.argv[1:]) if sys.argv[1:3] == ["bench", "run"] else None
     results = main_run(out, suite, _csv(methods, "--methods"), trials, _csv(tasks, "--tasks"), workers, settings,
-                       quiet=quiet, command=command, html=html)
+                       quiet=quiet, command=command, html=html, executor=executor, ray_address=ray_address)
     rates = {}
     for row in results["rows"]:
         if row["success_rate"] is not None:

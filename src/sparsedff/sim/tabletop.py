@@ -26,6 +26,7 @@ from sparsedff.errors import InputError
 from sparsedff.outputs import claim_directory
 from sparsedff.scene.io import SCENE_OUTPUT, write_scene
 from sparsedff.scene.types import RGBDView, Scene, Workspace
+from sparsedff.shipped import local_path
 from sparsedff.sim import builder
 from sparsedff.sim.assets import PART_VOCABULARY, ObjectAsset
 from sparsedff.sim.cameras import CameraRig, add_cameras, rig_cameras
@@ -100,7 +101,7 @@ def load_asset(request: SceneRequest) -> tuple[ObjectAsset, float]:
     """The request's object asset and the scale still to apply to it in the builder."""
     if not request.is_mesh:
         return make_object(request.object), request.scale
-    path = Path(request.object)
+    path = Path(local_path(request.object))
     if path.suffix.lower() not in MESH_SUFFIXES:
         names = ", ".join(LIBRARY_NAMES)
         raise InputError(request.object, f"not a library object ({names}) nor a .obj/.stl/.ply mesh")

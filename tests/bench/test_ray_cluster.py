@@ -1,0 +1,46 @@
+"""``bench run --executor ray`` on a simulated multi-node cluster (``ray.cluster_utils.Cluster``:
+a head without CPUs and two one-CPU worker nodes, each with its own worker directory): the
+same results as the local pool, with one node removed while trials run."""
+
+from __future__ import annotations
+
+import pytest
+
+ray = pytest.importorskip("ray")
+
+from ray.cluster_utils import Cluster  # noqa: E402
+
+from sparsedff.bench import grasp as G  # noqa: E402
+from ray_helpers import TINY, rows, run_with_fault, same, trial_files, write_suite  # noqa: E402
+
+
+@pytest.fixture
+def cluster():
+    cluster = Cluster(initialize_head=True, head_node_args={"num_cpus": 0})
+    nodes = [cluster.add_node(num_cpus=1, env_vars={"MUJOCO_GL": "egl"}) for _ in range(2)]
+    ray.init(address=cluster.address, log_to_driver=False, configure_logging=False,
+             runtime_env={"env_vars": {"MUJOCO_GL": "egl"}})
+    cluster.wait_for_nodes()
+    yield cluster, nodes
+    ray.shutdown()
+    cluster.shutdown()
+
+
+@pytest.mark.slow
+def test_a_run_survives_losing_a_node_with_the_same_results(cluster, tmp_path):
+    cluster, nodes = cluster
+    path = write_suite(tmp_path)
+    local = G.main_run(tmp_path / "local", path, ["sparsedff", "dff"], workers=2, settings=TINY, quiet=True)
+    out = tmp_path / "ray"
+
+    def remove_a_node_after_the_first_trial() -> bool:
+        if not list((out / "work" / "trials").rglob("dff.json")):
+            return False
+        cluster.remove_node(nodes[0], allow_graceful=False)
+        return True
+
+    results, removed = run_with_fault(out, path, remove_a_node_after_the_first_trial)
+    assert removed, "no node was removed"
+    assert results["config"]["executor_cpus"] == 1, "the run ended on the one node left"
+    assert rows(results) == rows(local)
+    same(trial_files(out), trial_files(tmp_path / "local"))
