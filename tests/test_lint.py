@@ -20,12 +20,13 @@ def test_ruff_finds_nothing():
 
 
 def test_no_unsafe_loaders_in_the_package():
-    """User files are never unpickled (DESIGN §3.5)."""
-    unsafe = re.compile(r"torch\.load\(|pickle\.loads?\(|allow_pickle\s*=\s*True|yaml\.load\(|yaml\.unsafe_load")
+    """User files are never unpickled (DESIGN §3.5): ``torch.load`` only with
+    ``weights_only=True`` on the same line (tensors only: the DINOv2 torch.hub checkpoints)."""
+    unsafe = re.compile(r"pickle\.loads?\(|allow_pickle\s*=\s*True|yaml\.load\(|yaml\.unsafe_load")
     hits = [
         f"{path.relative_to(ROOT)}:{i}: {line.strip()}"
         for path in (ROOT / "src").rglob("*.py")
         for i, line in enumerate(path.read_text().splitlines(), 1)
-        if unsafe.search(line)
+        if unsafe.search(line) or ("torch.load(" in line and "weights_only=True" not in line)
     ]
     assert not hits, hits

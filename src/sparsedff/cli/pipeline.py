@@ -57,6 +57,9 @@ def fit_command(
     demo: Annotated[Path, typer.Option("--demo", help="Demo hand pose JSON on the source scene.")],
     out: Annotated[Path, typer.Option("--out", help="Model directory to write.")],
     backbone: Annotated[str | None, typer.Option(help="2D backbone name or a local DINOv2 directory.")] = None,
+    weights: Annotated[
+        str | None, typer.Option(help="With --backbone dinov2-vits14|vitb14|vitl14|vitg14[-reg]: the torch.hub weights file (.pth).")
+    ] = None,
     iterations: Annotated[int | None, typer.Option(help="Refinement training iterations.")] = None,
     seed: Annotated[int | None, typer.Option(help="Training seed.")] = None,
     method: Annotated[
@@ -81,7 +84,7 @@ def fit_command(
 
     config = settings_of(
         FitSettings, FIT_FLAGS, method=method, refine=not no_refine, prune=not no_prune, backbone=backbone,
-        iterations=iterations, seed=seed, align_views=align_views,
+        weights=weights, iterations=iterations, seed=seed, align_views=align_views,
     ).fit_config()
 
     hand_model = _hand(hand)

@@ -14,6 +14,7 @@ The other commands have theirs beside the code they drive:
 from __future__ import annotations
 
 from collections.abc import Mapping
+from pathlib import Path
 from typing import TYPE_CHECKING, Any, TypeVar
 
 from pydantic import BaseModel, ConfigDict, Field, ValidationError, field_validator
@@ -52,6 +53,8 @@ class FitSettings(BaseModel):
     """Feature-voting pruning (``--no-prune`` turns it off whatever the method)."""
     backbone: str | None = None
     """2D backbone name or a local DINOv2 directory (``None``: the configured default)."""
+    weights: str | None = None
+    """The torch.hub weights file of a ``dinov2-vit*14`` backbone (``DinoV2Config.weights``)."""
     iterations: int | None = Field(None, ge=1)
     """φ training iterations (``None``: :class:`~sparsedff.field.refine.RefineConfig`'s)."""
     seed: int | None = None
@@ -68,6 +71,8 @@ class FitSettings(BaseModel):
         updates: dict[str, object] = {}
         if self.backbone is not None:
             updates["backbone"] = self.backbone
+        if self.weights is not None:  # absolute: the model records it, and transfer reads it from anywhere
+            updates["backbone_options"] = {**config.backbone_options, "weights": str(Path(self.weights).expanduser().resolve())}
         refine_updates = {k: v for k, v in (("iterations", self.iterations), ("seed", self.seed)) if v is not None}
         if config.refine is not None and refine_updates:
             updates["refine"] = config.refine.model_copy(update=refine_updates)

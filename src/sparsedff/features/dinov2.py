@@ -4,6 +4,8 @@ Weights come only from the local Hugging Face cache (a hub id such as ``facebook
 or from a local directory holding a ``transformers`` DINOv2 checkpoint (``config.json`` plus
 weights), always with ``local_files_only=True``. Checkpoints with register tokens
 (``dinov2_with_registers``) load too; their register tokens are dropped like the CLS token.
+The torch.hub checkpoints of the paper's code (``dinov2_vitb14_pretrain.pth``) load by their
+architecture's name and a weights file (:mod:`sparsedff.features.dinov2_hub`).
 
 Pre-processing of one view (:meth:`DinoV2Backbone.extract`):
 
@@ -54,8 +56,13 @@ class DinoV2Config:
     """Options of the DINOv2 backbone.
 
     Attributes:
-        model: a hub id in the local Hugging Face cache (``facebook/dinov2-base``) or a local
-            checkpoint directory.
+        model: a hub id in the local Hugging Face cache (``facebook/dinov2-base``), a local
+            checkpoint directory, or a torch.hub architecture name
+            (:data:`~sparsedff.features.dinov2_hub.HUB_ARCHITECTURES`, ``dinov2-vitb14`` …) whose
+            weights file is ``weights``.
+        weights: a torch.hub DINOv2 state dict (``dinov2_vitb14_pretrain.pth``) for a torch.hub
+            architecture name, read with ``weights_only=True``
+            (:mod:`~sparsedff.features.dinov2_hub`); ``None`` otherwise.
         short_side: the resized image's shorter side before rounding to multiples of the patch
             size; ``None`` keeps the original size (rounded). 448 by default (32 patches).
         normalize: L2-normalise every patch token (default ``True``).
@@ -64,6 +71,7 @@ class DinoV2Config:
     model: str = "facebook/dinov2-base"
     short_side: int | None = 448
     normalize: bool = True
+    weights: str | None = None
 
     def __post_init__(self) -> None:
         if self.short_side is not None and self.short_side < 1:
@@ -120,6 +128,22 @@ def _load(model: str, label: str) -> torch.nn.Module:
     return net.float().eval()
 
 
+def _load_any(config: DinoV2Config, label: str) -> torch.nn.Module:
+    """The model of ``config``: a torch.hub checkpoint for a torch.hub architecture name (which
+    needs ``weights``), else a ``transformers`` checkpoint (:func:`_load`)."""
+    from sparsedff.features.dinov2_hub import HUB_ARCHITECTURES, load_hub_model
+
+    if config.model in HUB_ARCHITECTURES:
+        if config.weights is None:
+            stem = config.model.replace("-reg", "_reg4").replace("-", "_")
+            raise InputError(label, f"needs its torch.hub weights file: --weights FILE.pth (for instance {stem}_pretrain.pth)")
+        return load_hub_model(config.weights, HUB_ARCHITECTURES[config.model], label)
+    if config.weights is not None:
+        raise InputError(label, f"--weights is for the torch.hub names ({', '.join(HUB_ARCHITECTURES)}); "
+                                "a transformers checkpoint is a hub id or a directory")
+    return _load(config.model, label)
+
+
 def resized_size(
     height: int, width: int, short_side: int | None, patch: int = 14
 ) -> tuple[int, int]:
@@ -148,7 +172,7 @@ class DinoV2Backbone:
     def __init__(self, config: DinoV2Config, name: str | None = None) -> None:
         self.config = config
         self.name = name if name is not None else config.model
-        self.model = _load(config.model, self.name)
+        self.model = _load_any(config, self.name)
         mcfg = self.model.config
         patch = mcfg.patch_size
         self.patch_size = int(patch if isinstance(patch, int) else patch[0])

@@ -15,13 +15,17 @@ from pathlib import Path
 from sparsedff.errors import InputError
 from sparsedff.features import dinov2, offline
 from sparsedff.features.base import Backbone
+from sparsedff.features.dinov2_hub import HUB_ARCHITECTURES
 
 #: Names of the weights-free backbones (see :mod:`sparsedff.features.offline`).
 OFFLINE_NAMES: tuple[str, ...] = ("lab-daisy", "fpfh-color", "combined", "rgb")
 #: Names of the DINOv2 backbones (hub ids ``facebook/<name>``, read from the local cache only).
 DINOV2_NAMES: tuple[str, ...] = ("dinov2-small", "dinov2-base", "dinov2-large", "dinov2-giant")
+#: Names of the torch.hub DINOv2 architectures, whose weights file is the ``weights`` option
+#: (the paper's checkpoints: :mod:`sparsedff.features.dinov2_hub`).
+DINOV2_HUB_NAMES: tuple[str, ...] = tuple(HUB_ARCHITECTURES)
 #: Every name :func:`make_backbone` accepts, besides a local DINOv2 checkpoint directory.
-BACKBONE_NAMES: tuple[str, ...] = OFFLINE_NAMES + DINOV2_NAMES
+BACKBONE_NAMES: tuple[str, ...] = OFFLINE_NAMES + DINOV2_NAMES + DINOV2_HUB_NAMES
 
 
 def _coerce(cls: type, name: str, kw: dict[str, object], where: str = "") -> object:
@@ -63,13 +67,15 @@ def _config_of(cls: type, name: str, kw: dict[str, object]) -> object:
 
 def backbone_options(backbone: Backbone) -> dict[str, object]:
     """The backbone's options as plain JSON-serialisable values (its config dataclass, without
-    a DINOv2 ``model``), so that ``make_backbone(backbone.name, **backbone_options(backbone))``
+    a DINOv2 ``model``, and without ``weights`` unless it has a weights file), so that ``make_backbone(backbone.name, **backbone_options(backbone))``
     rebuilds it, also after a JSON round trip. ``{}`` for a backbone without a ``config``."""
     config = getattr(backbone, "config", None)
     if config is None or not is_dataclass(config) or isinstance(config, type):
         return {}
     options = asdict(config)
     options.pop("model", None)
+    if options.get("weights", "") is None:  # only a torch.hub DINOv2 has a weights file
+        options.pop("weights")
     return options
 
 
@@ -80,7 +86,9 @@ def make_backbone(name: str, **kw: object) -> Backbone:
         name: one of :data:`BACKBONE_NAMES` — ``lab-daisy``, ``fpfh-color``, ``combined``, ``rgb``
             (weights-free), ``dinov2-small|base|large|giant`` (hub id ``facebook/<name>``, which
             must already be in the local Hugging Face cache; hub ids ``facebook/dinov2-*`` are
-            accepted too) — or a local directory holding a ``transformers`` DINOv2 checkpoint.
+            accepted too), ``dinov2-vits14|vitb14|vitl14|vitg14[-reg]`` (a torch.hub checkpoint
+            given as ``weights=FILE.pth``) — or a local directory holding a ``transformers``
+            DINOv2 checkpoint.
         **kw: fields of the backbone's config dataclass (``LabDaisyConfig``, ``FpfhColorConfig``,
             ``CombinedConfig``, ``RGBConfig`` or ``DinoV2Config`` without ``model``), as values
             or JSON-style (lists for tuples, dicts for nested configs, as
@@ -105,7 +113,9 @@ def make_backbone(name: str, **kw: object) -> Backbone:
         return backbone
 
     hub: str | None = None
-    if name in dinov2.HUB_IDS:
+    if name in HUB_ARCHITECTURES:
+        hub = name
+    elif name in dinov2.HUB_IDS:
         hub = dinov2.HUB_IDS[name]
     elif name in dinov2.HUB_IDS.values():
         hub = name
