@@ -19,3 +19,11 @@ def local_path(path: str | os.PathLike[str]) -> str:
 def redirect(original: str, copy: str) -> None:
     """Read ``original`` from ``copy`` in this process from now on."""
     _REDIRECTS[original] = copy
+
+
+def driver_words(text: str) -> str:
+    """``text`` (a message) with every shipped copy's path replaced by the driver's path it
+    stands for, so that a worker's message reads as the driver's would."""
+    for original, copy in sorted(_REDIRECTS.items(), key=lambda item: -len(item[1])):
+        text = text.replace(copy, original)
+    return text

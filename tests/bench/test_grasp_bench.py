@@ -300,3 +300,29 @@ def test_missing_depth_comes_in_blobs(rng):
     assert missing_depth_mask(valid, 0.0, rng).sum() == 0
     again = missing_depth_mask(valid, 0.25, np.random.default_rng(5)), missing_depth_mask(valid, 0.25, np.random.default_rng(5))
     assert np.array_equal(*again) and MISSING_BLOB_PX > 1
+
+
+def test_a_task_that_cannot_be_prepared_is_recorded_and_the_run_goes_on(tmp_path, capsys):
+    from sparsedff.cli import main
+    from sparsedff.hand.hands import load_hand
+    from sparsedff.sim.demo_store import stored_demo
+
+    stored_demo("box1", load_hand("panda-gripper")).write(tmp_path / "gripper_demo.json")  # a demo of another hand
+    path = tmp_path / "suite.yaml"
+    path.write_text("""
+suite: one-bad
+tasks:
+  - {name: good, demo: {object: box1}, target: {object: box1}, trials: 1, seed: 1}
+  - {name: bad, demo: {object: box1, pose: gripper_demo.json}, target: {object: box1}, trials: 2, seed: 2}
+""")
+    results = G.main_run(tmp_path / "run", path, ["dff"], settings=TINY, quiet=True)
+    assert list(results["failed_tasks"]) == ["bad"] and "pose is for hand 'panda-gripper'" in results["failed_tasks"]["bad"]
+    rows = {r["task"]: r for r in results["rows"]}
+    assert rows["good"]["trials"] == 1 and "error" not in rows["good"]
+    assert rows["bad"]["trials"] == 0 and rows["bad"]["error"] == results["failed_tasks"]["bad"]
+    report = (tmp_path / "run" / "report.md").read_text()
+    assert "## Tasks that could not be prepared" in report and "- `bad`: " in report
+    code = main(["bench", "run", "--suite", str(path), "--methods", "dff", "--width", "160", "--height", "120",
+                 "--fit-iterations", "20", "--restarts", "2", "--iterations", "4", "--out", str(tmp_path / "run")])
+    err = capsys.readouterr().err
+    assert code == 1 and "sparsedff: 1 task(s) could not be prepared: bad (reasons in" in err

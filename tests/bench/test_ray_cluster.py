@@ -4,6 +4,8 @@ same results as the local pool, with one node removed while trials run."""
 
 from __future__ import annotations
 
+import os
+
 import pytest
 
 ray = pytest.importorskip("ray")
@@ -17,7 +19,9 @@ from ray_helpers import TINY, rows, run_with_fault, same, trial_files, write_sui
 @pytest.fixture
 def cluster():
     cluster = Cluster(initialize_head=True, head_node_args={"num_cpus": 0})
-    nodes = [cluster.add_node(num_cpus=1, env_vars={"MUJOCO_GL": "egl"}) for _ in range(2)]
+    # the local pool's OpenMP threads, for results equal to its (docs/cluster.md)
+    threads = os.environ.get("OMP_NUM_THREADS") or str(os.cpu_count())
+    nodes = [cluster.add_node(num_cpus=1, env_vars={"MUJOCO_GL": "egl", "OMP_NUM_THREADS": threads}) for _ in range(2)]
     ray.init(address=cluster.address, log_to_driver=False, configure_logging=False,
              runtime_env={"env_vars": {"MUJOCO_GL": "egl"}})
     cluster.wait_for_nodes()

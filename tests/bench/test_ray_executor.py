@@ -25,8 +25,9 @@ from ray_helpers import TINY, rows, run_with_fault, same, strip_times, trial_fil
 @pytest.fixture(scope="module")
 def ray_instance():
     """One local instance for the module (``main_run`` uses an initialised one as it is)."""
-    ray.init(num_cpus=2, include_dashboard=False, log_to_driver=False, configure_logging=False,
-             runtime_env={"env_vars": {"MUJOCO_GL": "egl"}})
+    threads = os.environ.get("OMP_NUM_THREADS") or str(os.cpu_count())  # as connect_ray starts one
+    ray.init(address="local", num_cpus=2, include_dashboard=False, log_to_driver=False, configure_logging=False,
+             runtime_env={"env_vars": {"MUJOCO_GL": "egl", "OMP_NUM_THREADS": threads}})
     yield
     ray.shutdown()
 
@@ -321,3 +322,19 @@ def test_the_progress_bar_counts_trials_and_successes_and_prints_failures():
     quiet = RunProgress(False, 2, 4, 0, 2, "local")
     quiet.trial([{"task": "a", "trial": 0, "method": "dff", "success": True, "reason": "lifted"}])
     assert quiet.successes == 1
+
+
+@pytest.mark.slow
+def test_a_task_that_cannot_be_prepared_on_a_worker_is_recorded_as_locally(ray_instance, tmp_path):
+    from sparsedff.hand.hands import load_hand
+    from sparsedff.sim.demo_store import stored_demo
+
+    stored_demo("box1", load_hand("panda-gripper")).write(tmp_path / "gripper_demo.json")
+    path = tmp_path / "suite.yaml"
+    path.write_text("suite: one-bad\ntasks:\n"
+                    "  - {name: good, demo: {object: box1}, target: {object: box1}, trials: 1, seed: 1}\n"
+                    "  - {name: bad, demo: {object: box1, pose: gripper_demo.json}, target: {object: box1}, trials: 1, seed: 2}\n")
+    local = G.main_run(tmp_path / "local", path, ["dff"], settings=TINY, quiet=True)
+    distributed = G.main_run(tmp_path / "ray", path, ["dff"], settings=TINY, quiet=True, executor="ray")
+    assert distributed["failed_tasks"].keys() == local["failed_tasks"].keys() == {"bad"}
+    assert rows(distributed) == rows(local)

@@ -330,7 +330,13 @@ def connect_ray(address: str | None, workers: int, retries: int = 2) -> RayExecu
     if ray.is_initialized():
         return RayExecutor(retries=retries)
     if address is None:
-        ray.init(num_cpus=workers, include_dashboard=False, log_to_driver=False, logging_level="warning", configure_logging=False)
+        # address "local": a new instance, even where another Ray cluster runs on this machine. Its
+        # jobs run OpenMP on as many threads as the local pool's workers do (Ray's default for a
+        # 1-CPU task is one), so that both give the same results here: the features' OpenMP code
+        # can move a transferred pose by a millimetre between thread counts (docs/cluster.md).
+        threads = os.environ.get("OMP_NUM_THREADS") or str(os.cpu_count() or 1)
+        ray.init(address="local", num_cpus=workers, include_dashboard=False, log_to_driver=False, logging_level="warning",
+                 configure_logging=False, runtime_env={"env_vars": {"OMP_NUM_THREADS": threads}})
         return RayExecutor(retries=retries, started=True)
     try:  # the cluster's (or the Ray job's) runtime environment is left as it is
         ray.init(address=address, log_to_driver=False, logging_level="warning", configure_logging=False)

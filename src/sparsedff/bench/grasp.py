@@ -52,11 +52,11 @@ from pydantic import ValidationError
 
 from sparsedff.atomic import atomic_file, write_json
 from sparsedff.bench.executor import Executor, make_executor
-from sparsedff.bench.grasp_trial import prepare_task, run_bench_trial
+from sparsedff.bench.grasp_trial import prepare_or_fail, run_bench_trial
 from sparsedff.bench.oracles import applies
 from sparsedff.bench.progress import RunProgress
 from sparsedff.bench.run_config import RUN_FORMAT, RUN_OUTPUT, Layout, RunScope, RunSettings
-from sparsedff.bench.run_report import collect, format_report, summarise, trial_gallery
+from sparsedff.bench.run_report import collect, format_report, mark_failed, summarise, trial_gallery
 from sparsedff.bench.suite import Suite, TaskSpec, load_suite, source_request
 from sparsedff.errors import InputError
 from sparsedff.methods import METHODS
@@ -69,7 +69,7 @@ def _prepare_job(suite: Suite, tasks: Sequence[TaskSpec], methods: Sequence[str]
                  layout: Layout) -> list[dict[str, Any]]:
     """Prepare tasks that share a source scene, one after the other (so that they share its
     rendering, features and φ instead of racing for them)."""
-    return [prepare_task(suite, t, methods, settings, layout) for t in tasks]
+    return [prepare_or_fail(suite, t, methods, settings, layout) for t in tasks]
 
 
 def _trial_job(suite: Suite, task: TaskSpec, trial: int, methods: Sequence[str], settings: RunSettings,
@@ -130,6 +130,10 @@ def main_run(
             are the same: :mod:`sparsedff.bench.executor`).
         ray_address: the Ray cluster to join (default ``$RAY_ADDRESS``, else a local instance).
 
+    A task that cannot be prepared (no demo found on its source, a file that cannot be read)
+    does not stop the run: it is recorded with its reason in ``results.json``
+    (``failed_tasks``, and ``error`` in its rows) and ``report.md``, and has no trials.
+
     Raises:
         InputError: for an unknown suite, task or method, a bad suite file, non-positive
             trials or workers, a work directory holding another run's settings, or a Ray
@@ -158,8 +162,9 @@ def main_run(
         pool.close()
     records = collect(loaded, methods, layout)
     rows = summarise(loaded, methods, records)
+    failed = mark_failed(rows, prepared)
     results = {
-        "suite": loaded.suite, "rows": rows,
+        "suite": loaded.suite, "rows": rows, "failed_tasks": failed,
         "config": {"settings": settings.model_dump(mode="json"), "methods": {m: settings.fit_config(m).model_dump(mode="json") for m in methods},
                    "optimize": settings.optimize_config().model_dump(mode="json"),
                    "tasks": [t.model_dump(mode="json") for t in loaded.tasks], "workers": workers,
@@ -168,7 +173,7 @@ def main_run(
                    "threads_per_worker": 1, "cpu_count": os.cpu_count()},
         "versions": software_versions(),
     }
-    _write_results(out, results, format_report(loaded.suite, loaded.tasks, methods, rows, command),
+    _write_results(out, results, format_report(loaded.suite, loaded.tasks, methods, rows, command, failed),
                    (lambda: trial_gallery(records, layout)) if html else None)
     return results
 
@@ -212,7 +217,8 @@ def _execute(suite: Suite, methods: Sequence[str], settings: RunSettings, layout
         if pool.shared_filesystem:
             pool.map(_prepare_job, [(suite, g, methods, settings, layout) for g in groups.values()],
                      lambda _job, records: (prepared.extend(records), progress.prepared(records)))
-            pool.map(_trial_job, [(suite, t, i, methods, settings, layout) for t, i, _ in trials],
+            failed = {r["task"] for r in prepared if r.get("error")}  # a task that could not be prepared has no trials
+            pool.map(_trial_job, [(suite, t, i, methods, settings, layout) for t, i, _ in trials if t.name not in failed],
                      lambda _job, records: progress.trial(records))
         else:
             from sparsedff.bench.grasp_remote import execute_remote

@@ -25,7 +25,7 @@ from typing import Any
 from sparsedff.atomic import write_json
 from sparsedff.bench import remote
 from sparsedff.bench.executor import Executor
-from sparsedff.bench.grasp_trial import prepare_task, run_bench_trial
+from sparsedff.bench.grasp_trial import prepare_or_fail, run_bench_trial
 from sparsedff.bench.progress import RunProgress
 from sparsedff.bench.run_config import WORKER_FAILED, Layout, RunSettings
 from sparsedff.bench.suite import Suite, TaskSpec, source_request, target_request
@@ -61,7 +61,7 @@ def _prepare_remote(suite: Suite, tasks: Sequence[TaskSpec], todo: dict[str, lis
         for task in tasks:
             if task.name in demos:
                 remote.write_tree(layout.task_dir(task.name), {"demo.json": demos[task.name]})
-            record = prepare_task(suite, task, todo[task.name], settings, layout)
+            record = prepare_or_fail(suite, task, todo[task.name], settings, layout)
             out.append((record, remote.translate_paths(remote.read_tree(layout.task_dir(task.name)), mapping)))
     return out
 
@@ -154,14 +154,19 @@ def execute_remote(suite: Suite, methods: Sequence[str], settings: RunSettings, 
             _write_task_files(layout, task.name, files)
             # as the local pool records it: every fitted method, None for those fitted before
             fitted_now = record["fit_s"]
+            if record.get("error"):
+                records.append(record)
+                continue
             records.append({**record, "fit_s": {m: fitted_now.get(m) for m in methods
                                                 if m in fitted_now or (layout.model_dir(task.name, m) / "config.json").is_file()}})
         prepared.extend(records)
         progress.prepared(records)
 
     pool.map(_prepare_remote, jobs, prepared_group)
+    failed = {r["task"] for r in prepared if r.get("error")}  # a task that could not be prepared has no trials
+    trials = [job for job in trials if job[0].name not in failed]
     task_files = {t.name: pool.put({f"{t.name}/{k}": v for k, v in remote.read_tree(layout.task_dir(t.name)).items()})
-                  for g in groups for t in g}
+                  for g in groups for t in g if t.name not in failed}
 
     def trial_done(job: tuple, files: remote.Bundle) -> None:
         progress.trial(_write_trial_files(layout, job[1].name, job[2], files, job[3]))

@@ -20,7 +20,8 @@ from sparsedff.bench.oracles import applies, oracle_field, oracle_pose
 from sparsedff.bench.pose_error import pose_error, truth_pose
 from sparsedff.bench.run_config import Layout, RunSettings
 from sparsedff.bench.suite import Suite, TaskSpec, has_clutter, source_request, target_request
-from sparsedff.shipped import local_path
+from sparsedff.errors import InputError
+from sparsedff.shipped import driver_words, local_path
 
 
 def _demo_pose(suite: Suite, task: TaskSpec, gt: dict[str, Any], request: Any, layout: Layout, hand: Any) -> tuple[Any, str]:
@@ -85,6 +86,16 @@ def prepare_task(suite: Suite, task: TaskSpec, methods: Sequence[str], settings:
         save_model(model, out)
         fit_s[method] = time.perf_counter() - t
     return {"task": task.name, "demo": origin, "fit_s": fit_s}
+
+
+def prepare_or_fail(suite: Suite, task: TaskSpec, methods: Sequence[str], settings: RunSettings, layout: Layout) -> dict[str, Any]:
+    """:func:`prepare_task`, or, for a task that cannot be prepared (no demo found on its
+    source, a file that cannot be read), a record with its reason (``error``) instead of the
+    exception: the run goes on with the other tasks, and a resumed run tries this one again."""
+    try:
+        return prepare_task(suite, task, methods, settings, layout)
+    except InputError as exc:
+        return {"task": task.name, "demo": None, "fit_s": {}, "error": driver_words(str(exc))}
 
 
 _MODELS: dict[Path, Any] = {}

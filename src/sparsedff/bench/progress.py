@@ -27,8 +27,12 @@ class RunProgress:
         self.trials = self.bar.add_task("bench run · trials", total=trials, completed=done, note="")
 
     def prepared(self, records: Sequence[dict[str, Any]]) -> None:
-        if self.show:
-            self.bar.advance(self.prep, len(records))
+        if not self.show:
+            return
+        for r in records:
+            if r.get("error"):
+                self.line(f"{r['task']}: cannot be prepared: {r['error']}")
+        self.bar.advance(self.prep, len(records))
 
     def trial(self, records: Sequence[dict[str, Any]]) -> None:
         self.successes += sum(bool(r["success"]) for r in records)

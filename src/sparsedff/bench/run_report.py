@@ -50,6 +50,16 @@ def summarise(suite: Suite, methods: Sequence[str], records: Sequence[Mapping[st
     return rows
 
 
+def mark_failed(rows: Sequence[dict[str, Any]], prepared: Sequence[Mapping[str, Any]]) -> dict[str, str]:
+    """The tasks that could not be prepared (task → reason, from the preparation records),
+    each reason also set as ``error`` in the task's ``rows``."""
+    failed = {r["task"]: r["error"] for r in prepared if r.get("error")}
+    for row in rows:
+        if row["task"] in failed:
+            row["error"] = failed[row["task"]]
+    return failed
+
+
 def _accuracy(errors: Sequence[Mapping[str, float] | None]) -> dict[str, Any]:
     """Medians of the trials' pose errors (same-object rigid tasks), and the fraction of trials
     within 2 cm and 15° of the truth (after the symmetry, where there is one)."""
@@ -67,9 +77,10 @@ def _pct(rate: float | None) -> str:
 
 
 def format_report(suite_name: str, tasks: Sequence[TaskSpec], methods: Sequence[str], rows: Sequence[Mapping[str, Any]],
-                  command: str | None = None) -> str:
+                  command: str | None = None, failed: Mapping[str, str] | None = None) -> str:
     """``report.md``: the paper-shaped table (rows = methods, columns = tasks) with the paper's
-    real-robot rate in brackets, then per-task details."""
+    real-robot rate in brackets, the tasks that could not be prepared (``failed``: task →
+    reason), then per-task details."""
     by = {(r["task"], r["method"]): r for r in rows}
     lines = [f"# Benchmark `{suite_name}`", ""]
     if command:
@@ -90,6 +101,9 @@ def format_report(suite_name: str, tasks: Sequence[TaskSpec], methods: Sequence[
             cells.append(f"{_pct(r['success_rate'])}{'' if paper is None else f' [{_pct(paper)}]'}{partial}")
         cells.append(_pct(float(np.mean(rates))) if rates else "—")
         lines.append("| " + " | ".join(cells) + " |")
+    if failed:
+        lines += ["", "## Tasks that could not be prepared", ""]
+        lines += [f"- `{task}`: {reason}" for task, reason in sorted(failed.items())]
     lines += ["", "## Details", "", "| task | method | successes | median transfer s | median lift cm | failures |",
               "|---|---|---|---|---|---|"]
     for t in tasks:

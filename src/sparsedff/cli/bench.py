@@ -161,6 +161,10 @@ def bench_run(
             rates.setdefault(row["method"], []).append(row["success_rate"])
     summary = ", ".join(f"{m} {100 * sum(v) / len(v):.0f} %" for m, v in rates.items())
     _say(quiet, f"wrote {out}/results.json and {out}/report.md (mean success: {summary})")
+    if failed := results["failed_tasks"]:  # the others ran; the exit code says that these did not
+        print(f"sparsedff: {len(failed)} task(s) could not be prepared: {', '.join(sorted(failed))} "
+              f"(reasons in {out}/report.md)", file=sys.stderr)
+        raise typer.Exit(1)
 
 
 @bench_app.command("perf")
