@@ -27,12 +27,11 @@ import threading
 import time
 from collections.abc import Callable, Sequence
 from dataclasses import dataclass, field
-from typing import Any, Literal, Protocol
+from typing import Any, Protocol
 
 from sparsedff.errors import InputError, os_words
 from sparsedff.interrupt import Interrupted, signal_actions
 
-ExecutorName = Literal["local", "ray"]
 EXECUTORS: tuple[str, ...] = ("local", "ray")
 RAY_INSTALL = "pip install 'sparsedff[ray]'"
 

@@ -56,7 +56,7 @@ from sparsedff.bench.grasp_trial import prepare_or_fail, run_bench_trial
 from sparsedff.bench.oracles import applies
 from sparsedff.bench.progress import RunProgress
 from sparsedff.bench.run_config import RUN_FORMAT, RUN_OUTPUT, Layout, RunScope, RunSettings
-from sparsedff.bench.run_report import collect, format_report, mark_failed, summarise, trial_gallery
+from sparsedff.bench.run_report import collect, format_report, mark_failed, summarise, trial_gallery, unprepared
 from sparsedff.bench.suite import Suite, TaskSpec, load_suite, source_request
 from sparsedff.errors import InputError
 from sparsedff.methods import METHODS
@@ -217,7 +217,7 @@ def _execute(suite: Suite, methods: Sequence[str], settings: RunSettings, layout
         if pool.shared_filesystem:
             pool.map(_prepare_job, [(suite, g, methods, settings, layout) for g in groups.values()],
                      lambda _job, records: (prepared.extend(records), progress.prepared(records)))
-            failed = {r["task"] for r in prepared if r.get("error")}  # a task that could not be prepared has no trials
+            failed = unprepared(prepared)  # a task that could not be prepared has no trials
             pool.map(_trial_job, [(suite, t, i, methods, settings, layout) for t, i, _ in trials if t.name not in failed],
                      lambda _job, records: progress.trial(records))
         else:

@@ -28,7 +28,8 @@ from sparsedff.bench.executor import Executor
 from sparsedff.bench.grasp_trial import prepare_or_fail, run_bench_trial
 from sparsedff.bench.progress import RunProgress
 from sparsedff.bench.run_config import WORKER_FAILED, Layout, RunSettings
-from sparsedff.bench.suite import Suite, TaskSpec, source_request, target_request
+from sparsedff.bench.run_report import unprepared
+from sparsedff.bench.suite import Suite, TaskSpec, target_request
 
 
 @contextmanager
@@ -77,15 +78,11 @@ def _trial_remote(suite: Suite, task: TaskSpec, trial: int, methods: Sequence[st
         return remote.translate_paths(remote.read_tree(layout.trial_dir(task.name, trial)), mapping)
 
 
-def _suite_files(suite: Suite, settings: RunSettings) -> list[str]:
-    """The files on this machine that a suite's tasks read: mesh objects and demo poses."""
-    paths = []
-    for task in suite.tasks:
-        paths.append(source_request(suite, task, settings.width, settings.height).object)
-        paths.append(target_request(suite, task, 0, settings.width, settings.height, settings.depth_noise_m).object)
-        if task.demo.pose is not None:
-            paths.append(suite.resolve(task.demo.pose))
-    return paths
+def _suite_files(suite: Suite) -> list[str]:
+    """The files on this machine that a suite's tasks read (mesh objects and demo poses, as
+    the scene requests and the demo name them; library names among them are skipped later)."""
+    return [suite.resolve(name) for task in suite.tasks
+            for name in (task.demo.object, task.target.object, task.demo.pose) if name is not None]
 
 
 def _write_task_files(layout: Layout, task: str, files: remote.Bundle) -> None:
@@ -140,11 +137,10 @@ def execute_remote(suite: Suite, methods: Sequence[str], settings: RunSettings, 
     user files, the demos and the fitted models as bytes and return theirs; only this process
     writes under ``OUT/work``."""
     root = str(layout.root)
-    user = pool.put(remote.user_files(_suite_files(suite, settings)))
+    user = pool.put(remote.user_files(_suite_files(suite)))
     jobs = []
     for group in groups:
-        fitted = {t.name: [m for m in methods if (layout.model_dir(t.name, m) / "config.json").is_file()] for t in group}
-        todo = {t.name: [m for m in methods if m not in fitted[t.name]] for t in group}
+        todo = {t.name: [m for m in methods if not (layout.model_dir(t.name, m) / "config.json").is_file()] for t in group}
         demos = {t.name: layout.demo(t.name).read_bytes() for t in group if layout.demo(t.name).is_file()}
         jobs.append((suite, group, todo, settings, demos, user, root))
 
@@ -152,18 +148,14 @@ def execute_remote(suite: Suite, methods: Sequence[str], settings: RunSettings, 
         records = []
         for task, (record, files) in zip(job[1], results, strict=True):
             _write_task_files(layout, task.name, files)
-            # as the local pool records it: every fitted method, None for those fitted before
-            fitted_now = record["fit_s"]
-            if record.get("error"):
-                records.append(record)
-                continue
-            records.append({**record, "fit_s": {m: fitted_now.get(m) for m in methods
-                                                if m in fitted_now or (layout.model_dir(task.name, m) / "config.json").is_file()}})
+            if not record.get("error"):  # as the local pool records it: every method fitted, None if fitted before
+                record = {**record, "fit_s": {m: record["fit_s"].get(m) for m in methods if m != "oracle-pose"}}
+            records.append(record)
         prepared.extend(records)
         progress.prepared(records)
 
     pool.map(_prepare_remote, jobs, prepared_group)
-    failed = {r["task"] for r in prepared if r.get("error")}  # a task that could not be prepared has no trials
+    failed = unprepared(prepared)  # a task that could not be prepared has no trials
     trials = [job for job in trials if job[0].name not in failed]
     task_files = {t.name: pool.put({f"{t.name}/{k}": v for k, v in remote.read_tree(layout.task_dir(t.name)).items()})
                   for g in groups for t in g if t.name not in failed}

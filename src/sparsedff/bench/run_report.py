@@ -50,10 +50,14 @@ def summarise(suite: Suite, methods: Sequence[str], records: Sequence[Mapping[st
     return rows
 
 
+def unprepared(prepared: Sequence[Mapping[str, Any]]) -> dict[str, str]:
+    """The tasks that could not be prepared: task → reason, from the preparation records."""
+    return {r["task"]: r["error"] for r in prepared if r.get("error")}
+
+
 def mark_failed(rows: Sequence[dict[str, Any]], prepared: Sequence[Mapping[str, Any]]) -> dict[str, str]:
-    """The tasks that could not be prepared (task → reason, from the preparation records),
-    each reason also set as ``error`` in the task's ``rows``."""
-    failed = {r["task"]: r["error"] for r in prepared if r.get("error")}
+    """:func:`unprepared`, each reason also set as ``error`` in the task's ``rows``."""
+    failed = unprepared(prepared)
     for row in rows:
         if row["task"] in failed:
             row["error"] = failed[row["task"]]
