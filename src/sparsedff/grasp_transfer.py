@@ -143,7 +143,8 @@ def transfer_features(
     timing["total"] = sum(timing[k] for k in ("features", "refine", "prune", "field", "init", "optimize", "closing"))
     record = {
         "software": software_versions(),
-        "config": {"optimize": {**optimize.model_dump(mode="json"), "threads": result.threads},
+        "config": {"optimize": {**optimize.model_dump(mode="json"), "threads": result.threads,
+                                "thread_steps": {str(n): k for n, k in (result.thread_steps or {}).items()}},
                    "init": (init or InitConfig()).model_dump(mode="json"),
                    "closing": closing.model_dump(mode="json"),
                    "fit": model.config.model_dump(mode="json")},

@@ -326,3 +326,35 @@ tasks:
                  "--fit-iterations", "20", "--restarts", "2", "--iterations", "4", "--out", str(tmp_path / "run")])
     err = capsys.readouterr().err
     assert code == 1 and "sparsedff: 1 task(s) could not be prepared: bad (reasons in" in err
+
+
+def test_a_source_scene_is_searched_for_a_demo_once(tmp_path, monkeypatch):
+    """Two tasks with the same source scene (box1 turned away from its stored demo's scene),
+    part and seed: one search, the same demo for both; a task with another seed searches anew.
+    A resumed run searches nothing."""
+    import sparsedff.sim.demo_search as search
+    from sparsedff.hand.hands import load_hand
+    from sparsedff.sim.demo_store import stored_demo
+
+    calls: list[int] = []
+
+    def fake_search(gt, seed=0, hand=None, **_):
+        calls.append(seed)
+        return stored_demo("box1", hand or load_hand())
+
+    monkeypatch.setattr(search, "synthesize_demo", fake_search)
+    path = tmp_path / "suite.yaml"
+    path.write_text("""
+suite: shared-source
+tasks:
+  - {name: a, demo: {object: box1, yaw_deg: 30}, target: {object: box1}, trials: 1}
+  - {name: b, demo: {object: box1, yaw_deg: 30}, target: {object: box2}, trials: 1}
+  - {name: c, demo: {object: box1, yaw_deg: 30}, target: {object: box2}, trials: 1, seed: 4}
+""")
+    results = G.main_run(tmp_path / "run", path, ["dff"], settings=TINY, quiet=True)
+    assert sorted(calls) == [0, 4]
+    assert {r["task"]: r["demo"] for r in results["config"]["prepared"]} == {"a": "searched", "b": "searched", "c": "searched"}
+    layout = Layout(tmp_path / "run" / "work")
+    assert layout.demo("a").read_bytes() == layout.demo("b").read_bytes()
+    G.main_run(tmp_path / "run", path, ["dff"], settings=TINY, quiet=True)
+    assert sorted(calls) == [0, 4]

@@ -102,6 +102,23 @@ tasks:
     assert request.object == str((tmp_path / "meshes" / "brick.stl").resolve()) and request.scale == 1.2
     assert abs(request.position[0]) <= 0.02 and request.position[1] == 0 and request.yaw_deg <= 90
     assert suite.resolve(task.demo.pose) == str((tmp_path / "demo.json").resolve())
+    assert request.mass_kg is None and request.density is None
+
+
+def test_a_mesh_objects_mass_or_density_reaches_its_scene_requests(tmp_path):
+    trimesh.creation.box((0.19, 0.07, 0.28)).export(tmp_path / "carton.stl")
+    path = _write(tmp_path, """
+suite: mine
+tasks:
+  - name: carton
+    demo: {object: carton.stl, mass_kg: 0.45}
+    target: {object: carton.stl, density: 120}
+""")
+    suite = S.load_suite(path)
+    task = suite.tasks[0]
+    assert S.source_request(suite, task).mass_kg == 0.45
+    target = S.target_request(suite, task, 0)
+    assert target.density == 120 and target.mass_kg is None
 
 
 @pytest.mark.parametrize(
@@ -127,6 +144,11 @@ tasks:
         ("suite: x\ntasks:\n  - {name: a, action: touch, part: head, demo: {object: box1}, target: {object: monkey}}\n",
          "no body part 'head'"),
         ("suite: x\ntasks:\n  - {name: a, action: poke, demo: {object: box1}, target: {object: box1}}\n", "action"),
+        ("suite: x\ntasks:\n  - {name: a, demo: {object: box1, mass_kg: 0.4}, target: {object: box1}}\n",
+         "tasks.0.demo.mass_kg: for a mesh file; 'box1' has its own mass"),
+        ("suite: x\ntasks:\n  - {name: a, demo: {object: box1}, target: {object: box1, density: -1}}\n", "density"),
+        ("suite: x\ntasks:\n  - {name: a, demo: {object: box1}, target: {object: box1, mass_kg: 1, density: 2}}\n",
+         "not both"),
     ],
 )
 def test_bad_suites_are_refused_naming_the_file(tmp_path, text, message):

@@ -7,7 +7,7 @@ import pytest
 import torch
 
 from sparsedff.field import FeatureField, dense_reference_query
-from sparsedff.field.field import kdtree_threads
+from sparsedff.field.threads import kdtree_threads
 
 
 def spaced_points(rng: np.random.Generator, n: int, min_gap: float = 0.004) -> np.ndarray:

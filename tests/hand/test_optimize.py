@@ -223,10 +223,39 @@ def test_energy_decreases_best_selected_and_deterministic(shadow: HandModel, sma
     assert np.isnan(traj.total[-1]) and traj.total[0] == pytest.approx(a.history[0, a.best_index])
 
 
+def test_the_result_does_not_depend_on_the_thread_count(shadow: HandModel, monkeypatch) -> None:
+    """The premise of choosing the count per iteration by timing (AdaptiveThreads): one thread,
+    two, and a switch at every iteration give the same poses and energies bit for bit, on a
+    problem large enough for torch's and pykdtree's parallel paths (16 restarts, Q = 500,
+    8000 object points, successive halving)."""
+    from sparsedff.field.threads import AdaptiveThreads
+
+    task = make_task(shadow, 5, n=8000)
+    cfg = OptimizeConfig(iterations=60, max_penetration_points=4096)
+    query = query_points(shadow, cfg)
+    f_src = source_features(shadow, FeatureField(task.src, task.f_src_points), task.demo, query)
+    target = FeatureField(task.tgt, task.f_tgt_points)
+    init = initial_poses(shadow, task.demo, cfg.restarts, src_points=task.src, tgt_points=task.tgt,
+                         config=InitConfig(feature_guided=False)).poses
+
+    def run(threads: int | None):
+        return optimize_grasp(shadow, target, f_src, query, task.tgt, init, cfg.model_copy(update={"threads": threads}))
+
+    one, two = run(1), run(2)
+    monkeypatch.setattr(AdaptiveThreads, "_choose", lambda self: 1 + sum(self.steps.values()) % 2)
+    switching = run(None)
+    assert one.thread_steps == {1: 60} and two.thread_steps == {2: 60} and switching.thread_steps == {1: 30, 2: 30}
+    for other in (two, switching):
+        assert np.array_equal(other.history, one.history, equal_nan=True)  # nan: stopped restarts
+        assert np.array_equal(other.final.positions, one.final.positions)
+        assert np.array_equal(other.final.q, one.final.q)
+        assert np.array_equal(other.restart_totals, one.restart_totals)
+
+
 def test_the_optimiser_evaluates_the_grasp_energy(shadow: HandModel, small_problem) -> None:
     """The totals and terms the optimiser records are GraspEnergy's, bit for bit: at the start
     (float32, the penetration subset, rescaled) and at the end (``exact``: float64, every point)."""
-    from sparsedff.field.field import kdtree_threads
+    from sparsedff.field.threads import kdtree_threads
     from sparsedff.field.threads import torch_threads
     from sparsedff.hand.energy import EnergyWeights
     from sparsedff.hand.optimize import source_distances

@@ -176,3 +176,21 @@ def test_missing_file_and_bad_scale(tmp_path: Path) -> None:
     trimesh.creation.box((1.0, 1.0, 1.0)).export(path)
     with pytest.raises(InputError, match="scale"):
         load_mesh_object(path, scale=0.0)
+
+
+def test_a_given_mass_or_density_replaces_the_default_rule(tmp_path: Path) -> None:
+    """19 × 7 × 28 cm (the box that took a benchmark run down): 1.5 kg by the clamped default,
+    what the user says otherwise."""
+    path = tmp_path / "carton.stl"
+    trimesh.creation.box((0.19, 0.07, 0.28)).export(path)
+    volume = 0.19 * 0.07 * 0.28
+    assert load_mesh_object(path).bodies[0].mass == pytest.approx(1.5)
+    assert load_mesh_object(path, mass_kg=0.45).bodies[0].mass == pytest.approx(0.45)
+    assert load_mesh_object(path, density_kg_m3=100.0).bodies[0].mass == pytest.approx(volume * 100.0)
+    assert load_mesh_object(path, density_kg_m3=2000.0).bodies[0].mass == pytest.approx(volume * 2000.0), "not clamped"
+    assert meshes.mesh_mass(volume) == pytest.approx(1.5) and meshes.mesh_mass(1e-6) == pytest.approx(0.05)
+    with pytest.raises(InputError, match="not both"):
+        load_mesh_object(path, mass_kg=0.4, density_kg_m3=100.0)
+    for kwargs in ({"mass_kg": 0.0}, {"mass_kg": float("nan")}, {"density_kg_m3": -3.0}):
+        with pytest.raises(InputError, match="must be a positive number"):
+            load_mesh_object(path, **kwargs)

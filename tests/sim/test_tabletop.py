@@ -155,3 +155,26 @@ def test_mesh_path_object(tmp_path):
     assert gt["object"]["source"] == "mesh"
     top = fuse(scene, use_mask=True).points[:, 2].max()
     assert top == pytest.approx(0.12, abs=0.005)
+
+
+def test_a_mesh_mass_reaches_the_simulation_and_gt_json(tmp_path):
+    mesh = trimesh.creation.box(extents=(0.06, 0.05, 0.12))
+    mesh.export(tmp_path / "block.stl")
+    request = SceneRequest(object=str(tmp_path / "block.stl"), mass_kg=0.3, **SMALL)
+    gt = render_scene(request, tmp_path / "s")
+    assert gt["object"]["mass_kg"] == pytest.approx(0.3)
+    assert gt["request"]["mass_kg"] == 0.3 and "density" not in gt["request"]
+    assert SceneRequest.model_validate(gt["request"]) == request
+    library = render_scene(SceneRequest(object="box1", **SMALL), tmp_path / "b")
+    assert library["object"]["mass_kg"] == pytest.approx(sum(b.mass for b in make_object("box1").bodies))
+
+
+def test_scene_requests_without_a_mass_keep_their_old_form():
+    """The cache keys of scenes rendered before mass_kg and density existed do not change."""
+    request = SceneRequest(object="box1")
+    assert "mass_kg" not in request.model_dump(mode="json") and "density" not in request.model_dump_json()
+    assert SceneRequest(object="a.obj", density=300.0).model_dump()["density"] == 300.0
+    with pytest.raises(ValueError, match="has its own"):
+        SceneRequest(object="box1", mass_kg=1.0)
+    with pytest.raises(ValueError, match="not both"):
+        SceneRequest(object="a.obj", mass_kg=1.0, density=2.0)

@@ -44,10 +44,22 @@ def _demo_pose(suite: Suite, task: TaskSpec, gt: dict[str, Any], request: Any, l
     path = layout.demo(task.name)
     if path.is_file():
         return read_pose(path, hand)[0], "searched"
+    for other in _same_search(suite, task, request):
+        if layout.demo(other.name).is_file():  # searched once per source scene, part and seed
+            demo = read_pose(layout.demo(other.name), hand)[0]
+            demo.write(path)
+            return demo, "searched"
     demo = (synthesize_demo(gt, seed=task.seed, hand=hand) if task.part is None
             else synthesize_touch_demo(gt, task.part, seed=task.seed, hand=hand))
     demo.write(path)
     return demo, "searched"
+
+
+def _same_search(suite: Suite, task: TaskSpec, request: Any) -> list[TaskSpec]:
+    """The suite's other tasks whose demo search is this task's: the same source scene
+    (request), body part and seed, and no demo file of their own."""
+    return [t for t in suite.tasks if t.name != task.name and t.demo.pose is None and t.part == task.part
+            and t.seed == task.seed and source_request(suite, t, request.width, request.height) == request]
 
 
 def prepare_task(suite: Suite, task: TaskSpec, methods: Sequence[str], settings: RunSettings, layout: Layout) -> dict[str, Any]:

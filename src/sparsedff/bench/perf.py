@@ -5,7 +5,8 @@ On a fixed built-in scene pair (``box1`` on its canonical source scene, and tria
 
 * ``fit_s`` (and its stages) and ``transfer_s`` with ``transfer_breakdown_s``;
 * ``optimize_s_300it`` at ``restarts`` × ``query_points``, and ``optimize_variants``: the same
-  optimisation with 1 and 2 threads, with and without successive halving;
+  optimisation with 1 and 2 threads and the per-iteration choice, with and without successive
+  halving;
 * ``field_query_speedup_vs_dense``: the optimiser's field evaluation (the kNN field through
   :class:`~sparsedff.field.fast_query.FastFieldQuery`, forward and backward) against the paper
   configuration's dense inverse-distance weighting over **all** target points
@@ -170,16 +171,18 @@ def _perf_scenes(cache: Path | None) -> tuple[Any, Any, Any, dict[str, Any], dic
 
 
 def _optimize_variants(model: Any, result: Any, hand: Any, opt: Any) -> dict[str, dict[str, Any]]:
-    """The optimiser with one and two threads, with and without successive halving, same inputs."""
+    """The optimiser with one and two threads and with the count chosen per iteration (auto,
+    the default), with and without successive halving, same inputs."""
     from sparsedff.grasp_transfer import transfer_features
 
     variants = {}
-    for threads in (1, 2):
+    for threads in (1, 2, None):
         for halving in (False, True):
             cfg = opt.model_copy(update={"threads": threads, **({} if halving else {"halve_at": ()})})
             run = transfer_features(model, result.target, hand, cfg).optimization
-            variants[f"threads={threads} halving={'on' if halving else 'off'}"] = {
-                "optimize_s": float(run.timing_s["total"]), "best_index": run.best_index, "total": float(run.energy["total"])}
+            variants[f"threads={threads or 'auto'} halving={'on' if halving else 'off'}"] = {
+                "optimize_s": float(run.timing_s["total"]), "best_index": run.best_index, "total": float(run.energy["total"]),
+                "thread_steps": {str(n): k for n, k in (run.thread_steps or {}).items()}}
     return variants
 
 

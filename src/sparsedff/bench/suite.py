@@ -66,6 +66,21 @@ class ObjectSpec(BaseModel):
     """Distractors (``None``: the library default, 4 for ``monkey_scene``)."""
     pose: str | None = None
     """Demo only: a demo hand-pose JSON on this scene (relative to the suite file)."""
+    mass_kg: float | None = Field(None, gt=0, allow_inf_nan=False)
+    """A mesh's mass, kg (default: 500 kg/m³ × its volume, clamped to 0.05–1.5 kg; docs/objects.md)."""
+    density: float | None = Field(None, gt=0, allow_inf_nan=False)
+    """A mesh's density, kg/m³ (not with ``mass_kg``)."""
+
+    @model_validator(mode="after")
+    def _one_mass(self) -> ObjectSpec:
+        if self.mass_kg is not None and self.density is not None:
+            raise ValueError("give mass_kg or density, not both")
+        return self
+
+    @property
+    def mass_fields(self) -> dict[str, float]:
+        """The :class:`~sparsedff.sim.tabletop.SceneRequest` fields of the mass (none when unset)."""
+        return {k: v for k, v in (("mass_kg", self.mass_kg), ("density", self.density)) if v is not None}
 
 
 class Placement(BaseModel):
@@ -188,6 +203,9 @@ def parse_suite(path: Path) -> Suite:
         for role, spec in (("demo", task.demo), ("target", task.target)):
             resolved = suite.resolve(spec.object)
             if resolved in LIBRARY_NAMES:
+                if spec.mass_fields:
+                    raise InputError(path, f"tasks.{i}.{role}.{next(iter(spec.mass_fields))}: for a mesh file; "
+                                           f"{spec.object!r} has its own mass")
                 if task.part is not None and task.part not in {r.name for r in make_object(resolved).regions}:
                     raise InputError(path, f"tasks.{i}.{role}.object: {spec.object!r} has no body part {task.part!r}")
                 continue
@@ -197,7 +215,7 @@ def parse_suite(path: Path) -> Suite:
                 kind = "mesh file not found" if Path(spec.object).suffix else "not a library object or a mesh file"
                 raise InputError(path, f"tasks.{i}.{role}.object: {spec.object!r}: {kind}")
             try:  # read now, so that a bad mesh fails before any output is written
-                load_mesh_object(Path(resolved), spec.scale)
+                load_mesh_object(Path(resolved), spec.scale, spec.mass_kg, spec.density)
             except InputError as exc:
                 raise InputError(path, f"tasks.{i}.{role}.object: {exc.source}: {exc.problem}") from None
         if task.demo.pose is not None and not Path(suite.resolve(task.demo.pose)).is_file():
@@ -222,7 +240,7 @@ def source_request(suite: Suite, task: TaskSpec, width: int = 640, height: int =
     return SceneRequest(
         object=suite.resolve(d.object), scale=d.scale, position=None if d.position == (0.0, 0.0) else (*d.position, 0.0),
         yaw_deg=d.yaw_deg,
-        articulation=articulation, clutter=d.clutter, width=width, height=height,
+        articulation=articulation, clutter=d.clutter, width=width, height=height, **d.mass_fields,
     )
 
 
@@ -243,6 +261,7 @@ def target_request(
     fields = dict(
         object=suite.resolve(t.object), scale=t.scale, position=(float(x), float(y), 0.0), yaw_deg=float(yaw % 360.0),
         articulation=articulation, clutter=t.clutter, seed=draw % 100_000, width=width, height=height,
+        **t.mass_fields,
     )
     if depth_noise_m is not None:
         fields["depth_noise_m"] = depth_noise_m

@@ -175,6 +175,10 @@ def bench_perf(
         bool, typer.Option("--scaling", help="Only the scaling figures: time and peak memory vs points, Q, B, views (added to PERF.json).")
     ] = False,
     plot: Annotated[Path | None, typer.Option(help="With --scaling: also draw the curves into this PNG.")] = None,
+    under_load: Annotated[
+        bool, typer.Option("--under-load", help="Only fit and transfer idle, beside a second copy of themselves and beside "
+                           "a 2-thread CPU-bound process, and the ratios (added to PERF.json).")
+    ] = False,
     hand: HandOption = None,
     quiet: Annotated[bool, typer.Option("--quiet", help="Print nothing.")] = False,
 ) -> None:
@@ -185,8 +189,18 @@ def bench_perf(
         raise InputError("--plot", "needs --scaling")
     if hand is not None and scaling:
         raise InputError("--hand", "not with --scaling (the scaling figures are the Shadow Hand's)")
+    if under_load and scaling:
+        raise InputError("--under-load", "not with --scaling (one section at a time)")
     hand_spec = _hand(hand).spec
     _file_out(out, plot)
+    if under_load:
+        from sparsedff.bench.perf_load import format_under_load, main_under_load, write_under_load
+
+        loaded = main_under_load(cache, hand=hand_spec, say=None if quiet else _out.print)
+        write_under_load(out, loaded)
+        _say(quiet, format_under_load(loaded))
+        _say(quiet, f"wrote {out}")
+        return
     if scaling:
         from sparsedff.bench.scaling import format_scaling, main_scaling, plot_scaling, write_scaling
 

@@ -145,7 +145,8 @@ def transfer_command(
     contact_weight: ContactWeight = None,
     record: Annotated[bool, typer.Option("--record", help="Keep the optimisation's history in the result (for viz).")] = False,
     threads: Annotated[
-        int | None, typer.Option(help="Threads of the optimiser (default: torch's, one per core).")
+        int | None, typer.Option(help="Threads of every optimiser iteration (default: two or one, whichever is faster "
+                                 "at the time, chosen by timing: one beside a busy process).")
     ] = None,
     no_halving: Annotated[
         bool, typer.Option("--no-halving", help="Run every restart to the end (no successive halving; 3-4× slower).")

@@ -9,6 +9,7 @@ from typing import Annotated
 import typer
 
 from sparsedff.cli._common import HandOption, _file_out, _hand, _say
+from sparsedff.errors import InputError
 from sparsedff.validation import option_error
 
 sim_app = typer.Typer(no_args_is_help=True, help="The simulated tabletop: render scenes.")
@@ -33,11 +34,15 @@ def sim_scene(
     depth_noise_m: Annotated[float | None, typer.Option(help="Depth noise σ at 1 m, metres (0 = perfect).")] = None,
     width: Annotated[int, typer.Option(help="Image width, pixels.")] = 640,
     height: Annotated[int, typer.Option(help="Image height, pixels.")] = 480,
+    mass: Annotated[float | None, typer.Option("--mass", help="A mesh's mass, kg (default: 500 kg/m³ × its volume, "
+                                               "clamped to 0.05–1.5 kg; docs/objects.md).")] = None,
+    density: Annotated[float | None, typer.Option("--density", help="A mesh's density, kg/m³ (not with --mass).")] = None,
     quiet: Annotated[bool, typer.Option("--quiet", help="Print nothing.")] = False,
 ) -> None:
     """Render a tabletop with one object from 4 table-corner RGBD cameras into a scene directory."""
     from pydantic import ValidationError
 
+    from sparsedff.sim.objects import LIBRARY_NAMES
     from sparsedff.sim.tabletop import SceneRequest, render_scene
 
     fields = dict(
@@ -46,15 +51,21 @@ def sim_scene(
     )
     if depth_noise_m is not None:
         fields["depth_noise_m"] = depth_noise_m
+    if mass is not None and density is not None:
+        raise InputError("--mass", "not with --density (give one)")
+    if (mass is not None or density is not None) and object in LIBRARY_NAMES:
+        raise InputError("--mass" if mass is not None else "--density", f"for a mesh file; {object} has its own mass")
+    fields.update({k: v for k, v in (("mass_kg", mass), ("density", density)) if v is not None})
     try:
         request = SceneRequest(**fields)
     except ValidationError as exc:
-        raise option_error(exc, {"yaw_deg": "--yaw", "quaternion_wxyz": "--quaternion"}) from None
+        raise option_error(exc, {"yaw_deg": "--yaw", "quaternion_wxyz": "--quaternion", "mass_kg": "--mass"}) from None
     gt = render_scene(request, out)
     per_view = gt["timing_s"]["render_per_view"]
     _say(
         quiet,
-        f"wrote {out} ({len(per_view)} views {width}×{height}, object {gt['object']['name']}, "
+        f"wrote {out} ({len(per_view)} views {width}×{height}, object {gt['object']['name']} "
+        f"{gt['object']['mass_kg']:.3g} kg, "
         f"render {1000 * sum(per_view) / len(per_view):.0f} ms/view)",
     )
 

@@ -37,76 +37,20 @@ runtime (the wheel bundles a ``libgomp`` separate from torch's, so ``torch.set_n
 does not reach it). On the shared 2-core machine that loses when the other core is busy: 8000
 queries took 1.5× as long on 2 threads as on 1 and a batch of 200 queries 34× as long (the
 second thread's timeslice is waited for at every query's closing barrier; ``docs/
-profile-optimize.md``). :func:`kdtree_threads` sets pykdtree's thread count for a block.
+profile-optimize.md``). :func:`~sparsedff.field.threads.kdtree_threads` sets pykdtree's thread count for a block.
 """
 
 from __future__ import annotations
 
-import ctypes
-import functools
-import re
-from collections.abc import Iterator
-from contextlib import contextmanager
 from typing import Literal
 
 import numpy as np
 import numpy.typing as npt
 import torch
-from pykdtree import kdtree as _pykdtree
 from pykdtree.kdtree import KDTree
 
 #: Query × point entries per block of :func:`dense_reference_query` (bounds its temporaries).
 _DENSE_ELEMENTS = 1 << 21
-
-
-@functools.cache
-def _pykdtree_openmp() -> ctypes.CDLL | None:
-    """The OpenMP runtime that pykdtree's extension is linked against, or ``None`` when it is
-    not found among the process's loaded libraries (Linux ``/proc/self/maps``; a build without
-    OpenMP, another platform)."""
-    try:
-        with open("/proc/self/maps", encoding="utf-8") as maps:
-            loaded = set(re.findall(r"(/\S*lib[gi]omp\S*\.so\S*)", maps.read()))
-    except OSError:
-        return None
-    ext = getattr(_pykdtree, "__file__", None) or ""
-    root = ext.rsplit("/pykdtree/", 1)[0]
-    ours = sorted(path for path in loaded if path.startswith(root + "/pykdtree"))
-    if not ours:
-        return None
-    lib = ctypes.CDLL(ours[0])
-    lib.omp_get_max_threads.restype = ctypes.c_int
-    lib.omp_set_num_threads.argtypes = [ctypes.c_int]
-    return lib
-
-
-@contextmanager
-def kdtree_threads(n: int | None) -> Iterator[int | None]:
-    """Run the block with pykdtree's queries on ``n`` OpenMP threads (calling thread only),
-    and restore the previous count after.
-
-    Args:
-        n: threads (≥ 1), or ``None`` to leave the setting unchanged.
-
-    Yields:
-        The thread count in effect inside the block, ``None`` when pykdtree's OpenMP runtime
-        was not found (then nothing is changed).
-    """
-    if n is not None and n < 1:
-        raise ValueError(f"thread count must be at least 1, got {n}")
-    lib = _pykdtree_openmp()
-    if lib is None:
-        yield None
-        return
-    previous = int(lib.omp_get_max_threads())
-    if n is None:
-        yield previous
-        return
-    lib.omp_set_num_threads(n)
-    try:
-        yield n
-    finally:
-        lib.omp_set_num_threads(previous)
 
 
 def far_weight(d2min: torch.Tensor, cutoff_m: float | None) -> torch.Tensor | None:

@@ -31,6 +31,8 @@ import numpy as np
 import numpy.typing as npt
 from scipy.spatial import cKDTree
 
+from sparsedff.field.threads import blas_threads
+
 IntArray = npt.NDArray[np.int64]
 BoolArray = npt.NDArray[np.bool_]
 
@@ -135,14 +137,15 @@ def _sorted_pair_distances(
     sq = np.einsum("ij,ij->i", f, f)
     n = f.shape[0]
     bounds = np.searchsorted(pairs[:, 0], np.arange(0, n + _ROWS, _ROWS))
-    for b in range(bounds.shape[0] - 1):
-        s, e = int(bounds[b]), int(bounds[b + 1])
-        if s == e:
-            continue
-        lo = b * _ROWS
-        cols, col_of = np.unique(pairs[s:e, 1], return_inverse=True)
-        gram = f[lo : lo + _ROWS] @ f[cols].T
-        out[s:e] = gram[pairs[s:e, 0] - lo, col_of]
+    with blas_threads(1):  # small products: a second thread only waits (field/threads.py)
+        for b in range(bounds.shape[0] - 1):
+            s, e = int(bounds[b]), int(bounds[b + 1])
+            if s == e:
+                continue
+            lo = b * _ROWS
+            cols, col_of = np.unique(pairs[s:e, 1], return_inverse=True)
+            gram = f[lo : lo + _ROWS] @ f[cols].T
+            out[s:e] = gram[pairs[s:e, 0] - lo, col_of]
     d2 = sq[pairs[:, 0]] + sq[pairs[:, 1]] - 2.0 * out
     return np.sqrt(np.maximum(d2, 0.0)).astype(np.float32)
 

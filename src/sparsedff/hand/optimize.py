@@ -37,8 +37,9 @@ halving (tested). ``halve_at=()`` runs every restart to the end.
   ``N / N_sub`` so that it estimates the full sum; the final evaluation uses every point;
 * a :class:`~sparsedff.field.field.FeatureField` target is evaluated by
   :class:`~sparsedff.field.fast_query.FastFieldQuery` (see :class:`GraspEnergy`);
-* float32, and the process's torch thread count (``config.threads``) for torch and for
-  pykdtree's own OpenMP runtime (:func:`~sparsedff.field.field.kdtree_threads`).
+* float32; each iteration runs torch and pykdtree's own OpenMP runtime on two threads or on
+  one, whichever was faster when last timed (:class:`~sparsedff.field.threads.AdaptiveThreads`:
+  two win on an idle machine, one beside a busy process), or on ``config.threads``.
 
 ``python -m sparsedff.bench.optimize_bench`` times a synthetic workload; its profile, and why
 the result must stay bit-identical (the optimisation is chaotic), are in
@@ -58,8 +59,8 @@ import torch
 from pydantic import AliasChoices, BaseModel, ConfigDict, Field
 
 from sparsedff.field.fast_query import field_function
-from sparsedff.field.field import FeatureField, kdtree_threads
-from sparsedff.field.threads import torch_threads
+from sparsedff.field.field import FeatureField
+from sparsedff.field.threads import AdaptiveThreads, kdtree_threads, torch_threads
 from sparsedff.hand.energy import EnergyTerms, EnergyWeights, GraspEnergy
 from sparsedff.hand.init import InitialPoses
 from sparsedff.hand.geometry import LinkPoints
@@ -118,9 +119,11 @@ class OptimizeConfig(BaseModel):
     threads: int | None = Field(
         None,
         ge=1,
-        description="torch intra-op and pykdtree threads (None = :func:`default_threads`: the process's "
-        "torch thread count, at most 2; on the 2-core machine 2 are 1.6× faster than 1 when the other "
-        "core is idle and several times slower when it is busy, docs/performance.md).",
+        description="torch intra-op and pykdtree threads of every iteration (None = chosen per step, "
+        "by timing, between :func:`default_threads` and 1: on the 2-core machine 2 are 1.3–1.6× faster "
+        "than 1 when the other core is idle and 5–8× slower when it is busy; "
+        ":class:`~sparsedff.field.threads.AdaptiveThreads`, docs/performance.md). The result does not "
+        "depend on the count (tested).",
     )
     halve_at: tuple[Annotated[float, Field(gt=0, lt=1)], ...] = Field(
         HALVING,
@@ -142,9 +145,10 @@ class OptimizeConfig(BaseModel):
 
 
 def default_threads() -> int:
-    """The optimiser's thread count when ``OptimizeConfig.threads`` is ``None``: the process's
-    torch intra-op thread count (one per core unless set, e.g. 1 in the benchmark's workers),
-    at most 2 (the loop's tensors are small: more threads only add synchronisation)."""
+    """The optimiser's most threads when ``OptimizeConfig.threads`` is ``None`` (each iteration
+    then runs on this many or on one, whichever is faster at the time): the process's torch
+    intra-op thread count (one per core unless set, e.g. 1 in the benchmark's workers), at most 2
+    (the loop's tensors are small: more threads only add synchronisation)."""
     return max(1, min(2, torch.get_num_threads()))
 
 
@@ -275,10 +279,10 @@ def optimize_grasp(
     run = _Restarts.start(hand, init, cfg)
     records = _Records.empty(cfg, len(init), problem.energy.term_names)
     start = time.perf_counter()
-    threads = cfg.threads if cfg.threads is not None else default_threads()
-    with torch_threads(threads), kdtree_threads(threads):
-        _iterate(hand, problem, run, records, cfg, progress)
-        loop_s = time.perf_counter() - start
+    threads = AdaptiveThreads(most=cfg.threads or default_threads(), adapt=cfg.threads is None)
+    _iterate(hand, problem, run, records, cfg, progress, threads)
+    loop_s = time.perf_counter() - start
+    with torch_threads(threads.current), kdtree_threads(threads.current):
         final = _Final.evaluate(hand, problem, run, records, cfg)
     return _result(hand, init, cfg, problem.energy, final, run, records, start, loop_s, threads)
 
@@ -393,8 +397,10 @@ def _iterate(
     records: _Records,
     cfg: OptimizeConfig,
     progress: Progress | None,
+    threads: AdaptiveThreads,
 ) -> None:
-    """The Adam iterations (float32, the penetration subset), with successive halving."""
+    """The Adam iterations (float32, the penetration subset), with successive halving, each on
+    the thread count ``threads`` chooses."""
     energy = problem.energy
     B = run.t.shape[0]
     halve = halving_steps(cfg.halve_at, cfg.iterations)
@@ -402,18 +408,20 @@ def _iterate(
     for it in range(cfg.iterations):
         if it in halve and run.active.size > 1:
             run.halve(it, last)
-        t, r6, qf = run.adam.params
-        run.adam.zero_grad()
-        R = rotation_6d_to_matrix(r6)
-        q = hand.expand(qf)
-        terms = energy.terms(t, R, q, problem.objects, problem.scale)
-        total = terms.total(energy.weights)
-        total.sum().backward()
-        last = total.detach().numpy().astype(np.float64)
-        records.record(it, run.active, terms, last)
-        if cfg.trajectory_every and it % cfg.trajectory_every == 0:
-            records.snaps.append(Snapshot.take(it, B, run.active, t, R, q, last))
-        run.adam.step(lr_factor(it, cfg.iterations, cfg.lr_final_factor))
+            threads.changed()
+        with threads.step():
+            t, r6, qf = run.adam.params
+            run.adam.zero_grad()
+            R = rotation_6d_to_matrix(r6)
+            q = hand.expand(qf)
+            terms = energy.terms(t, R, q, problem.objects, problem.scale)
+            total = terms.total(energy.weights)
+            total.sum().backward()
+            last = total.detach().numpy().astype(np.float64)
+            records.record(it, run.active, terms, last)
+            if cfg.trajectory_every and it % cfg.trajectory_every == 0:
+                records.snaps.append(Snapshot.take(it, B, run.active, t, R, q, last))
+            run.adam.step(lr_factor(it, cfg.iterations, cfg.lr_final_factor))
         if progress is not None:
             progress(it + 1, cfg.iterations)
     run.store()
@@ -461,7 +469,7 @@ def _result(
     records: _Records,
     start: float,
     loop_s: float,
-    threads: int,
+    threads: AdaptiveThreads,
 ) -> OptimizeResult:
     """The best restart among those that ran to the end, and everything recorded."""
     totals = final.terms.total(cfg.weights).numpy()
@@ -499,5 +507,6 @@ def _result(
         timing_s=timing,
         trajectory=best_trajectory(records.snaps, best) if records.snaps else None,
         term_history=records.terms,
-        threads=threads,
+        threads=threads.most,
+        thread_steps=dict(sorted(threads.steps.items())),
     )

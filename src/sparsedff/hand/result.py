@@ -62,7 +62,10 @@ class OptimizeResult:
         term_history: with ``config.record_terms``, each unweighted term that is on (the
             names of ``energy`` less ``total``) as (iterations, B) before each step
             (penetration on the subset; nan once a restart stopped); else ``None``.
-        threads: the thread count the loop ran with (``config.threads`` resolved).
+        threads: the most threads an iteration could run on (``config.threads`` resolved).
+        thread_steps: iterations run on each thread count (``{1: 40, 2: 260}``: with
+            ``config.threads=None`` each iteration runs on the count that was faster when last
+            timed, :class:`~sparsedff.field.threads.AdaptiveThreads`).
     """
 
     pose: HandPose
@@ -80,6 +83,7 @@ class OptimizeResult:
     trajectory: Trajectory | None = None
     term_history: dict[str, FloatArray] | None = None
     threads: int | None = None
+    thread_steps: dict[int, int] | None = None
 
     @property
     def restart_totals(self) -> FloatArray:

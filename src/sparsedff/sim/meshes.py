@@ -17,8 +17,11 @@ Rules (also in docs/objects.md):
   parts) does. Decompositions are cached as ``.npz`` (no pickles) in
   ``$SPARSEDFF_CACHE/coacd/`` or ``~/.cache/sparsedff/coacd/``, keyed by the SHA-256 of the
   file bytes, the scale and the CoACD parameters.
-* **Mass.** Volume (the closed mesh's, else the sum of its convex parts') × 500 kg/m³,
-  clamped to [0.05, 1.5] kg.
+* **Mass.** ``mass_kg`` when given; else the volume (the closed mesh's, else the sum of its
+  convex parts') × ``density_kg_m3`` when given; else the volume × 500 kg/m³ (a light solid:
+  wood, a filled plastic part), clamped to [0.05, 1.5] kg. The default overestimates hollow
+  objects (a 19 × 7 × 28 cm box weighs 1.5 kg by it, the library's box of that size 0.45 kg):
+  give the mass of a hollow object.
 * **Errors.** A missing, unreadable, empty, flat or non-finite mesh, an unsupported suffix or a
   non-positive scale raises :class:`~sparsedff.errors.InputError` naming the file.
 """
@@ -70,12 +73,21 @@ def cache_dir() -> Path:
     return base / "coacd"
 
 
-def load_mesh_object(path: Path, scale: float = 1.0) -> ObjectAsset:
+def load_mesh_object(
+    path: Path, scale: float = 1.0, mass_kg: float | None = None, density_kg_m3: float | None = None
+) -> ObjectAsset:
     """Load ``path`` as an :class:`ObjectAsset` in the file's own frame × ``scale`` (metres).
+
+    Args:
+        path: the mesh file.
+        scale: uniform scale of the file's coordinates (metres per file unit).
+        mass_kg: the object's mass (the module's rule otherwise).
+        density_kg_m3: its density, times the volume (not with ``mass_kg``).
 
     Raises:
         InputError: the file is missing, unreadable, empty, flat or of an unsupported type,
-            or ``scale`` is not a positive number.
+            ``scale``, ``mass_kg`` or ``density_kg_m3`` is not a positive number, or both of the
+            last two are given.
     """
     path = Path(path)
     if not path.is_file():
@@ -85,6 +97,11 @@ def load_mesh_object(path: Path, scale: float = 1.0) -> ObjectAsset:
         raise InputError(path, f"unsupported mesh format {suffix!r} (use .obj, .stl or .ply)")
     if not (math.isfinite(scale) and scale > 0):
         raise InputError(path, f"scale must be a positive number, got {scale}")
+    for name, value in (("mass", mass_kg), ("density", density_kg_m3)):
+        if value is not None and not (math.isfinite(value) and value > 0):
+            raise InputError(path, f"{name} must be a positive number, got {value}")
+    if mass_kg is not None and density_kg_m3 is not None:
+        raise InputError(path, "give a mass or a density, not both")
     data = path.read_bytes()
     geometries = _read_geometries(path)
     visuals: list[VisualPart] = []
@@ -99,9 +116,18 @@ def load_mesh_object(path: Path, scale: float = 1.0) -> ObjectAsset:
     faces = np.concatenate([v.faces + o for v, o in zip(visuals, offsets, strict=True)])
     solid = trimesh.Trimesh(vertices, faces, process=True)
     collisions, volume = _collisions(path, solid, data, scale)
-    mass = float(np.clip(volume * DENSITY_KG_M3, *MASS_RANGE_KG))
+    mass = mesh_mass(volume, mass_kg, density_kg_m3)
     body = BodySpec("body", None, mass, tuple(visuals), tuple(collisions))
     return ObjectAsset(path.stem, "mesh", (body,))
+
+
+def mesh_mass(volume_m3: float, mass_kg: float | None = None, density_kg_m3: float | None = None) -> float:
+    """The mass rule of the module docstring (kg) for a solid of ``volume_m3``."""
+    if mass_kg is not None:
+        return float(mass_kg)
+    if density_kg_m3 is not None:
+        return float(volume_m3 * density_kg_m3)
+    return float(np.clip(volume_m3 * DENSITY_KG_M3, *MASS_RANGE_KG))
 
 
 def _read_geometries(path: Path) -> list[trimesh.Trimesh]:

@@ -19,7 +19,15 @@ from typing import Any
 import mujoco
 import numpy as np
 from PIL import Image
-from pydantic import BaseModel, ConfigDict, Field, field_validator
+from pydantic import (
+    BaseModel,
+    ConfigDict,
+    Field,
+    SerializerFunctionWrapHandler,
+    field_validator,
+    model_serializer,
+    model_validator,
+)
 
 from sparsedff._version import __version__
 from sparsedff.errors import InputError
@@ -70,6 +78,29 @@ class SceneRequest(BaseModel):
     """Depth noise σ at 1 m (σ grows with depth²); 0 renders perfect depth."""
     width: int = Field(640, ge=16, le=4096)
     height: int = Field(480, ge=16, le=4096)
+    mass_kg: float | None = Field(None, gt=0.0, allow_inf_nan=False)
+    """A mesh object's mass, kg (default: :mod:`sparsedff.sim.meshes`' rule, 500 kg/m³ clamped
+    to 0.05–1.5 kg); library objects have their own."""
+    density: float | None = Field(None, gt=0.0, allow_inf_nan=False)
+    """A mesh object's density, kg/m³, times its volume (not with ``mass_kg``)."""
+
+    @model_validator(mode="after")
+    def _mass_of_a_mesh(self) -> SceneRequest:
+        if self.mass_kg is not None and self.density is not None:
+            raise ValueError("give a mass or a density, not both")
+        if (self.mass_kg is not None or self.density is not None) and not self.is_mesh:
+            raise ValueError(f"a mass or density is for a mesh file; {self.object!r} has its own")
+        return self
+
+    @model_serializer(mode="wrap")
+    def _without_default_mass(self, handler: SerializerFunctionWrapHandler) -> dict[str, Any]:
+        """No ``mass_kg`` / ``density`` keys when unset: the requests (and cache keys) of
+        scenes made before they existed stay the same."""
+        data = handler(self)
+        for name in ("mass_kg", "density"):
+            if data.get(name) is None:
+                data.pop(name, None)
+        return data
 
     @field_validator("quaternion_wxyz")
     @classmethod
@@ -107,7 +138,7 @@ def load_asset(request: SceneRequest) -> tuple[ObjectAsset, float]:
         raise InputError(request.object, f"not a library object ({names}) nor a .obj/.stl/.ply mesh")
     if not path.is_file():
         raise InputError(path, "mesh file does not exist")
-    return load_mesh_object(path, request.scale), 1.0
+    return load_mesh_object(path, request.scale, request.mass_kg, request.density), 1.0
 
 
 def build(request: SceneRequest, rig: CameraRig, physics: builder.PhysicsConfig | None = None) -> Tabletop:
@@ -300,6 +331,8 @@ def _ground_truth(
             "path": str(Path(request.object).resolve()) if request.is_mesh else None,
             "category": table.asset.category,
             "scale": request.scale,
+            "mass_kg": float(sum(model.body_mass[mujoco.mj_name2id(model, mujoco.mjtObj.mjOBJ_BODY, f"{OBJECT_PREFIX}/{n}")]
+                                 for n in body_names)),
             "world_from_object": pose(OBJECT_PREFIX, body_names[0]),
             "articulation_seed": request.articulation,
             "joint_values": joint_values,
