@@ -50,6 +50,7 @@ _TRANSFER = ["transfer", "--model", "{tmp}/m", "--scene", "{tmp}/x", "--out", "{
         (["sim", "scene", "--object", "{tmp}/a.obj", "--mass", "0.4", "--density", "300", "--out", "{tmp}/s"], "--mass"),
         (["sim", "scene", "--object", "{tmp}/a.obj", "--mass", "-1", "--out", "{tmp}/s"], "--mass"),
         (["sim", "scene", "--object", "{tmp}/a.obj", "--density", "0", "--out", "{tmp}/s"], "--density"),
+        (["sim", "demo", "--scene", "{tmp}/x", "--out", "{tmp}/d.json", "--workers", "0"], "--workers"),
         (["scene", "fuse", "{tmp}/nothing", "--out", "{tmp}/c.ply"], "nothing"),
         (["sim", "scene", "--out", "{tmp}/s"], "--object"),
         (["bogus-command"], "bogus-command"),

@@ -338,3 +338,45 @@ def test_a_task_that_cannot_be_prepared_on_a_worker_is_recorded_as_locally(ray_i
     distributed = G.main_run(tmp_path / "ray", path, ["dff"], settings=TINY, quiet=True, executor="ray")
     assert distributed["failed_tasks"].keys() == local["failed_tasks"].keys() == {"bad"}
     assert rows(distributed) == rows(local)
+
+
+def test_a_preparation_that_loses_its_worker_every_time_costs_its_tasks_not_the_run(tmp_path, monkeypatch):
+    """The driver's side of a lost preparation job, on an in-process stand-in for the cluster
+    that runs every job here but reports the group of task ``bad`` lost after its retries."""
+    import dataclasses
+
+    from sparsedff.bench.executor import ExecutorStats
+    from sparsedff.bench.grasp_remote import _prepare_remote
+
+    @dataclasses.dataclass
+    class LosesOneGroup:
+        name: str = "ray"
+        shared_filesystem: bool = False
+        stats: ExecutorStats = dataclasses.field(default_factory=ExecutorStats)
+
+        def cpus(self) -> int:
+            return 1
+
+        def put(self, value):
+            return value
+
+        def map(self, fn, jobs, done, failed=None, log=None):
+            for job in jobs:
+                if fn is _prepare_remote and any(t.name == "bad" for t in job[1]):
+                    failed(job, "WorkerCrashedError: lost")
+                else:
+                    done(job, fn(*job))
+
+        def close(self) -> None:
+            pass
+
+    monkeypatch.setattr(G, "make_executor", lambda *args: LosesOneGroup())
+    path = tmp_path / "suite.yaml"
+    path.write_text("suite: one-lost\ntasks:\n"
+                    "  - {name: good, demo: {object: box1}, target: {object: box1}, trials: 1, seed: 1}\n"
+                    "  - {name: bad, demo: {object: bowl1}, target: {object: bowl1}, trials: 2, seed: 2}\n")
+    results = G.main_run(tmp_path / "run", path, ["dff"], settings=TINY, quiet=True, executor="ray")
+    assert list(results["failed_tasks"]) == ["bad"]
+    assert "its worker was lost on every attempt (WorkerCrashedError: lost)" in results["failed_tasks"]["bad"]
+    by_task = {r["task"]: r for r in results["rows"]}
+    assert by_task["good"]["trials"] == 1 and by_task["bad"]["trials"] == 0

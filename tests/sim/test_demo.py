@@ -138,3 +138,35 @@ def test_perturb_adds_joint_noise_to_the_free_joints_only_and_recentre_averages_
     centre = recentre(demo, moved[:50])
     expected = np.mean([[p.joints[n] for n in hand.free_joint_names] for p in [demo, *moved[:50]]], axis=0)
     np.testing.assert_allclose([centre.joints[n] for n in hand.free_joint_names], expected, atol=1e-12)
+
+
+def test_a_search_gives_the_same_demo_and_counts_on_any_number_of_workers(box_gt):
+    """Candidates draw from their own streams, so the search judged in two worker processes
+    is the search judged here, candidate for candidate."""
+    config = DemoConfig(max_candidates=400, keep=2, perturbations=2, allowed_failures=0, refine_min_passes=1)
+    here = synthesize_demo(box_gt, seed=3, config=config)
+    two = synthesize_demo(box_gt, seed=3, config=config, workers=2)
+    a, b = here.extra["demo"], two.extra["demo"]
+    assert a["counts"] == b["counts"] and a["counts"]["robust"] == 2
+    assert np.array_equal(here.position, two.position) and here.joints == two.joints
+    with pytest.raises(ValueError, match="workers"):
+        synthesize_demo(box_gt, seed=3, config=config, workers=0)
+
+
+def test_a_robustness_round_stops_once_it_cannot_pass():
+    from types import SimpleNamespace
+
+    from sparsedff.sim.demo_search import trials_until_hopeless
+
+    ran: list[int] = []
+
+    def run(verdicts):
+        def trial(i):
+            ran.append(i)
+            return SimpleNamespace(success=verdicts[i])
+        return trial
+
+    assert len(trials_until_hopeless(run([1, 0, 0, 1, 1, 1, 1, 1]), list(range(8)), 7)) == 3  # 2 failures of 8: < 7
+    assert len(trials_until_hopeless(run([1, 0, 1, 1, 1, 1, 1, 1]), list(range(8)), 7)) == 8  # 7 still reachable
+    assert len(trials_until_hopeless(run([0, 0, 0, 0, 0, 1, 1, 1]), list(range(8)), 4)) == 5
+    assert len(trials_until_hopeless(run([1] * 8), list(range(8)), 8)) == 8

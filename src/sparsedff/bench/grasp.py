@@ -66,10 +66,11 @@ from sparsedff.versions import software_versions
 
 
 def _prepare_job(suite: Suite, tasks: Sequence[TaskSpec], methods: Sequence[str], settings: RunSettings,
-                 layout: Layout) -> list[dict[str, Any]]:
+                 layout: Layout, search_workers: int = 1) -> list[dict[str, Any]]:
     """Prepare tasks that share a source scene, one after the other (so that they share its
-    rendering, features and φ instead of racing for them)."""
-    return [prepare_or_fail(suite, t, methods, settings, layout) for t in tasks]
+    rendering, its demo search (in ``search_workers`` processes), features and φ instead of
+    racing for them)."""
+    return [prepare_or_fail(suite, t, methods, settings, layout, search_workers) for t in tasks]
 
 
 def _trial_job(suite: Suite, task: TaskSpec, trial: int, methods: Sequence[str], settings: RunSettings,
@@ -215,7 +216,8 @@ def _execute(suite: Suite, methods: Sequence[str], settings: RunSettings, layout
     progress = RunProgress(show, len(chosen), total, total - len(trials), pool.cpus(), pool.name)
     try:
         if pool.shared_filesystem:
-            pool.map(_prepare_job, [(suite, g, methods, settings, layout) for g in groups.values()],
+            # a demo search judges its candidates on the run's processes (the same demo on any number)
+            pool.map(_prepare_job, [(suite, g, methods, settings, layout, pool.cpus()) for g in groups.values()],
                      lambda _job, records: (prepared.extend(records), progress.prepared(records)))
             failed = unprepared(prepared)  # a task that could not be prepared has no trials
             pool.map(_trial_job, [(suite, t, i, methods, settings, layout) for t, i, _ in trials if t.name not in failed],

@@ -154,7 +154,15 @@ def execute_remote(suite: Suite, methods: Sequence[str], settings: RunSettings, 
         prepared.extend(records)
         progress.prepared(records)
 
-    pool.map(_prepare_remote, jobs, prepared_group)
+    def prepare_failed(job: tuple, error: str) -> None:
+        """A group whose worker was lost on every attempt: its tasks could not be prepared (the
+        run goes on; a resumed run tries them again)."""
+        records = [{"task": t.name, "demo": None, "fit_s": {}, "error": f"its worker was lost on every attempt ({error})"}
+                   for t in job[1]]
+        prepared.extend(records)
+        progress.prepared(records)
+
+    pool.map(_prepare_remote, jobs, prepared_group, prepare_failed, log=progress.line)
     failed = unprepared(prepared)  # a task that could not be prepared has no trials
     trials = [job for job in trials if job[0].name not in failed]
     task_files = {t.name: pool.put({f"{t.name}/{k}": v for k, v in remote.read_tree(layout.task_dir(t.name)).items()})

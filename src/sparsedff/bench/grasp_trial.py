@@ -24,9 +24,11 @@ from sparsedff.errors import InputError
 from sparsedff.shipped import driver_words, local_path
 
 
-def _demo_pose(suite: Suite, task: TaskSpec, gt: dict[str, Any], request: Any, layout: Layout, hand: Any) -> tuple[Any, str]:
+def _demo_pose(suite: Suite, task: TaskSpec, gt: dict[str, Any], request: Any, layout: Layout, hand: Any,
+               search_workers: int = 1) -> tuple[Any, str]:
     """The task's demo for ``hand`` on its source scene and where it came from (``file``,
-    ``stored``, ``searched``); a searched demo is kept in the work directory."""
+    ``stored``, ``searched``, in ``search_workers`` processes); a searched demo is kept in the
+    work directory."""
     from sparsedff.hand.pose import read_pose
     from sparsedff.sim.demo_search import synthesize_demo
     from sparsedff.sim.demo_store import DEMO_OBJECTS, TOUCH_DEMOS, canonical_source_request, demo_path, stored_demo
@@ -49,8 +51,8 @@ def _demo_pose(suite: Suite, task: TaskSpec, gt: dict[str, Any], request: Any, l
             demo = read_pose(layout.demo(other.name), hand)[0]
             demo.write(path)
             return demo, "searched"
-    demo = (synthesize_demo(gt, seed=task.seed, hand=hand) if task.part is None
-            else synthesize_touch_demo(gt, task.part, seed=task.seed, hand=hand))
+    demo = (synthesize_demo(gt, seed=task.seed, hand=hand, workers=search_workers) if task.part is None
+            else synthesize_touch_demo(gt, task.part, seed=task.seed, hand=hand, workers=search_workers))
     demo.write(path)
     return demo, "searched"
 
@@ -62,8 +64,10 @@ def _same_search(suite: Suite, task: TaskSpec, request: Any) -> list[TaskSpec]:
             and t.seed == task.seed and source_request(suite, t, request.width, request.height) == request]
 
 
-def prepare_task(suite: Suite, task: TaskSpec, methods: Sequence[str], settings: RunSettings, layout: Layout) -> dict[str, Any]:
-    """Render the source, take the demo and fit every method (skipping models already saved).
+def prepare_task(suite: Suite, task: TaskSpec, methods: Sequence[str], settings: RunSettings, layout: Layout,
+                 search_workers: int = 1) -> dict[str, Any]:
+    """Render the source, take the demo (a search runs in ``search_workers`` processes) and fit
+    every method (skipping models already saved).
 
     Returns a record: the demo's origin and, per method, the fit seconds (``None`` if cached).
     """
@@ -77,7 +81,7 @@ def prepare_task(suite: Suite, task: TaskSpec, methods: Sequence[str], settings:
     entry = cache.scene(request, masks=not has_clutter(request))
     gt = entry.ground_truth()
     hand = load_hand(settings.hand)
-    demo, origin = _demo_pose(suite, task, gt, request, layout, hand)
+    demo, origin = _demo_pose(suite, task, gt, request, layout, hand, search_workers)
     fit_s: dict[str, float | None] = {}
     refiners: dict[str, Any] = {}
     for method in methods:
@@ -100,12 +104,13 @@ def prepare_task(suite: Suite, task: TaskSpec, methods: Sequence[str], settings:
     return {"task": task.name, "demo": origin, "fit_s": fit_s}
 
 
-def prepare_or_fail(suite: Suite, task: TaskSpec, methods: Sequence[str], settings: RunSettings, layout: Layout) -> dict[str, Any]:
+def prepare_or_fail(suite: Suite, task: TaskSpec, methods: Sequence[str], settings: RunSettings, layout: Layout,
+                    search_workers: int = 1) -> dict[str, Any]:
     """:func:`prepare_task`, or, for a task that cannot be prepared (no demo found on its
     source, a file that cannot be read), a record with its reason (``error``) instead of the
     exception: the run goes on with the other tasks, and a resumed run tries this one again."""
     try:
-        return prepare_task(suite, task, methods, settings, layout)
+        return prepare_task(suite, task, methods, settings, layout, search_workers)
     except InputError as exc:
         return {"task": task.name, "demo": None, "fit_s": {}, "error": driver_words(str(exc))}
 

@@ -2,6 +2,7 @@
 
 from __future__ import annotations
 
+import os
 import sys
 from pathlib import Path
 from typing import Annotated
@@ -124,6 +125,8 @@ def sim_demo(
     out: Annotated[Path, typer.Option("--out", help="Demo hand pose JSON to write.")],
     seed: Annotated[int, typer.Option(help="Seed of the candidate search.")] = 0,
     touch: Annotated[str | None, typer.Option("--touch", help="Search a touch of this body part (head, rear) instead of a grasp.")] = None,
+    workers: Annotated[int, typer.Option(help="Processes that judge candidates (the same demo for any number; "
+                                          "default: the machine's cores, at most 4).")] = min(4, os.cpu_count() or 1),
     hand: HandOption = None,
     quiet: Annotated[bool, typer.Option("--quiet", help="Print nothing.")] = False,
 ) -> None:
@@ -131,9 +134,11 @@ def sim_demo(
     from sparsedff.sim.demo_search import synthesize_demo
     from sparsedff.sim.touch_demo import synthesize_touch_demo
 
+    if workers < 1:
+        raise InputError("--workers", f"must be at least 1, got {workers}")
     _file_out(out)
     hand_model = _hand(hand)
-    demo = (synthesize_demo(scene, seed=seed, hand=hand_model) if touch is None
-            else synthesize_touch_demo(scene, touch, seed=seed, hand=hand_model))
+    demo = (synthesize_demo(scene, seed=seed, hand=hand_model, workers=workers) if touch is None
+            else synthesize_touch_demo(scene, touch, seed=seed, hand=hand_model, workers=workers))
     demo.write(out)
     _say(quiet, f"wrote {out}")

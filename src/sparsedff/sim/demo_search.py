@@ -22,10 +22,13 @@ simulator side (it reads ``gt.json``; the method never does):
    errors a transfer makes); a candidate that fails at most ``allowed_failures`` of them is
    robust. One that passes at least ``refine_min_passes`` is re-centred on the perturbed
    poses it passed (their mean palm pose) and tested again with fresh perturbations, up to
-   ``refine_steps`` times.
+   ``refine_steps`` times. A round stops at the first failure that leaves it unable to pass
+   (the same verdict, fewer simulations).
 
 The best robust candidate (most perturbation passes, then least slip, then most lift) among
 the first ``keep`` found is the demo. None within ``max_candidates`` is an :class:`InputError`.
+Each candidate draws from its own random stream, so candidates are independent and can be
+judged in ``workers`` processes with the same result (:mod:`sparsedff.sim.candidates`).
 
 Frames as in :mod:`sparsedff.sim.grasp`: the demo pose is ``T_world_palm`` in the source scene.
 
@@ -36,11 +39,12 @@ search too (:mod:`sparsedff.sim.touch_demo`); the settings and region priors are
 
 from __future__ import annotations
 
+import functools
 import time
 from collections.abc import Callable, Iterable, Sequence
 from dataclasses import dataclass
 from pathlib import Path
-from typing import Any, TypeVar
+from typing import Any
 
 import mujoco
 import numpy as np
@@ -53,11 +57,11 @@ from sparsedff.hand.pose import HandPose
 from sparsedff.sim.assets import VisualPart
 from sparsedff.sim.demo_config import DemoConfig, RegionPrior, TouchDemoConfig, hand_search_config, region_prior
 from sparsedff.sim.grasp import GraspOutcome, run_trial
-from sparsedff.sim.handsim import Contact, GraspSim, HAND_PREFIX, build_grasp_sim, couple_joints, load_gt, open_joints, sample_triangles
+from sparsedff.sim.grasp_config import GraspConfig
+from sparsedff.sim.handsim import Contact, GraspSim, HAND_PREFIX, build_grasp_sim, load_gt, open_joints, sample_triangles
 from sparsedff.transforms import matrix_to_quat_np, mean_rotation_np, rotvec_to_matrix_np
 
 FloatArray = npt.NDArray[np.float64]
-T = TypeVar("T")
 
 
 @dataclass(frozen=True)
@@ -308,19 +312,32 @@ def recentre(pose: HandPose, passing: Sequence[HandPose]) -> HandPose:
     )
 
 
+def trials_until_hopeless(run: Callable[[HandPose], Any], poses: Sequence[HandPose], need: int) -> list[Any]:
+    """``run(pose)`` for ``poses`` in order (outcomes with ``.success``), stopped as soon as
+    ``need`` passes are out of reach: the remaining trials could not change the verdict."""
+    outcomes: list[Any] = []
+    for pose in poses:
+        outcomes.append(run(pose))
+        if sum(o.success for o in outcomes) + len(poses) - len(outcomes) < need:
+            break
+    return outcomes
+
+
 def _robustness(
     sim: GraspSim, pose: HandPose, outcome: GraspOutcome, rng: np.random.Generator, config: DemoConfig, need: int
 ) -> tuple[HandPose, GraspOutcome, int, float, float] | None:
     """Test a lifting candidate under perturbations, re-centring it on the passing ones up to
     ``refine_steps`` times. Returns (pose, outcome, passes, mean slip, least lift) once it is
-    robust, else ``None``."""
+    robust, else ``None``. A round stops once it cannot pass (``need`` in the last round, else
+    enough to be re-centred): the same verdict, fewer simulations."""
     for step in range(config.refine_steps + 1):
         perturbed = [
             perturb(pose, rng, config.perturb_translation_m, config.perturb_rotation_deg, config.perturb_joint_rad,
                     sim.hand)
             for _ in range(config.perturbations)
         ]
-        trials = [run_trial(sim, p, config.grasp) for p in perturbed]
+        survive = need if step == config.refine_steps else min(need, config.refine_min_passes)
+        trials = trials_until_hopeless(lambda p: run_trial(sim, p, config.grasp), perturbed, survive)
         passes = sum(t.success for t in trials)
         if passes >= need:
             good = [t for t in (outcome, *trials) if t.success]
@@ -341,6 +358,7 @@ def synthesize_demo(
     config: DemoConfig | None = None,
     hand: HandModel | None = None,
     progress: Callable[[dict[str, int]], None] | None = None,
+    workers: int = 1,
 ) -> HandPose:
     """Search a demonstration grasp on a simulated scene's object that passes the lift test robustly.
 
@@ -352,6 +370,8 @@ def synthesize_demo(
             the closed shapes.
         progress: called after every candidate with the running counts (``candidates``,
             ``clear``, ``swept``, ``lifted``, ``in_region``, ``robust``).
+        workers: processes that judge candidates (:mod:`sparsedff.sim.candidates`: the demo is
+            the same for any number).
 
     Returns:
         The demo pose (``T_world_palm`` and joints at contact); ``extra["demo"]`` records the
@@ -360,18 +380,17 @@ def synthesize_demo(
     Raises:
         InputError: no robust grasp within ``config.max_candidates`` candidates.
     """
+    from sparsedff.sim.candidates import search_candidates
+
     hand = hand or load_hand()
     config = config or hand_search_config(hand)
     t0 = time.perf_counter()
     gt = load_gt(scene)
-    sim = build_grasp_sim(gt, config.grasp, hand)
-    prior = region_prior(sim.request.object if not sim.request.is_mesh else "", sim.asset.category)
-    rng = np.random.default_rng(seed)
-    sim.reset()
-    mujoco.mj_forward(sim.model, sim.data)
-    aims = _aim_points(sim, prior.target_parts, rng)
+    judge = GraspJudge(gt, config, hand, seed)
+    sim, prior = judge.sim, judge.prior
     counts = {"candidates": 0, "clear": 0, "swept": 0, "lifted": 0, "in_region": 0, "robust": 0}
-    found = _search_grasps(sim, hand, prior, aims, rng, config, counts, progress)
+    found = search_candidates(judge, functools.partial(GraspJudge, gt, config, hand, seed), seed, counts, progress,
+                              workers)
     if not found:
         raise InputError(
             gt.get("request", {}).get("object", "scene"),
@@ -383,64 +402,47 @@ def synthesize_demo(
     return _grasp_demo(best, sim, seed, counts, config, t0)
 
 
-def _search_grasps(
-    sim: GraspSim,
-    hand: HandModel,
-    prior: RegionPrior,
-    aims: tuple[FloatArray, FloatArray],
-    rng: np.random.Generator,
-    config: DemoConfig,
-    counts: dict[str, int],
-    progress: Callable[[dict[str, int]], None] | None,
-) -> list[_Candidate]:
-    """The candidates of :func:`synthesize_demo` at the aim points and normals ``aims``, until
-    ``keep`` robust ones are found or ``max_candidates`` are tried: the robust ones, in the order
-    found; ``counts`` is updated in place."""
-    chains = hand_chains(sim)
-    need = max(0, config.perturbations - config.allowed_failures)
+class SceneJudge:
+    """What a demo search's candidate test holds in every process that judges candidates (the
+    base of :class:`GraspJudge` and :class:`~sparsedff.sim.touch_demo.TouchJudge`): the scene's
+    simulation rebuilt from its parsed ``gt.json`` and settled, the hand's ``synergy`` ranges,
+    its fingers, and the perturbation passes a robust candidate needs."""
 
-    def judge(sampled: tuple[FloatArray, FloatArray], q_closed: FloatArray) -> _Candidate | None:
-        if not _open_hand_clear(sim, *sampled, config):
+    aims: tuple[FloatArray, FloatArray]
+
+    def __init__(self, gt: dict[str, Any], grasp: GraspConfig, config: DemoConfig | TouchDemoConfig, hand: HandModel,
+                 synergy: str) -> None:
+        self.hand, self.config = hand, config
+        self.sim = build_grasp_sim(gt, grasp, hand)
+        self.sim.reset()
+        mujoco.mj_forward(self.sim.model, self.sim.data)
+        self.ranges = hand.synergy(synergy)
+        self.face_y = palm_face_y(hand)
+        self.chains = hand_chains(self.sim)
+        self.need = max(0, config.perturbations - config.allowed_failures)
+
+    def palm(self, point: FloatArray, normal: FloatArray, rng: np.random.Generator) -> tuple[FloatArray, FloatArray] | None:
+        """:func:`sample_palm` with the search's settings."""
+        return sample_palm(point, normal, rng, self.config, self.face_y, self.hand)
+
+
+class GraspJudge(SceneJudge):
+    """The grasp search's candidate test (a :class:`~sparsedff.sim.candidates.Judge`): the open
+    hand clear of the object and table at the grasp and pre-grasp, then :func:`_judge_grasp`;
+    its aim points on the object's preferred region are drawn with the search's ``seed``."""
+
+    def __init__(self, gt: dict[str, Any], config: DemoConfig, hand: HandModel, seed: int) -> None:
+        super().__init__(gt, config.grasp, config, hand, "grasp")
+        self.grasp_config = config
+        self.prior = region_prior(self.sim.request.object if not self.sim.request.is_mesh else "", self.sim.asset.category)
+        self.aims = _aim_points(self.sim, self.prior.target_parts, np.random.default_rng(seed))
+
+    def judge(self, palm: tuple[FloatArray, FloatArray], q: FloatArray, rng: np.random.Generator,
+              counts: dict[str, int]) -> _Candidate | None:
+        if not _open_hand_clear(self.sim, *palm, self.grasp_config):
             return None
         counts["clear"] += 1
-        return _judge_grasp(sim, sampled, q_closed, chains, prior, rng, config, need, counts)
-
-    return search_candidates(hand, aims, hand.synergy("grasp"), rng, config, counts, progress, judge)
-
-
-def search_candidates(
-    hand: HandModel,
-    aims: tuple[FloatArray, FloatArray],
-    ranges: FloatArray,
-    rng: np.random.Generator,
-    config: DemoConfig | TouchDemoConfig,
-    counts: dict[str, int],
-    progress: Callable[[dict[str, int]], None] | None,
-    judge: Callable[[tuple[FloatArray, FloatArray], FloatArray], T | None],
-) -> list[T]:
-    """The candidate loop both demo searches share: up to ``max_candidates`` times, draw an aim
-    point of ``aims`` (points, normals), a palm pose at it (:func:`sample_palm`) and a hand
-    shape within ``ranges`` (F, 2), and keep what ``judge(palm, q)`` returns unless ``None``,
-    until ``keep`` are kept. The random draws come in this order for every candidate."""
-    points, normals = aims
-    face_y = palm_face_y(hand)
-    found: list[T] = []
-    for _ in range(config.max_candidates):
-        if progress is not None and counts["candidates"]:
-            progress(dict(counts))
-        counts["candidates"] += 1
-        i = int(rng.integers(len(points)))
-        sampled = sample_palm(points[i], normals[i], rng, config, face_y, hand)
-        q = couple_joints(hand, rng.uniform(ranges[:, 0], ranges[:, 1]))
-        if sampled is None:
-            continue
-        candidate = judge(sampled, q)
-        if candidate is None:
-            continue
-        found.append(candidate)
-        if len(found) >= config.keep:
-            break
-    return found
+        return _judge_grasp(self.sim, palm, q, self.chains, self.prior, rng, self.grasp_config, self.need, counts)
 
 
 def _judge_grasp(

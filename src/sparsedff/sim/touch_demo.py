@@ -8,12 +8,12 @@ perturbations) are in :mod:`sparsedff.sim.demo_search`; its settings are
 
 from __future__ import annotations
 
+import functools
 import time
 from collections.abc import Callable
 from pathlib import Path
 from typing import Any
 
-import mujoco
 import numpy as np
 import numpy.typing as npt
 
@@ -25,15 +25,15 @@ from sparsedff.sim.demo_config import TouchDemoConfig, hand_search_config
 from sparsedff.sim.demo_search import (
     HandChains,
     close_until_contact,
-    hand_chains,
     hand_fits,
     oriented,
+    SceneJudge,
     perturb,
-    search_candidates,
+    trials_until_hopeless,
     world_triangles,
 )
 from sparsedff.sim.grasp_config import GraspConfig
-from sparsedff.sim.handsim import GraspSim, build_grasp_sim, load_gt, open_joints, pregrasp_position, sample_triangles
+from sparsedff.sim.handsim import GraspSim, load_gt, open_joints, pregrasp_position, sample_triangles
 from sparsedff.sim.touch import TouchOutcome, on_region, region_of, run_touch
 from sparsedff.transforms import matrix_to_quat_np
 
@@ -91,6 +91,7 @@ def synthesize_touch_demo(
     config: TouchDemoConfig | None = None,
     hand: HandModel | None = None,
     progress: Callable[[dict[str, int]], None] | None = None,
+    workers: int = 1,
 ) -> HandPose:
     """Search a demonstration touch of body part ``part`` that passes the touch test robustly.
 
@@ -99,22 +100,23 @@ def synthesize_touch_demo(
     touch something (:func:`close_until_contact`), and the pose must pass
     :func:`~sparsedff.sim.touch.run_touch` and its perturbed copies. The best robust candidate
     (most perturbation passes, then most fingers on the part, then the shallowest contact) among
-    the first ``keep`` is the demo; ``extra["demo"]`` records the search.
+    the first ``keep`` is the demo; ``extra["demo"]`` records the search. The candidates are
+    judged in ``workers`` processes (:mod:`sparsedff.sim.candidates`: the same demo).
 
     Raises:
         InputError: the object has no such part, or no robust touch within ``max_candidates``.
     """
+    from sparsedff.sim.candidates import search_candidates
+
     hand = hand or load_hand()
     config = config or hand_search_config(hand, touch=True)
     t0 = time.perf_counter()
     gt = load_gt(scene)
-    sim = build_grasp_sim(gt, GraspConfig(), hand)
-    rng = np.random.default_rng(seed)
-    sim.reset()
-    mujoco.mj_forward(sim.model, sim.data)
-    aims = _region_aim_points(sim, part, rng)
+    judge = TouchJudge(gt, part, config, hand, seed)
+    sim = judge.sim
     counts = {"candidates": 0, "clear": 0, "touched": 0, "robust": 0}
-    found = _search_touches(sim, hand, part, aims, rng, config, counts, progress)
+    found = search_candidates(judge, functools.partial(TouchJudge, gt, part, config, hand, seed), seed, counts,
+                              progress, workers)
     if not found:
         raise InputError(
             gt.get("request", {}).get("object", "scene"),
@@ -142,26 +144,18 @@ def synthesize_touch_demo(
 _Touch = tuple[tuple[int, int, float], HandPose, TouchOutcome, int]
 
 
-def _search_touches(
-    sim: GraspSim,
-    hand: HandModel,
-    part: str,
-    aims: tuple[FloatArray, FloatArray],
-    rng: np.random.Generator,
-    config: TouchDemoConfig,
-    counts: dict[str, int],
-    progress: Callable[[dict[str, int]], None] | None,
-) -> list[_Touch]:
-    """The candidates of :func:`synthesize_touch_demo` at the aim points and normals ``aims``,
-    until ``keep`` robust ones are found or ``max_candidates`` are tried: the robust ones, in the
-    order found; ``counts`` is updated in place."""
-    chains = hand_chains(sim)
-    need = max(0, config.perturbations - config.allowed_failures)
+class TouchJudge(SceneJudge):
+    """The touch search's candidate test (a :class:`~sparsedff.sim.candidates.Judge`:
+    :func:`_judge_touch`); its aim points on ``part`` are drawn with the search's ``seed``."""
 
-    def judge(sampled: tuple[FloatArray, FloatArray], q_shape: FloatArray) -> _Touch | None:
-        return _judge_touch(sim, sampled, q_shape, chains, part, rng, config, need, counts)
+    def __init__(self, gt: dict[str, Any], part: str, config: TouchDemoConfig, hand: HandModel, seed: int) -> None:
+        super().__init__(gt, GraspConfig(), config, hand, "touch")
+        self.touch_config, self.part = config, part
+        self.aims = _region_aim_points(self.sim, part, np.random.default_rng(seed))
 
-    return search_candidates(hand, aims, hand.synergy("touch"), rng, config, counts, progress, judge)
+    def judge(self, palm: tuple[FloatArray, FloatArray], q: FloatArray, rng: np.random.Generator,
+              counts: dict[str, int]) -> _Touch | None:
+        return _judge_touch(self.sim, palm, q, self.chains, self.part, rng, self.touch_config, self.need, counts)
 
 
 def _judge_touch(
@@ -194,10 +188,11 @@ def _judge_touch(
     if not outcome.success:
         return None
     counts["touched"] += 1
-    trials = [run_touch(sim, perturb(pose, rng, config.perturb_translation_m, config.perturb_rotation_deg), part,
-                        config.touch) for _ in range(config.perturbations)]
+    perturbed = [perturb(pose, rng, config.perturb_translation_m, config.perturb_rotation_deg)
+                 for _ in range(config.perturbations)]
+    trials = trials_until_hopeless(lambda p: run_touch(sim, p, part, config.touch), perturbed, need)
     passes = sum(t.success for t in trials)
-    if passes < need:
+    if passes < need:  # (a round stops once it cannot pass: the same verdict)
         return None
     counts["robust"] += 1
     return (passes, len(outcome.fingers_on_part), -float(outcome.max_depth_m or 0.0)), pose, outcome, passes
