@@ -125,9 +125,7 @@ def run_demo(out: Path, settings: DemoSettings | None = None, log: Callable[[str
         demo = _demo(task.demo.object, hand, work["source"], stage)
         demo.write(work["demo"])
         method = get_method(settings.method)
-        config = method.fit_config()
-        if settings.fit_iterations is not None and config.refine is not None:
-            config = config.model_copy(update={"refine": config.refine.model_copy(update={"iterations": settings.fit_iterations})})
+        config = method.fit_config().with_iterations(settings.fit_iterations)
         model = stage("fit", lambda: fit(read_scene(work["source"]), demo, config))
         model = replace(model, info={**model.info, "scene": str(paths["source"]), "hand": hand.record()})
         save_model(model, work["model"])

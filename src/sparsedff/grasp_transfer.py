@@ -144,7 +144,7 @@ def transfer_features(
     record = {
         "software": software_versions(),
         "config": {"optimize": {**optimize.model_dump(mode="json"), "threads": result.threads,
-                                "thread_steps": {str(n): k for n, k in (result.thread_steps or {}).items()}},
+                                "thread_steps": result.thread_steps_record},
                    "init": (init or InitConfig()).model_dump(mode="json"),
                    "closing": closing.model_dump(mode="json"),
                    "fit": model.config.model_dump(mode="json")},

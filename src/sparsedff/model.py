@@ -99,6 +99,13 @@ class FitConfig(BaseModel):
     prune: PruneConfig = PruneConfig()
     field: FieldConfig = FieldConfig()
 
+    def with_iterations(self, iterations: int | None) -> FitConfig:
+        """The same settings with ``iterations`` φ training iterations (``None``, or no φ:
+        unchanged)."""
+        if iterations is None or self.refine is None:
+            return self
+        return self.model_copy(update={"refine": self.refine.model_copy(update={"iterations": iterations})})
+
 
 @dataclass(frozen=True)
 class SourceCloud:

@@ -31,7 +31,7 @@ import tempfile
 import time
 from collections.abc import Callable
 from pathlib import Path
-from typing import Any
+from typing import Any, NamedTuple
 
 import numpy as np
 import torch
@@ -170,6 +170,62 @@ def _perf_scenes(cache: Path | None) -> tuple[Any, Any, Any, dict[str, Any], dic
     return task, source, target_scene, src_gt, tgt_gt
 
 
+class PerfInputs(NamedTuple):
+    """The perf bench's inputs: the hand, its stored demo of the task's source, the two scenes
+    and their ground truths."""
+
+    hand: Any
+    demo: Any
+    source: Any
+    target_scene: Any
+    src_gt: dict[str, Any]
+    tgt_gt: dict[str, Any]
+
+
+def perf_inputs(cache: Path | None, hand: str = DEFAULT_HAND) -> PerfInputs:
+    """:class:`PerfInputs` for ``hand`` (a built-in name or description file), the scenes
+    rendered into ``cache`` (default a temporary directory)."""
+    from sparsedff.hand.hands import load_hand
+    from sparsedff.sim.demo_store import stored_demo
+
+    model_hand = load_hand(hand)
+    task, source, target_scene, src_gt, tgt_gt = _perf_scenes(cache)
+    return PerfInputs(model_hand, stored_demo(task.demo.object, model_hand), source, target_scene, src_gt, tgt_gt)
+
+
+def timed_fit_transfer(inputs: PerfInputs, config: Any, opt: Any) -> tuple[Any, Any, dict[str, Any]]:
+    """One fit and one transfer of ``inputs``: the model, the transfer result and the figures
+    both measurements share (``fit_s``, ``fit_breakdown_s``, ``transfer_s``,
+    ``transfer_s_excluding_backbone``)."""
+    from sparsedff.grasp_transfer import transfer
+    from sparsedff.pipeline import fit
+
+    t = time.perf_counter()
+    model = fit(inputs.source, inputs.demo, config)
+    model.info["hand"] = inputs.hand.record()
+    fit_s = time.perf_counter() - t
+    result = transfer(model, inputs.target_scene, inputs.hand, opt)
+    timing = result.pose.timing_s or {}
+    return model, result, {
+        "fit_s": fit_s,
+        "fit_breakdown_s": {k: float(v) for k, v in model.info["timing_s"].items()},
+        "transfer_s": float(timing.get("total", float("nan"))),
+        "transfer_s_excluding_backbone": float(timing.get("total", 0.0)) - float(timing.get("features", 0.0)),
+    }
+
+
+def add_section(out: Path, name: str, figures: dict[str, Any]) -> None:
+    """Add ``figures`` as section ``name`` of the PERF.json at ``out`` (atomically; a new file
+    if there is none)."""
+    import json
+
+    from sparsedff.atomic import write_json
+
+    data = json.loads(Path(out).read_text()) if Path(out).is_file() else {}
+    data[name] = figures
+    write_json(Path(out), data)
+
+
 def _optimize_variants(model: Any, result: Any, hand: Any, opt: Any) -> dict[str, dict[str, Any]]:
     """The optimiser with one and two threads and with the count chosen per iteration (auto,
     the default), with and without successive halving, same inputs."""
@@ -182,7 +238,7 @@ def _optimize_variants(model: Any, result: Any, hand: Any, opt: Any) -> dict[str
             run = transfer_features(model, result.target, hand, cfg).optimization
             variants[f"threads={threads or 'auto'} halving={'on' if halving else 'off'}"] = {
                 "optimize_s": float(run.timing_s["total"]), "best_index": run.best_index, "total": float(run.energy["total"]),
-                "thread_steps": {str(n): k for n, k in (run.thread_steps or {}).items()}}
+                "thread_steps": run.thread_steps_record}
     return variants
 
 
@@ -238,24 +294,15 @@ def main_perf(out: Path, cache: Path | None = None, quiet: bool = True, hand: st
     """Everything ``sparsedff bench perf`` does with ``hand`` (a built-in name or description
     file; its stored demo of the task's source); writes ``out`` (JSON, atomically) and returns it."""
     from sparsedff.atomic import write_json
-    from sparsedff.grasp_transfer import transfer
-    from sparsedff.hand.hands import load_hand
     from sparsedff.hand.optimize import OptimizeConfig
     from sparsedff.model import FitConfig
-    from sparsedff.pipeline import fit
-    from sparsedff.sim.demo_store import stored_demo
 
-    hand = load_hand(hand)
-    task, source, target_scene, src_gt, tgt_gt = _perf_scenes(cache)
-    demo = stored_demo(task.demo.object, hand)
+    inputs = perf_inputs(cache, hand)
+    hand, demo, source, target_scene, src_gt, tgt_gt = inputs
     config = FitConfig()
     opt = OptimizeConfig()
 
-    t = time.perf_counter()
-    model = fit(source, demo, config)
-    model.info["hand"] = hand.record()
-    fit_s = time.perf_counter() - t
-    result = transfer(model, target_scene, hand, opt)
+    model, result, timed = timed_fit_transfer(inputs, config, opt)
     timing = result.pose.timing_s or {}
     breakdown = {k: float(timing.get(k, 0.0)) for k in ("features", "refine", "prune", "field", "init", "optimize")}
     variants = _optimize_variants(model, result, hand, opt)
@@ -266,12 +313,12 @@ def main_perf(out: Path, cache: Path | None = None, quiet: bool = True, hand: st
 
     figures = {
         "hand": hand.record(),
-        "fit_s": fit_s,
+        "fit_s": timed["fit_s"],
         "fit_iterations": config.refine.iterations if config.refine else 0,
-        "fit_breakdown_s": {k: float(v) for k, v in model.info["timing_s"].items()},
-        "transfer_s": float(timing.get("total", float("nan"))),
+        "fit_breakdown_s": timed["fit_breakdown_s"],
+        "transfer_s": timed["transfer_s"],
         "transfer_breakdown_s": breakdown,
-        "transfer_s_excluding_backbone": float(timing.get("total", 0.0)) - breakdown["features"],
+        "transfer_s_excluding_backbone": timed["transfer_s_excluding_backbone"],
         "optimize_s_300it": float(result.optimization.timing_s["total"]) * 300.0 / max(opt.iterations, 1),
         "optimize_variants": variants,
         "restarts": opt.restarts,

@@ -31,6 +31,7 @@ from contextlib import contextmanager
 from pathlib import Path
 from typing import Any
 
+from sparsedff.bench.perf import PerfInputs, add_section, perf_inputs, timed_fit_transfer
 from sparsedff.hand.description import DEFAULT_HAND
 
 #: The loads, in the order they are measured (``idle`` again at the end).
@@ -47,51 +48,22 @@ WARMUP_ITERATIONS = 10
 READY_TIMEOUT_S = 300.0
 
 
-def _inputs(cache: Path, hand: str) -> tuple[Any, Any, Any, Any]:
-    """The hand, its stored demo of the perf task's source, and the two scenes (rendered into
-    ``cache`` on first use)."""
-    from sparsedff.bench.perf import _perf_scenes
-    from sparsedff.hand.hands import load_hand
-    from sparsedff.sim.demo_store import stored_demo
-
-    model_hand = load_hand(hand)
-    task, source, target_scene, _, _ = _perf_scenes(cache)
-    return model_hand, stored_demo(task.demo.object, model_hand), source, target_scene
-
-
 def _settings(fit_iterations: int | None, iterations: int | None) -> tuple[Any, Any]:
     """The default fit and optimiser settings, with fewer φ and optimiser iterations when given."""
     from sparsedff.hand.optimize import OptimizeConfig
     from sparsedff.model import FitConfig
 
-    config, opt = FitConfig(), OptimizeConfig()
-    if fit_iterations is not None and config.refine is not None:
-        config = config.model_copy(update={"refine": config.refine.model_copy(update={"iterations": fit_iterations})})
-    if iterations is not None:
-        opt = opt.model_copy(update={"iterations": iterations})
-    return config, opt
+    opt = OptimizeConfig()
+    return FitConfig().with_iterations(fit_iterations), opt if iterations is None else opt.model_copy(
+        update={"iterations": iterations})
 
 
-def measure_once(inputs: tuple[Any, Any, Any, Any], config: Any, opt: Any) -> dict[str, Any]:
-    """One fit and one transfer of ``inputs`` (:func:`_inputs`), timed."""
-    from sparsedff.grasp_transfer import transfer
-    from sparsedff.pipeline import fit
-
-    hand, demo, source, target_scene = inputs
-    start = time.perf_counter()
-    model = fit(source, demo, config)
-    fit_s = time.perf_counter() - start
-    result = transfer(model, target_scene, hand, opt)
+def measure_once(inputs: PerfInputs, config: Any, opt: Any) -> dict[str, Any]:
+    """One fit and one transfer of ``inputs`` (:func:`~sparsedff.bench.perf.perf_inputs`), timed."""
+    _, result, figures = timed_fit_transfer(inputs, config, opt)
     timing = {k: float(v) for k, v in (result.pose.timing_s or {}).items()}
-    return {
-        "fit_s": fit_s,
-        "fit_breakdown_s": {k: float(v) for k, v in model.info["timing_s"].items()},
-        "transfer_s": timing["total"],
-        "transfer_s_excluding_backbone": timing["total"] - timing["features"],
-        "optimize_s": timing["optimize"],
-        "transfer_breakdown_s": timing,
-        "optimize_thread_steps": {str(n): k for n, k in (result.optimization.thread_steps or {}).items()},
-    }
+    return {**figures, "optimize_s": timing["optimize"], "transfer_breakdown_s": timing,
+            "optimize_thread_steps": result.optimization.thread_steps_record}
 
 
 def load_command(load: str, cache: Path, hand: str, fit_iterations: int | None, iterations: int | None) -> list[str]:
@@ -162,7 +134,7 @@ def main_under_load(
     say = say or (lambda message: None)
     with tempfile.TemporaryDirectory() as tmp:
         scenes = Path(cache) if cache is not None else Path(tmp)
-        inputs = _inputs(scenes, hand)
+        inputs = perf_inputs(scenes, hand)
         measure_once(inputs, *_settings(WARMUP_ITERATIONS, WARMUP_ITERATIONS))  # first-call costs, untimed
         config, opt = _settings(fit_iterations, iterations)
         measured: dict[str, Any] = {}
@@ -194,18 +166,12 @@ def format_under_load(figures: dict[str, Any]) -> str:
 
 def write_under_load(out: Path, figures: dict[str, Any]) -> None:
     """Add ``figures`` as the ``under_load`` section of the PERF.json at ``out``."""
-    import json
-
-    from sparsedff.atomic import write_json
-
-    data = json.loads(Path(out).read_text()) if Path(out).is_file() else {}
-    data["under_load"] = figures
-    write_json(Path(out), data)
+    add_section(out, "under_load", figures)
 
 
 def _copy_load(cache: Path, hand: str, fit_iterations: int | None, iterations: int | None) -> None:
     """The ``copy`` load: the same fit and transfer, again and again."""
-    inputs = _inputs(cache, hand)
+    inputs = perf_inputs(cache, hand)
     config, opt = _settings(fit_iterations, iterations)
     print("ready", flush=True)
     while True:

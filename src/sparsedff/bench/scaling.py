@@ -20,7 +20,6 @@ Threads as in ``sparsedff bench perf``.
 
 from __future__ import annotations
 
-import json
 import math
 import multiprocessing
 import tempfile
@@ -103,8 +102,7 @@ def _fit_job(scene: str, out: str, voxel_m: float | None, iterations: int | None
     config = FitConfig()
     if voxel_m is not None:
         config = config.model_copy(update={"cloud": config.cloud.model_copy(update={"voxel_m": voxel_m})})
-    if iterations is not None and config.refine is not None:
-        config = config.model_copy(update={"refine": config.refine.model_copy(update={"iterations": iterations})})
+    config = config.with_iterations(iterations)
     source = read_scene(scene)
     demo = stored_demo(_perf_task()[1].demo.object, shadow_hand())
     t = time.perf_counter()
@@ -255,11 +253,9 @@ def plot_scaling(scaling: dict[str, Any], out: Path) -> None:
 
 def write_scaling(out: Path, figures: dict[str, Any]) -> None:
     """Add ``figures`` as the ``scaling`` section of the PERF.json at ``out``."""
-    from sparsedff.atomic import write_json
+    from sparsedff.bench.perf import add_section
 
-    data = json.loads(Path(out).read_text()) if Path(out).is_file() else {}
-    data["scaling"] = figures
-    write_json(Path(out), data)
+    add_section(out, "scaling", figures)
 
 
 def format_scaling(figures: dict[str, Any]) -> str:

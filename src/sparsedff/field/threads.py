@@ -200,12 +200,20 @@ class AdaptiveThreads:
         self.current = self.most if not self.adapt else 1
         self._interval = self.first_interval
         self._skip = self.warmup
+        self._forget()
+
+    @property
+    def _fixed(self) -> bool:
+        return not self.adapt or self.most == 1
+
+    def _forget(self) -> None:
+        """Drop the step times measured so far (both counts)."""
         self._times = {self.most: [], 1: []}
 
     def changed(self) -> None:
         """The steps' cost has changed: on ``most`` threads, measure both counts again from the
         next step; on one, go on to the next probe (smaller steps gain less from threads)."""
-        self._times = {self.most: [], 1: []}
+        self._forget()
         if self.current == self.most:
             self._countdown = 0
 
@@ -219,7 +227,7 @@ class AdaptiveThreads:
         self._record(n, self.clock() - start)
 
     def _choose(self) -> int:
-        if not self.adapt or self.most == 1 or self._skip > 0 or self._countdown > 0:
+        if self._fixed or self._skip > 0 or self._countdown > 0:
             return self.current
         if len(self._times[self.current]) < self.probe_steps:
             return self.current
@@ -227,7 +235,7 @@ class AdaptiveThreads:
 
     def _record(self, n: int, seconds: float) -> None:
         self.steps[n] += 1
-        if not self.adapt or self.most == 1:
+        if self._fixed:
             return
         if self._skip > 0:
             self._skip -= 1
@@ -253,5 +261,5 @@ class AdaptiveThreads:
         confirmed = winner == self.current
         self._interval = min(2 * self._interval, self.max_interval) if confirmed else self.first_interval
         self.current = winner
-        self._times = {self.most: [], 1: []}
+        self._forget()
         self._countdown = self._interval

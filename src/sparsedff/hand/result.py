@@ -86,6 +86,11 @@ class OptimizeResult:
     thread_steps: dict[int, int] | None = None
 
     @property
+    def thread_steps_record(self) -> dict[str, int]:
+        """:attr:`thread_steps` with string keys, as result files record it."""
+        return {str(n): k for n, k in (self.thread_steps or {}).items()}
+
+    @property
     def restart_totals(self) -> FloatArray:
         """(B,) final total energy of every restart."""
         return self.restart_energies["total"]

@@ -15,9 +15,11 @@ of the one the search is reading; the counts are those of the candidates read, i
 from __future__ import annotations
 
 import multiprocessing
+from collections import deque
 from collections.abc import Callable, Iterator
 from concurrent.futures import Future, ProcessPoolExecutor
-from typing import Any, Generic, Protocol, TypeVar
+from contextlib import closing
+from typing import Any, Protocol, TypeVar
 
 import numpy as np
 import numpy.typing as npt
@@ -90,34 +92,27 @@ def _judge_chunk(seed: int, start: int, stop: int, names: tuple[str, ...]) -> li
     return [judge_candidate(_worker_judge, seed, i, names) for i in range(start, stop)]
 
 
-class _Chunks(Generic[T]):
-    """Candidates judged by a process pool, read back in order."""
+def _in_workers(make_judge: Callable[[], Judge[T]], workers: int, seed: int, total: int,
+                names: tuple[str, ...]) -> Iterator[tuple[T | None, dict[str, int]]]:
+    """Candidates ``0 … total − 1`` judged by ``workers`` spawned processes, yielded in order;
+    closing the generator stops the pool (queued chunks are cancelled)."""
+    pool = ProcessPoolExecutor(max_workers=workers, mp_context=multiprocessing.get_context("spawn"),
+                               initializer=_init_worker, initargs=(make_judge,))
+    starts = iter(range(0, total, CHUNK))
+    pending: deque[Future[list[tuple[T | None, dict[str, int]]]]] = deque()
 
-    def __init__(self, make_judge: Callable[[], Judge[T]], workers: int, seed: int, total: int,
-                 names: tuple[str, ...]) -> None:
-        self.pool = ProcessPoolExecutor(max_workers=workers, mp_context=multiprocessing.get_context("spawn"),
-                                        initializer=_init_worker, initargs=(make_judge,))
-        self.seed, self.total, self.names, self.ahead = seed, total, names, AHEAD * workers
-        self.next_start = 0
-        self.pending: list[Future[list[tuple[T | None, dict[str, int]]]]] = []
+    def fill() -> None:
+        while len(pending) < AHEAD * workers and (start := next(starts, None)) is not None:
+            pending.append(pool.submit(_judge_chunk, seed, start, min(start + CHUNK, total), names))
 
-    def _fill(self) -> None:
-        while len(self.pending) < self.ahead and self.next_start < self.total:
-            stop = min(self.next_start + CHUNK, self.total)
-            self.pending.append(self.pool.submit(_judge_chunk, self.seed, self.next_start, stop, self.names))
-            self.next_start = stop
-
-    def __iter__(self) -> Iterator[tuple[T | None, dict[str, int]]]:
-        try:
-            self._fill()
-            while self.pending:
-                chunk = self.pending.pop(0).result()
-                self._fill()
-                yield from chunk
-        finally:
-            for future in self.pending:
-                future.cancel()
-            self.pool.shutdown(wait=True, cancel_futures=True)
+    try:
+        fill()
+        while pending:
+            chunk = pending.popleft().result()
+            fill()
+            yield from chunk
+    finally:
+        pool.shutdown(wait=True, cancel_futures=True)
 
 
 def search_candidates(
@@ -144,15 +139,11 @@ def search_candidates(
         raise ValueError(f"workers must be at least 1, got {workers}")
     config = judge.config
     names = tuple(counts)
-    results: Iterator[tuple[T | None, dict[str, int]]] | _Chunks[T]
-    if workers == 1:
-        results = (judge_candidate(judge, seed, i, names) for i in range(config.max_candidates))
-    else:
-        results = _Chunks(make_judge, workers, seed, config.max_candidates, names)
+    results = ((judge_candidate(judge, seed, i, names) for i in range(config.max_candidates)) if workers == 1
+               else _in_workers(make_judge, workers, seed, config.max_candidates, names))
     found: list[T] = []
-    stream = iter(results)
-    try:
-        for result, seen in stream:
+    with closing(results):
+        for result, seen in results:
             for key, value in seen.items():
                 counts[key] += value
             if progress is not None:
@@ -161,8 +152,4 @@ def search_candidates(
                 found.append(result)
                 if len(found) >= config.keep:
                     break
-    finally:
-        close = getattr(stream, "close", None)
-        if close is not None:
-            close()
     return found

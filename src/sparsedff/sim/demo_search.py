@@ -431,18 +431,19 @@ class GraspJudge(SceneJudge):
     hand clear of the object and table at the grasp and pre-grasp, then :func:`_judge_grasp`;
     its aim points on the object's preferred region are drawn with the search's ``seed``."""
 
+    config: DemoConfig
+
     def __init__(self, gt: dict[str, Any], config: DemoConfig, hand: HandModel, seed: int) -> None:
         super().__init__(gt, config.grasp, config, hand, "grasp")
-        self.grasp_config = config
         self.prior = region_prior(self.sim.request.object if not self.sim.request.is_mesh else "", self.sim.asset.category)
         self.aims = _aim_points(self.sim, self.prior.target_parts, np.random.default_rng(seed))
 
     def judge(self, palm: tuple[FloatArray, FloatArray], q: FloatArray, rng: np.random.Generator,
               counts: dict[str, int]) -> _Candidate | None:
-        if not _open_hand_clear(self.sim, *palm, self.grasp_config):
+        if not _open_hand_clear(self.sim, *palm, self.config):
             return None
         counts["clear"] += 1
-        return _judge_grasp(self.sim, palm, q, self.chains, self.prior, rng, self.grasp_config, self.need, counts)
+        return _judge_grasp(self.sim, palm, q, self.chains, self.prior, rng, self.config, self.need, counts)
 
 
 def _judge_grasp(

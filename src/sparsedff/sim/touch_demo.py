@@ -148,14 +148,16 @@ class TouchJudge(SceneJudge):
     """The touch search's candidate test (a :class:`~sparsedff.sim.candidates.Judge`:
     :func:`_judge_touch`); its aim points on ``part`` are drawn with the search's ``seed``."""
 
+    config: TouchDemoConfig
+
     def __init__(self, gt: dict[str, Any], part: str, config: TouchDemoConfig, hand: HandModel, seed: int) -> None:
         super().__init__(gt, GraspConfig(), config, hand, "touch")
-        self.touch_config, self.part = config, part
+        self.part = part
         self.aims = _region_aim_points(self.sim, part, np.random.default_rng(seed))
 
     def judge(self, palm: tuple[FloatArray, FloatArray], q: FloatArray, rng: np.random.Generator,
               counts: dict[str, int]) -> _Touch | None:
-        return _judge_touch(self.sim, palm, q, self.chains, self.part, rng, self.touch_config, self.need, counts)
+        return _judge_touch(self.sim, palm, q, self.chains, self.part, rng, self.config, self.need, counts)
 
 
 def _judge_touch(
