@@ -7,7 +7,14 @@ import numpy as np
 import pytest
 import torch
 
-from sparsedff.field.fast_query import FastFieldQuery, _BlendL1, field_function
+from sparsedff.field.fast_query import (
+    FastFieldQuery,
+    _BlendL1,
+    _sampled_row_dots_naive,
+    _SampledBlendL1,
+    field_function,
+    sampled_row_dots,
+)
 from sparsedff.field.field import FeatureField, blend_far, far_weight
 from sparsedff.hand.energy import e_feature
 
@@ -112,14 +119,18 @@ def test_fused_feature_energy_equals_e_feature(rng: np.random.Generator, cutoff:
     field = FeatureField(x, rng.normal(size=(800, 12)) + 0.5, k=8, cutoff_m=cutoff, neutral=neutral)  # type: ignore[arg-type]
     q = torch.tensor(rng.uniform(-0.1, 0.1, size=(3, 50, 3)), requires_grad=True)
     f_src = torch.tensor(rng.normal(size=(50, 12)))
-    fused, nearest = FastFieldQuery(field).feature_energy(f_src, q)
     reference = e_feature(f_src, field(q))
-    assert torch.allclose(fused, reference, atol=1e-12)
-    assert torch.allclose(nearest, field.nearest_distance(q), atol=1e-12)
     weights = torch.tensor([1.0, -2.0, 0.5], dtype=torch.float64)
-    (g_fused,) = torch.autograd.grad((fused * weights).sum() + nearest.sum(), q)
     (g_ref,) = torch.autograd.grad((reference * weights).sum() + field.nearest_distance(q).sum(), q)
-    assert torch.allclose(g_fused, g_ref, atol=1e-10)
+    values = []
+    for sampled in (False, True):
+        fused, nearest = FastFieldQuery(field).feature_energy(f_src, q, sampled=sampled)
+        assert torch.allclose(fused, reference, atol=1e-12)
+        assert torch.allclose(nearest, field.nearest_distance(q), atol=1e-12)
+        (g_fused,) = torch.autograd.grad((fused * weights).sum() + nearest.sum(), q)
+        assert torch.allclose(g_fused, g_ref, atol=1e-10)
+        values.append(fused)
+    assert torch.equal(values[0], values[1])  # the same forward, bit for bit
 
 
 def test_blend_l1_gradcheck(rng: np.random.Generator) -> None:
@@ -136,3 +147,43 @@ def test_blend_l1_gradcheck(rng: np.random.Generator) -> None:
     assert torch.equal(_BlendL1.apply(base, s, None, f_src), _BlendL1.apply(base, s, zero, f_src))
 
 
+
+
+def test_sampled_row_dots_equal_the_gathered_products(rng: np.random.Generator) -> None:
+    """``table[index[m, j]] · rows[m]`` against the gathered reference, and each row's result
+    independent of the other rows and of the thread count (the optimiser's restarts stay
+    independent, and its result does not depend on the threads)."""
+    from sparsedff.field.threads import torch_threads
+
+    table = torch.tensor(rng.normal(size=(300, 37)), dtype=torch.float32)
+    index = torch.stack([torch.from_numpy(rng.permutation(300)[:8]) for _ in range(2000)])
+    rows = torch.tensor(rng.normal(size=(2000, 37)), dtype=torch.float32)
+    with torch_threads(1):
+        one = sampled_row_dots(index, rows, table)
+        part = sampled_row_dots(index[1500:1501], rows[1500:1501], table)
+    with torch_threads(2):
+        two = sampled_row_dots(index, rows, table)
+    torch.testing.assert_close(one, _sampled_row_dots_naive(index, rows, table), rtol=1e-5, atol=1e-5)
+    assert torch.equal(one, two) and torch.equal(part, one[1500:1501])
+    d = sampled_row_dots(index[:5], rows.double()[:5], table.double())
+    torch.testing.assert_close(d, _sampled_row_dots_naive(index[:5], rows.double()[:5], table.double()), rtol=1e-12,
+                               atol=1e-12)
+
+
+@pytest.mark.parametrize("far", [False, True])
+def test_sampled_blend_l1_gradcheck(rng: np.random.Generator, far: bool) -> None:
+    """The fused IDW + blend + L1 node: the value of ``_BlendL1`` on the IDW sum, bit for bit,
+    and its gradient in the weights and the blend by finite differences."""
+    B, Q, k, C, N = 2, 5, 3, 4, 20
+    table = torch.tensor(rng.normal(size=(N, C)))
+    index = torch.stack([torch.from_numpy(rng.permutation(N)[:k]) for _ in range(B * Q)])
+    w = torch.tensor(rng.uniform(0.1, 1.0, size=(B * Q, k)), requires_grad=True)
+    s = torch.tensor(rng.uniform(0.1, 0.9, size=(B, Q, 1)), requires_grad=True) if far else None
+    neutral = torch.tensor(rng.normal(size=C))
+    f_src = torch.tensor(rng.normal(size=(Q, C)))
+    base = torch.nn.functional.embedding_bag(index, table, per_sample_weights=w, mode="sum").view(B, Q, C)
+    assert torch.equal(_SampledBlendL1.apply(w, s, index, table, neutral, f_src), _BlendL1.apply(base, s, neutral, f_src))
+    if far:
+        assert torch.autograd.gradcheck(lambda w, s: _SampledBlendL1.apply(w, s, index, table, neutral, f_src), (w, s))
+    else:
+        assert torch.autograd.gradcheck(lambda w: _SampledBlendL1.apply(w, None, index, table, None, f_src), (w,))

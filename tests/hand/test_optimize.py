@@ -363,14 +363,16 @@ def test_synthetic_transfer_recovers_the_grasp(shadow: HandModel, seed: int) -> 
 
 def test_reproduces_the_stored_reference(shadow: HandModel, small_problem) -> None:
     """The small problem's result as the code before the speed-ups computed it
-    (``data/optimize_reference.json``): every restart's final pose, energy and history.
+    (``data/optimize_reference.json``): every restart's final pose, energy and history, with
+    ``gradient="autograd"`` (the default ``"chain"`` computes the same gradient with other
+    rounding: ``test_the_chain_gradient_is_autograds``).
 
     The optimisation is chaotic (a 1e-8 m change of the start moves the best pose of the
     300-iteration benchmark by 3e-5 m, docs/profile-optimize.md), so only arithmetic that is
     unchanged to the bit reproduces it; the tolerances are the ones promised for the pose."""
     task, cfg, query, f_src, target, init = small_problem
     ref = json.loads((Path(__file__).parent / "data" / "optimize_reference.json").read_text())
-    result = optimize_grasp(shadow, target, f_src, query, task.tgt, init, cfg)
+    result = optimize_grasp(shadow, target, f_src, query, task.tgt, init, cfg.model_copy(update={"gradient": "autograd"}))
     assert result.best_index == ref["best_index"]
     np.testing.assert_allclose(result.final.positions, ref["positions"], rtol=0, atol=1e-5)
     np.testing.assert_allclose(result.final.rotations, ref["rotations"], rtol=0, atol=1e-4)
@@ -422,3 +424,39 @@ def test_joint_prior_keeps_the_demo_hand_shape_and_is_reported(shadow: HandModel
     near = np.abs(free(on.final.q) - free(prior[None])).mean()
     far = np.abs(free(loose.final.q) - free(prior[None])).mean()
     assert near < 0.5 * far, (near, far)
+
+
+def test_the_chain_gradient_is_autograds(shadow: HandModel, small_problem) -> None:
+    """``gradient="chain"`` (virtual work through the kinematic chain, the sampled feature
+    gradient) differentiates the same energy as autograd through everything: equal gradients
+    in float64, and on the small problem a run of each that ends in the same restart with
+    the same energies up to the rounding's (chaotic) effect."""
+    from sparsedff.hand.energy import EnergyWeights
+    from sparsedff.hand.optimize import source_distances
+
+    task, cfg, query, f_src, target, init = small_problem
+    d_src = source_distances(shadow, FeatureField(task.src, task.f_src_points), task.demo, query)
+    prior = torch.as_tensor(shadow.reduce(torch.as_tensor(task.demo.to_arrays(shadow)[2])), dtype=torch.float64)
+    energy = GraspEnergy(shadow, target, f_src.double(), query, EnergyWeights(joint_prior=0.5), d_src=d_src.double(),
+                         q_prior=prior)
+    t = torch.as_tensor(init.positions, dtype=torch.float64).requires_grad_()
+    R = torch.as_tensor(init.rotations, dtype=torch.float64).requires_grad_()
+    closed = init.q.copy()
+    closed[0] = shadow.joint_limits[:, 1]  # a fist: fingers on fingers (self-penetration)
+    q = torch.as_tensor(closed, dtype=torch.float64).requires_grad_()
+    points = torch.as_tensor(task.tgt, dtype=torch.float64)
+    reference = energy.terms(t, R, q, points, 3.0)
+    expected = torch.autograd.grad(reference.total(energy.weights).sum(), (t, R, q))
+    terms, grads = energy.terms_and_gradient(t.detach(), R.detach(), q.detach(), points, 3.0)
+    assert reference.penetration.max() > 0 and reference.self_penetration.max() > 0  # every term has a gradient
+    assert reference.joint_limits.max() > 0 and len(energy.term_names) == 6
+    for name in energy.term_names:
+        assert torch.equal(getattr(terms, name), getattr(reference, name).detach()), name
+    for got, want in zip(grads, expected, strict=True):
+        torch.testing.assert_close(got, want, rtol=1e-9, atol=1e-12)
+    chain = optimize_grasp(shadow, target, f_src, query, task.tgt, init, cfg, d_src=d_src)
+    autograd = optimize_grasp(shadow, target, f_src, query, task.tgt, init, cfg.model_copy(update={"gradient": "autograd"}),
+                              d_src=d_src)
+    assert chain.best_index == autograd.best_index
+    np.testing.assert_allclose(chain.history, autograd.history, rtol=1e-3)
+    np.testing.assert_allclose(chain.final.positions, autograd.final.positions, atol=1e-4)

@@ -6,7 +6,7 @@ On a fixed built-in scene pair (``box1`` on its canonical source scene, and tria
 * ``fit_s`` (and its stages) and ``transfer_s`` with ``transfer_breakdown_s``;
 * ``optimize_s_300it`` at ``restarts`` × ``query_points``, and ``optimize_variants``: the same
   optimisation with 1 and 2 threads and the per-iteration choice, with and without successive
-  halving;
+  halving, and with the gradient by autograd through the kinematics (``gradient=autograd``);
 * ``field_query_speedup_vs_dense``: the optimiser's field evaluation (the kNN field through
   :class:`~sparsedff.field.fast_query.FastFieldQuery`, forward and backward) against the paper
   configuration's dense inverse-distance weighting over **all** target points
@@ -228,17 +228,19 @@ def add_section(out: Path, name: str, figures: dict[str, Any]) -> None:
 
 def _optimize_variants(model: Any, result: Any, hand: Any, opt: Any) -> dict[str, dict[str, Any]]:
     """The optimiser with one and two threads and with the count chosen per iteration (auto,
-    the default), with and without successive halving, same inputs."""
+    the default), with and without successive halving, and the defaults with the gradient by
+    autograd through the kinematics (``gradient=autograd``, before issue 18's item 3), same inputs."""
     from sparsedff.grasp_transfer import transfer_features
 
+    runs = {f"threads={threads or 'auto'} halving={'on' if halving else 'off'}":
+            {"threads": threads, **({} if halving else {"halve_at": ()})}
+            for threads in (1, 2, None) for halving in (False, True)}
+    runs["threads=auto halving=on gradient=autograd"] = {"gradient": "autograd"}
     variants = {}
-    for threads in (1, 2, None):
-        for halving in (False, True):
-            cfg = opt.model_copy(update={"threads": threads, **({} if halving else {"halve_at": ()})})
-            run = transfer_features(model, result.target, hand, cfg).optimization
-            variants[f"threads={threads or 'auto'} halving={'on' if halving else 'off'}"] = {
-                "optimize_s": float(run.timing_s["total"]), "best_index": run.best_index, "total": float(run.energy["total"]),
-                "thread_steps": run.thread_steps_record}
+    for name, update in runs.items():
+        run = transfer_features(model, result.target, hand, opt.model_copy(update=update)).optimization
+        variants[name] = {"optimize_s": float(run.timing_s["total"]), "best_index": run.best_index,
+                          "total": float(run.energy["total"]), "thread_steps": run.thread_steps_record}
     return variants
 
 

@@ -12,6 +12,7 @@ in ``docs/profile-optimize.md``.
 
 from __future__ import annotations
 
+import warnings
 from collections.abc import Callable
 
 import numpy as np
@@ -119,6 +120,13 @@ class FastFieldQuery:
         blend ``s`` (M,) of :func:`~sparsedff.field.field.far_weight`, so that ``f = (1 −
         s)·f_IDW + s·neutral`` (``s`` is ``None`` when no query is far); third, the squared
         distance to the nearest point (M,). Differentiable in ``q``."""
+        idx, w, d2min = self._weights(q)
+        base = torch.nn.functional.embedding_bag(idx, self._table(q.dtype), per_sample_weights=w, mode="sum")
+        return base, far_weight(d2min, self.field.cutoff_m), d2min
+
+    def _weights(self, q: torch.Tensor) -> tuple[torch.Tensor, torch.Tensor, torch.Tensor]:
+        """The k neighbours of (M, 3) queries (M, k), their IDW weights (M, k) and the squared
+        distance to the nearest (M,); differentiable in ``q``."""
         f = self.field
         idx = self.neighbors(q)
         points = self._points32 if q.dtype == torch.float32 else f.points.to(q.dtype)
@@ -126,9 +134,7 @@ class FastFieldQuery:
         d2 = (q[:, None, :] - nb).square().sum(-1)
         inv = 1.0 / (d2 + f.eps)
         w = inv / inv.sum(-1, keepdim=True)
-        base = torch.nn.functional.embedding_bag(idx, self._table(q.dtype), per_sample_weights=w, mode="sum")
-        d2min = d2.min(-1).values
-        return base, far_weight(d2min, f.cutoff_m), d2min
+        return idx, w, d2.min(-1).values
 
     def __call__(self, q: torch.Tensor) -> torch.Tensor:
         """(…, 3) world points → (…, C) features in ``q``'s dtype."""
@@ -137,15 +143,26 @@ class FastFieldQuery:
             base = blend_far(base, s, self.field.neutral.to(q.dtype))
         return base.reshape(*q.shape[:-1], self.field.dim)
 
-    def feature_energy(self, f_src: torch.Tensor, q: torch.Tensor) -> tuple[torch.Tensor, torch.Tensor]:
+    def feature_energy(
+        self, f_src: torch.Tensor, q: torch.Tensor, *, sampled: bool = False
+    ) -> tuple[torch.Tensor, torch.Tensor]:
         """``e_feature(f_src, self(q))`` (mean L1 over points and channels) for (B, Q, 3)
         queries and (Q, C) ``f_src`` → (B,), with the blend and the L1 fused into one autograd
         node (:class:`_BlendL1`): a few passes over the (B, Q, C) features instead of a dozen
         (two fewer with the default zero neutral feature, which the node skips). Second, the
         (B, Q) distance of each query to the nearest field point (differentiable), which the
-        same neighbour search gives."""
+        same neighbour search gives.
+
+        ``sampled=True`` fuses the IDW sum into the node too (:class:`_SampledBlendL1`): the
+        same value, and a gradient that is the same up to float rounding, 3–4× cheaper (the
+        weights' gradient as a sampled matrix product instead of ``embedding_bag``'s backward;
+        the optimiser's ``gradient="chain"``)."""
         B, Q = q.shape[:2]
-        base, s, d2min = self.blend_parts(q.reshape(-1, 3))
+        if sampled:
+            idx, w, d2min = self._weights(q.reshape(-1, 3))
+            s = far_weight(d2min, self.field.cutoff_m)
+        else:
+            base, s, d2min = self.blend_parts(q.reshape(-1, 3))
         nearest = torch.sqrt(torch.clamp(d2min, min=1e-24)).view(B, Q)
         if self._zero_neutral:
             neutral = None
@@ -153,12 +170,11 @@ class FastFieldQuery:
             neutral = self._neutral.get(q.dtype)
             if neutral is None:
                 neutral = self._neutral.setdefault(q.dtype, self.field.neutral.to(q.dtype))
-        energy = _BlendL1.apply(
-            base.view(B, Q, self.field.dim),
-            None if s is None else s.view(B, Q, 1),
-            neutral,
-            f_src.to(q.dtype),
-        )
+        blend = None if s is None else s.view(B, Q, 1)
+        if sampled:
+            energy = _SampledBlendL1.apply(w, blend, idx, self._table(q.dtype), neutral, f_src.to(q.dtype))
+        else:
+            energy = _BlendL1.apply(base.view(B, Q, self.field.dim), blend, neutral, f_src.to(q.dtype))
         return energy, nearest
 
 
@@ -196,34 +212,9 @@ class _BlendL1(torch.autograd.Function):
         neutral: torch.Tensor | None,
         f_src: torch.Tensor,
     ) -> torch.Tensor:
-        B, Q, C = base.shape
-        step = max(1, _BlendL1.BLOCK // max(Q * C, 1))
-        sign = torch.empty_like(base)
-        norm = base.new_empty(B)
-        dot = None if s is None else base.new_empty(B, Q)
-        neg_src = -f_src
-        keep = None if s is None else 1.0 - s
-        for i in range(0, B, step):
-            j = min(i + step, B)
-            r = sign[i:j]
-            if keep is None:
-                torch.sub(base[i:j], f_src, out=r)
-            else:
-                torch.addcmul(neg_src, keep[i:j], base[i:j], out=r)
-                if neutral is not None:
-                    r.addcmul_(s[i:j], neutral)
-            torch.linalg.vector_norm(r, ord=1, dim=(1, 2), out=norm[i:j])
-            r.sign_()
-            if dot is not None:
-                torch.linalg.vecdot(r, base[i:j], out=dot[i:j])
-        energy = norm / (Q * C)
-        if keep is None or dot is None:
-            ctx.save_for_backward(sign)
-        else:
-            toward = 0.0 if neutral is None else sign @ neutral
-            ds = (toward - dot) / (Q * C)
-            ctx.save_for_backward(sign, keep / (Q * C), ds)
-        ctx.scale = 1.0 / (Q * C)  # type: ignore[attr-defined]
+        energy, saved, scale = _blend_l1(base, s, neutral, f_src)
+        ctx.save_for_backward(*saved)
+        ctx.scale = scale  # type: ignore[attr-defined]
         return energy
 
     @staticmethod
@@ -236,6 +227,106 @@ class _BlendL1(torch.autograd.Function):
             return saved[0] * (g * ctx.scale), None, None, None  # type: ignore[attr-defined]
         sign, keep, ds = saved
         return sign * (keep * g), (ds * grad[:, None])[..., None], None, None
+
+
+def _blend_l1(
+    base: torch.Tensor, s: torch.Tensor | None, neutral: torch.Tensor | None, f_src: torch.Tensor
+) -> tuple[torch.Tensor, tuple[torch.Tensor, ...], float]:
+    """The forward of :class:`_BlendL1` (its docstring): the energy (B,), what the backward
+    needs (``(sign,)``, or ``(sign, keep/(Q·C), ∂E/∂s)`` with far points) and ``1/(Q·C)``."""
+    B, Q, C = base.shape
+    step = max(1, _BlendL1.BLOCK // max(Q * C, 1))
+    sign = torch.empty_like(base)
+    norm = base.new_empty(B)
+    dot = None if s is None else base.new_empty(B, Q)
+    neg_src = -f_src
+    keep = None if s is None else 1.0 - s
+    for i in range(0, B, step):
+        j = min(i + step, B)
+        r = sign[i:j]
+        if keep is None:
+            torch.sub(base[i:j], f_src, out=r)
+        else:
+            torch.addcmul(neg_src, keep[i:j], base[i:j], out=r)
+            if neutral is not None:
+                r.addcmul_(s[i:j], neutral)
+        torch.linalg.vector_norm(r, ord=1, dim=(1, 2), out=norm[i:j])
+        r.sign_()
+        if dot is not None:
+            torch.linalg.vecdot(r, base[i:j], out=dot[i:j])
+    energy = norm / (Q * C)
+    if keep is None or dot is None:
+        return energy, (sign,), 1.0 / (Q * C)
+    toward = 0.0 if neutral is None else sign @ neutral
+    ds = (toward - dot) / (Q * C)
+    return energy, (sign, keep / (Q * C), ds), 1.0 / (Q * C)
+
+
+def sampled_row_dots(index: torch.Tensor, rows: torch.Tensor, table: torch.Tensor) -> torch.Tensor:
+    """``out[m, j] = table[index[m, j]] · rows[m]``: (M, k) int64 ``index`` (no repeats within
+    a row), (M, C) ``rows``, (N, C) ``table`` → (M, k).
+
+    The matrix product ``rows @ tableᵀ`` sampled at the pattern of ``index``
+    (``torch.sparse.sampled_addmm`` on that CSR pattern): the (M, k, C) rows are never
+    gathered. Each row's products are computed on their own, so a row's result does not depend
+    on the other rows or on the thread count (tested).
+    """
+    M, k = index.shape
+    columns, order = index.sort(dim=1)
+    crow = torch.arange(0, M * k + 1, k, dtype=torch.int64, device=index.device)
+    with warnings.catch_warnings():
+        warnings.simplefilter("ignore", UserWarning)  # "sparse CSR tensor support is in beta state"
+        pattern = torch.sparse_csr_tensor(crow, columns.reshape(-1), rows.new_zeros(M * k), size=(M, table.shape[0]))
+        values = torch.sparse.sampled_addmm(pattern, rows.contiguous(), table.t(), beta=0.0).values().view(M, k)
+    return torch.empty_like(values).scatter_(1, order, values)
+
+
+def _sampled_row_dots_naive(index: torch.Tensor, rows: torch.Tensor, table: torch.Tensor) -> torch.Tensor:
+    """:func:`sampled_row_dots` by gathering the (M, k, C) rows (the reference)."""
+    return (table[index] * rows.unsqueeze(1)).sum(-1)
+
+
+class _SampledBlendL1(torch.autograd.Function):
+    """:class:`_BlendL1` of the IDW sum ``f_IDW[m] = Σ_j w[m, j]·table[index[m, j]]``, fused.
+
+    Inputs: ``w`` (B·Q, k) the IDW weights, ``s`` (B, Q, 1) or ``None``, ``index`` (B·Q, k),
+    ``table`` (N, C), ``neutral`` (C,) or ``None``, ``f_src`` (Q, C); output (B,), the same as
+    ``_BlendL1(embedding_bag(index, table, w), s, neutral, f_src)``. Gradients flow to ``w``
+    and ``s``. With ``g_b`` the output's gradient and ``ρ[m] = g_b·(1 − s[m])/(Q·C)`` (``1 −
+    s`` = 1 without far points), ``∂E/∂w[m, j] = ρ[m]·(table[index[m, j]] · sign[m])``
+    (:func:`sampled_row_dots`): the (B, Q, C) gradient of the IDW sum is never formed.
+    """
+
+    @staticmethod
+    def forward(  # type: ignore[override]
+        ctx: torch.autograd.function.FunctionCtx,
+        w: torch.Tensor,
+        s: torch.Tensor | None,
+        index: torch.Tensor,
+        table: torch.Tensor,
+        neutral: torch.Tensor | None,
+        f_src: torch.Tensor,
+    ) -> torch.Tensor:
+        Q, C = f_src.shape
+        base = torch.nn.functional.embedding_bag(index, table, per_sample_weights=w, mode="sum")
+        energy, saved, scale = _blend_l1(base.view(-1, Q, C), s, neutral, f_src)
+        ctx.save_for_backward(index, table, *saved)
+        ctx.scale = scale  # type: ignore[attr-defined]
+        return energy
+
+    @staticmethod
+    def backward(  # type: ignore[override]
+        ctx: torch.autograd.function.FunctionCtx, grad: torch.Tensor
+    ) -> tuple[torch.Tensor, torch.Tensor | None, None, None, None, None]:
+        index, table, sign, *far = ctx.saved_tensors  # type: ignore[attr-defined]
+        B, Q, C = sign.shape
+        dots = sampled_row_dots(index, sign.view(B * Q, C), table).view(B, Q, -1)
+        if not far:
+            grad_w = dots * (grad * ctx.scale)[:, None, None]  # type: ignore[attr-defined]
+            return grad_w.view(B * Q, -1), None, None, None, None, None
+        keep, ds = far
+        grad_w = dots * (keep * grad[:, None, None])
+        return grad_w.view(B * Q, -1), (ds * grad[:, None])[..., None], None, None, None, None
 
 
 def field_function(

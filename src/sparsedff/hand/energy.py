@@ -29,6 +29,7 @@ per batch element ``(B,)`` and is differentiable with respect to its tensor inpu
 
 from __future__ import annotations
 
+import dataclasses
 import functools
 from collections.abc import Callable, Sequence
 from dataclasses import dataclass
@@ -39,6 +40,7 @@ import torch
 from pydantic import BaseModel, ConfigDict, Field
 
 from sparsedff.field.fast_query import FastFieldQuery, field_function
+from sparsedff.hand.chain import chain_gradient
 from sparsedff.hand.geometry import LinkPoints
 from sparsedff.hand.model import HandModel
 from sparsedff.hand.penetration import e_penetration
@@ -116,6 +118,11 @@ class EnergyTerms:
         if self.joint_prior is not None:
             total = total + w.joint_prior * self.joint_prior
         return total
+
+    def detached(self) -> EnergyTerms:
+        """These terms without their autograd history."""
+        values = (getattr(self, f.name) for f in dataclasses.fields(self))
+        return EnergyTerms(*(None if v is None else v.detach() for v in values))
 
     def as_dict(self, index: int, weights: EnergyWeights | None = None) -> dict[str, float]:
         """One batch element as the ``energy`` object of a result file (DESIGN §3.3);
@@ -413,10 +420,34 @@ class GraspEnergy:
     ) -> EnergyTerms:
         """Every term (each (B,)) at poses ``t`` (B, 3), ``R`` (B, 3, 3), ``q`` (B, J), for
         ``object_points`` (N, 3) with ``E_pen`` multiplied by ``scale``."""
+        return self.terms_at(self.hand.forward(t, R, q), q, object_points, scale)
+
+    def terms_and_gradient(
+        self, t: torch.Tensor, R: torch.Tensor, q: torch.Tensor, object_points: torch.Tensor, scale: float = 1.0
+    ) -> tuple[EnergyTerms, tuple[torch.Tensor, torch.Tensor, torch.Tensor]]:
+        """:meth:`terms` (detached) and the gradient of the summed total ``Σ_b E_b`` with respect
+        to ``t`` (B, 3), ``R`` (B, 3, 3) and ``q`` (B, J): autograd from the terms to the link
+        poses, then :func:`~sparsedff.hand.chain.chain_gradient` (virtual work) instead of
+        autograd through the forward kinematics."""
+        with torch.no_grad():
+            T = self.hand.forward(t, R, q)
+        T = T.requires_grad_(True)
+        q_leaf = q.detach().requires_grad_(True)
+        with torch.enable_grad():
+            terms = self.terms_at(T, q_leaf, object_points, scale, sampled=True)
+            grad_T, grad_q = torch.autograd.grad(terms.total(self.weights).sum(), (T, q_leaf))
+        grad_t, grad_R, grad_chain = chain_gradient(self.hand, t, R, q, T.detach(), grad_T)
+        return terms.detached(), (grad_t, grad_R, grad_chain + grad_q)
+
+    def terms_at(
+        self, T: torch.Tensor, q: torch.Tensor, object_points: torch.Tensor, scale: float = 1.0, *, sampled: bool = False
+    ) -> EnergyTerms:
+        """:meth:`terms` at link poses ``T`` (B, L, 4, 4) (``hand.forward(t, R, q)``) and joints
+        ``q`` (B, J); ``sampled`` as in :meth:`FastFieldQuery.feature_energy
+        <sparsedff.field.fast_query.FastFieldQuery.feature_energy>`."""
         hand = self.hand
-        T = hand.forward(t, R, q)
         points = self.query.points_world(T)
-        feature, nearest = self._feature(points)
+        feature, nearest = self._feature(points, sampled)
         distance = None
         if self.d_src is not None:
             distance = e_surface_distance(self.d_src.to(points.dtype), nearest, self.weights.surface_distance_cap_m,
@@ -444,11 +475,11 @@ class GraspEnergy:
         """(B,) the weighted total ``E`` (:meth:`terms`, then :meth:`EnergyTerms.total`)."""
         return self.terms(t, R, q, object_points, scale).total(self.weights)
 
-    def _feature(self, points: torch.Tensor) -> tuple[torch.Tensor, torch.Tensor | None]:
+    def _feature(self, points: torch.Tensor, sampled: bool = False) -> tuple[torch.Tensor, torch.Tensor | None]:
         """``E_feat`` (B,) at (B, Q, 3) query points, and their distances to the target cloud
         (B, Q) when ``E_dist`` is on (always, for a FeatureField: the same search gives it)."""
         if isinstance(self.field, FastFieldQuery):
-            return self.field.feature_energy(self.f_src, points)
+            return self.field.feature_energy(self.f_src, points, sampled=sampled)
         feature = e_feature(self.f_src, self.field(points))
         nearest = self.field.nearest_distance(points) if self.d_src is not None else None  # type: ignore[attr-defined]
         return feature, nearest

@@ -51,7 +51,7 @@ from __future__ import annotations
 import time
 from collections.abc import Callable
 from dataclasses import dataclass
-from typing import Annotated
+from typing import Annotated, Literal
 
 import numpy as np
 import numpy.typing as npt
@@ -124,6 +124,17 @@ class OptimizeConfig(BaseModel):
         "than 1 when the other core is idle and 5–8× slower when it is busy; "
         ":class:`~sparsedff.field.threads.AdaptiveThreads`, docs/performance.md). The result does not "
         "depend on the count (tested).",
+    )
+    gradient: Literal["chain", "autograd"] = Field(
+        "chain",
+        description="How each iteration's gradient is computed: \"chain\" = autograd from the energy "
+        "terms to the link poses, then virtual work through the kinematic chain "
+        "(:func:`~sparsedff.hand.chain.chain_gradient`, the same derivative in a few batched "
+        "operations); \"autograd\" = "
+        "autograd through the forward kinematics too (the code before issue 18, which reproduces "
+        "the stored reference bit for bit). Both give the same gradient up to float rounding; the "
+        "optimisation being chaotic, their final poses differ by that rounding's effect "
+        "(docs/performance.md measures the outcomes).",
     )
     halve_at: tuple[Annotated[float, Field(gt=0, lt=1)], ...] = Field(
         HALVING,
@@ -405,6 +416,7 @@ def _iterate(
     B = run.t.shape[0]
     halve = halving_steps(cfg.halve_at, cfg.iterations)
     last = np.zeros(B)
+    chain = cfg.gradient == "chain"
     for it in range(cfg.iterations):
         if it in halve and run.active.size > 1:
             run.halve(it, last)
@@ -414,9 +426,14 @@ def _iterate(
             run.adam.zero_grad()
             R = rotation_6d_to_matrix(r6)
             q = hand.expand(qf)
-            terms = energy.terms(t, R, q, problem.objects, problem.scale)
-            total = terms.total(energy.weights)
-            total.sum().backward()
+            if chain:
+                terms, grads = energy.terms_and_gradient(t.detach(), R.detach(), q.detach(), problem.objects, problem.scale)
+                torch.autograd.backward((t, R, q), grads)
+                total = terms.total(energy.weights)
+            else:
+                terms = energy.terms(t, R, q, problem.objects, problem.scale)
+                total = terms.total(energy.weights)
+                total.sum().backward()
             last = total.detach().numpy().astype(np.float64)
             records.record(it, run.active, terms, last)
             if cfg.trajectory_every and it % cfg.trajectory_every == 0:
