@@ -78,12 +78,14 @@ def _demo(obj: str, hand: Any, source: Path, stage: Callable[[str, Callable[[], 
     return stage("search demo", lambda: synthesize_demo(source, hand=hand))
 
 
-def run_demo(out: Path, settings: DemoSettings | None = None, log: Callable[[str], None] | None = None) -> dict[str, Any]:
+def run_demo(out: Path, settings: DemoSettings | None = None, log: Callable[[str], None] | None = None,
+             video: Path | None = None) -> dict[str, Any]:
     """Run the demo into ``out`` and return the summary.
 
     ``out`` is written atomically: it may be missing, empty or an earlier demo's outputs
     (replaced when the new ones are complete); anything else is refused before the demo runs.
     The files record the final paths under ``out``. ``log`` gets one line per finished stage.
+    ``video`` (``.mp4`` or ``.gif``) films the execution (:class:`~sparsedff.sim.video.VideoRecorder`).
 
     Raises:
         InputError: ``out`` holds something else, or cannot be written.
@@ -135,7 +137,7 @@ def run_demo(out: Path, settings: DemoSettings | None = None, log: Callable[[str
         result = stage("transfer", lambda: transfer(model, read_scene(work["target"]), hand, opt,
                                                     inputs={"model": str(paths["model"]), "scene": str(paths["target"])}))
         result.pose.write(work["result"])
-        outcome = stage("execute", lambda: execute_grasp(work["target"], result.pose, hand=hand))
+        outcome = stage("execute", lambda: execute_grasp(work["target"], result.pose, hand=hand, video=video))
         outcome = outcome.model_copy(update={"inputs": {"scene": str(paths["target"]), "pose": str(paths["result"])}})
         outcome.write(work["outcome"])
         summary = {
@@ -148,7 +150,7 @@ def run_demo(out: Path, settings: DemoSettings | None = None, log: Callable[[str
             "energy": result.pose.energy,
             "timing_s": timing,
             "settings": settings.model_dump(mode="json"),
-            "paths": {k: str(v) for k, v in paths.items()},
+            "paths": {k: str(v) for k, v in paths.items()} | ({"video": str(video)} if video is not None else {}),
         }
         work["summary"].write_text(json.dumps(summary, indent=1, allow_nan=False) + "\n")
     return summary

@@ -112,9 +112,11 @@ def test_a_touch_task_runs_end_to_end_and_is_judged_by_the_part_it_touches(tmp_p
     path = tmp_path / "suite.yaml"
     path.write_text(TOUCH_SUITE)
     out = tmp_path / "run"
-    settings = TINY.model_copy(update={"touch": TouchConfig(press_m=0.02)})  # bench run --touch press_m=0.02
+    settings = TINY.model_copy(update={"touch": TouchConfig(press_m=0.02), "videos": True})  # --touch press_m=0.02 --videos
     results = G.main_run(out, path, ["dff"], trials=1, settings=settings, quiet=True)
     (row,) = results["rows"]
+    video = out / "videos" / "caress" / "000-dff.mp4"
+    assert video.stat().st_size > 10_000 and video.read_bytes() == Layout(out / "work").video("caress", 0, "dff").read_bytes()
     assert results["config"]["settings"]["touch"]["press_m"] == 0.02
     assert row["trials"] == 1 and row["median_lift_m"] is None and results["config"]["prepared"][0]["demo"] == "stored"
     layout = Layout(out / "work")

@@ -44,7 +44,7 @@ import json
 import os
 import sys
 import time
-from collections.abc import Callable, Sequence
+from collections.abc import Sequence
 from pathlib import Path
 from typing import Any
 
@@ -175,8 +175,21 @@ def main_run(
         "versions": software_versions(),
     }
     _write_results(out, results, format_report(loaded.suite, loaded.tasks, methods, rows, command, failed),
-                   (lambda: trial_gallery(records, layout)) if html else None)
+                   records, layout, html=html, videos=settings.videos)
     return results
+
+
+def _copy_videos(out: Path, records: Sequence[dict[str, Any]], layout: Layout) -> None:
+    """Each trial's video (``--videos``) as ``OUT/videos/<task>/<trial>-<method>.mp4``, each atomically."""
+    import shutil
+
+    for r in records:
+        video = layout.video(r["task"], r["trial"], r["method"])
+        if video.is_file():
+            target = out / "videos" / r["task"] / f"{r['trial']:03d}-{r['method']}.mp4"
+            target.parent.mkdir(parents=True, exist_ok=True)
+            with atomic_file(target) as tmp:
+                shutil.copyfile(video, tmp)
 
 
 def select_tasks(suite: Suite, tasks: Sequence[str] | None, trials: int | None, seed_offset: int) -> list[TaskSpec]:
@@ -231,13 +244,17 @@ def _execute(suite: Suite, methods: Sequence[str], settings: RunSettings, layout
     return prepared
 
 
-def _write_results(out: Path, results: dict[str, Any], report: str, gallery: Callable[[], dict[str, Any]] | None) -> None:
-    """``results.json``, ``report.md`` and (given a way to picture the trials) ``report.html``,
-    each atomically, in that order."""
+def _write_results(out: Path, results: dict[str, Any], report: str, records: Sequence[dict[str, Any]], layout: Layout,
+                   html: bool, videos: bool) -> None:
+    """``results.json``, ``report.md``, with ``html`` ``report.html`` (the table and a pictured
+    trial per task and method) and with ``videos`` the trials' videos under ``OUT/videos``
+    (:func:`_copy_videos`), each file atomically, in that order."""
     write_json(out / "results.json", results)
     with atomic_file(out / "report.md") as tmp:
         tmp.write_text(report)
-    if gallery is not None:
+    if html:
         from sparsedff.viz.html import benchmark_html
 
-        benchmark_html(results, out / "report.html", gallery())
+        benchmark_html(results, out / "report.html", trial_gallery(records, layout))
+    if videos:
+        _copy_videos(out, records, layout)

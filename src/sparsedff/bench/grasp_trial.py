@@ -181,11 +181,12 @@ def run_bench_trial(
         energy = pose.energy or {}
         truth = truth_pose(task, demo, source_gt, gt)
         accuracy = None if truth is None else pose_error(hand, pose, truth[0], truth[1])
+        video = layout.video(task.name, trial, method) if settings.videos else None
         if task.part is None:
-            outcome = execute_grasp(gt, pose, hand=hand, out=out)
+            outcome = execute_grasp(gt, pose, hand=hand, out=out, video=video)
             executed = {"lift_m": outcome.lift_m, "slip_m": outcome.slip_m}
         else:
-            touch = execute_touch(gt, pose, task.part, settings.touch, hand=hand, out=out)
+            touch = execute_touch(gt, pose, task.part, settings.touch, hand=hand, out=out, video=video)
             outcome, executed = touch, {"lift_m": None, "slip_m": None, "touch": {
                 "part": touch.part, "palm_on_part": touch.palm_on_part, "fingers_on_part": touch.fingers_on_part,
                 "elsewhere": touch.elsewhere, "max_depth_m": touch.max_depth_m}}

@@ -111,6 +111,10 @@ class RunSettings(BaseModel):
     """The touch test's protocol for the touch tasks (:mod:`sparsedff.sim.touch`;
     ``--touch KEY=VALUE``); its success criterion is part of it, so a run that changes it says so
     in ``results.json``."""
+    videos: bool = False
+    """Film every execution (``--videos``): ``OUT/work/trials/<task>/<trial>/<method>.mp4``,
+    copied to ``OUT/videos/<task>/<trial>-<method>.mp4`` at the end
+    (:class:`~sparsedff.sim.video.VideoRecorder`; the outcomes are the same without)."""
 
     def init_config(self) -> Any:
         from sparsedff.hand.init import InitConfig
@@ -177,6 +181,9 @@ class Layout:
 
     def record(self, task: str, trial: int, method: str) -> Path:
         return self.trial_dir(task, trial) / f"{method}.json"
+
+    def video(self, task: str, trial: int, method: str) -> Path:
+        return self.trial_dir(task, trial) / f"{method}.mp4"
 
     def finished(self, task: str, trial: int, method: str) -> bool:
         """Whether the trial's record for ``method`` is on disk and not a lost worker's (a

@@ -45,6 +45,23 @@ def _say(quiet: bool, message: str) -> None:
         _out.print(message)
 
 
+VideoOption = Annotated[
+    Path | None,
+    typer.Option("--video", help="Film the execution into this .mp4 (or .gif): every phase, the outcome on the last frames."),
+]
+
+
+def _video_out(path: Path | None) -> Path | None:
+    """``--video``'s path, checked (suffix, not a directory, writable) before any work is done."""
+    if path is None:
+        return None
+    from sparsedff.sim.video import check_video_path
+
+    checked = check_video_path(path)
+    _file_out(checked)
+    return checked
+
+
 HandOption = Annotated[
     str | None,
     typer.Option("--hand", help="The hand: a built-in name (shadow, inspire, panda-gripper) or a sparsedff-hand/1 "

@@ -129,6 +129,7 @@ def bench_run(
     closing: Annotated[list[str] | None, typer.Option(help="Override a ClosingConfig field: KEY=VALUE (repeatable).")] = None,
     touch: Annotated[list[str] | None, typer.Option(help="Override a TouchConfig field of the touch tasks: KEY=VALUE (repeatable).")] = None,
     html: Annotated[bool, typer.Option("--html", help="Also write report.html (table, chart, trial gallery).")] = False,
+    videos: Annotated[bool, typer.Option("--videos", help="Film every execution: OUT/videos/TASK/TRIAL-METHOD.mp4.")] = False,
     hand: HandOption = None,
     executor: ExecutorOption = "local",
     ray_address: RayAddressOption = None,
@@ -149,7 +150,7 @@ def bench_run(
                                feature_init=not no_feature_init, halving=not no_halving, align_views=align_views,
                                refine=parse_overrides(refine or [], "--refine"), seed_offset=seed_offset,
                                closing=_closing_config(no_closing, closing), touch=parse_overrides(touch or [], "--touch"),
-                               hand=_hand(hand).spec)
+                               hand=_hand(hand).spec, videos=videos)
     except ValidationError as exc:
         raise option_error(exc, RUN_FLAGS, override={"touch": "--touch"}) from None
     command = "sparsedff " + " ".join(sys.argv[1:]) if sys.argv[1:3] == ["bench", "run"] else None

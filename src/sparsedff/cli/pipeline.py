@@ -18,11 +18,13 @@ from sparsedff.cli._common import (
     HandOption,
     JointPriorWeight,
     SurfaceDistanceWeight,
+    VideoOption,
     _closing_config,
     _file_out,
     _hand,
     _progress,
     _say,
+    _video_out,
 )
 from sparsedff.errors import InputError
 from sparsedff.methods import DEFAULT_METHOD
@@ -33,6 +35,7 @@ def demo_command(
     quick: Annotated[bool, typer.Option("--quick", help="Small version (320×240, short training and optimisation).")] = False,
     trial: Annotated[int, typer.Option(help="Which target placement of the bowl1_to_mug task.")] = 0,
     method: Annotated[str, typer.Option(help=f"Named method: {', '.join(METHOD_NAMES)}.")] = DEFAULT_METHOD,
+    video: VideoOption = None,
     hand: HandOption = None,
     quiet: Annotated[bool, typer.Option("--quiet", help="Print nothing.")] = False,
 ) -> None:
@@ -43,13 +46,14 @@ def demo_command(
     settings = settings_of(DemoSettings, trial=trial, method=method, hand=_hand(hand).spec)
     if quick:
         settings = DemoSettings.quick(settings.trial, settings.method, settings.hand)
-    summary = run_demo(out, settings, log=lambda m: _say(quiet, m))
+    summary = run_demo(out, settings, log=lambda m: _say(quiet, m), video=_video_out(video))
     p = summary["paths"]
     verdict = "success" if summary["success"] else "failure"
     _say(quiet, f"{summary['task']}: {verdict} ({summary['reason']}, lift {100 * summary['lift_m']:.1f} cm) "
                f"in {sum(summary['timing_s'].values()):.0f} s")
-    for key in ("source", "target", "model", "result", "outcome", "summary"):
-        _say(quiet, f"  {key:8s} {p[key]}")
+    for key in ("source", "target", "model", "result", "outcome", "summary", "video"):
+        if key in p:
+            _say(quiet, f"  {key:8s} {p[key]}")
 
 
 def fit_command(

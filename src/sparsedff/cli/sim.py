@@ -9,7 +9,7 @@ from typing import Annotated
 
 import typer
 
-from sparsedff.cli._common import HandOption, _file_out, _hand, _say
+from sparsedff.cli._common import HandOption, VideoOption, _file_out, _hand, _say, _video_out
 from sparsedff.errors import InputError
 from sparsedff.validation import option_error
 
@@ -76,6 +76,7 @@ def sim_grasp(
     scene: Annotated[Path, typer.Option("--scene", help="Simulated scene directory (with gt.json).")],
     pose: Annotated[Path, typer.Option("--pose", help="Hand pose or transfer result JSON.")],
     out: Annotated[Path | None, typer.Option("--out", help="Outcome JSON to write.")] = None,
+    video: VideoOption = None,
     hand: HandOption = None,
     quiet: Annotated[bool, typer.Option("--quiet", help="Print nothing.")] = False,
 ) -> None:
@@ -84,12 +85,13 @@ def sim_grasp(
     from sparsedff.sim.grasp import execute_grasp
 
     _file_out(out)
+    video = _video_out(video)
     hand_model = _hand(hand)
     grasp_pose, warnings = read_pose(pose, hand_model, clamp=True)
     for w in warnings:
         print(f"sparsedff: warning: {pose}: {w}", file=sys.stderr)
-    outcome = execute_grasp(scene, grasp_pose, hand=hand_model, out=out, source=pose)
-    where = f", wrote {out}" if out is not None else ""
+    outcome = execute_grasp(scene, grasp_pose, hand=hand_model, out=out, source=pose, video=video)
+    where = "".join(f", wrote {p}" for p in (out, video) if p is not None)
     _say(quiet, f"{'success' if outcome.success else 'failure'}: {outcome.reason}; lift {outcome.lift_m:.3f} m{where}")
 
 
@@ -99,6 +101,7 @@ def sim_touch(
     pose: Annotated[Path, typer.Option("--pose", help="Hand pose or transfer result JSON.")],
     part: Annotated[str, typer.Option("--part", help="Body part of the toy to touch (head, rear).")],
     out: Annotated[Path | None, typer.Option("--out", help="Outcome JSON to write.")] = None,
+    video: VideoOption = None,
     hand: HandOption = None,
     quiet: Annotated[bool, typer.Option("--quiet", help="Print nothing.")] = False,
 ) -> None:
@@ -107,12 +110,13 @@ def sim_touch(
     from sparsedff.sim.touch import execute_touch
 
     _file_out(out)
+    video = _video_out(video)
     hand_model = _hand(hand)
     touch_pose, warnings = read_pose(pose, hand_model, clamp=True)
     for w in warnings:
         print(f"sparsedff: warning: {pose}: {w}", file=sys.stderr)
-    outcome = execute_touch(scene, touch_pose, part, hand=hand_model, out=out, source=pose)
-    where = f", wrote {out}" if out is not None else ""
+    outcome = execute_touch(scene, touch_pose, part, hand=hand_model, out=out, source=pose, video=video)
+    where = "".join(f", wrote {p}" for p in (out, video) if p is not None)
     fingers = ", ".join(outcome.fingers_on_part) or "no finger"
     elsewhere = f"; also touches {', '.join(outcome.elsewhere)}" if outcome.elsewhere else ""
     palm = "palm and " if outcome.palm_on_part else ""

@@ -436,7 +436,8 @@ class GraspEnergy:
         with torch.enable_grad():
             terms = self.terms_at(T, q_leaf, object_points, scale, sampled=True)
             grad_T, grad_q = torch.autograd.grad(terms.total(self.weights).sum(), (T, q_leaf))
-        grad_t, grad_R, grad_chain = chain_gradient(self.hand, t, R, q, T.detach(), grad_T)
+        with torch.no_grad():
+            grad_t, grad_R, grad_chain = chain_gradient(self.hand, t, R, q, T.detach(), grad_T)
         return terms.detached(), (grad_t, grad_R, grad_chain + grad_q)
 
     def terms_at(

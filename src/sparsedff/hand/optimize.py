@@ -37,6 +37,11 @@ halving (tested). ``halve_at=()`` runs every restart to the end.
   ``N / N_sub`` so that it estimates the full sum; the final evaluation uses every point;
 * a :class:`~sparsedff.field.field.FeatureField` target is evaluated by
   :class:`~sparsedff.field.fast_query.FastFieldQuery` (see :class:`GraspEnergy`);
+* each iteration's gradient (``config.gradient = "chain"``) comes from autograd down to the
+  link poses and virtual work through the kinematic chain
+  (:meth:`GraspEnergy.terms_and_gradient <sparsedff.hand.energy.GraspEnergy.terms_and_gradient>`,
+  :mod:`sparsedff.hand.chain`), with the feature term's weight gradient as a sampled matrix
+  product; ``"autograd"`` differentiates through everything (the same gradient, other rounding);
 * float32; each iteration runs torch and pykdtree's own OpenMP runtime on two threads or on
   one, whichever was faster when last timed (:class:`~sparsedff.field.threads.AdaptiveThreads`:
   two win on an idle machine, one beside a busy process), or on ``config.threads``.

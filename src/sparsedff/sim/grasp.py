@@ -53,9 +53,9 @@ from sparsedff.sim.handsim import (
     min_jerk,
     open_joints,
     pregrasp_position,
-    render_phases,
     run_phase,
 )
+from sparsedff.sim.video import VideoConfig, VideoRecorder, outcome_caption, render_phases
 
 FloatArray = npt.NDArray[np.float64]
 
@@ -133,6 +133,7 @@ def run_trial(
     config: GraspConfig | None = None,
     notes: list[str] | None = None,
     on_phase: Callable[[str], None] | None = None,
+    on_step: Callable[[str], None] | None = None,
 ) -> GraspOutcome:
     """Execute one validated pose on a built simulation (the state is reset first).
 
@@ -140,7 +141,9 @@ def run_trial(
     outcome does not depend on the ones before it. ``config`` defaults to the one ``sim`` was
     built for; its build-time fields must match it. ``notes`` become the outcome's
     ``warnings``; ``on_phase(name)`` is called at the end of each of :data:`PHASES` (after
-    ``mj_forward``, so ``sim.data`` can be rendered).
+    ``mj_forward``, so ``sim.data`` can be rendered), ``on_step(name)`` after every physics
+    step of each (:meth:`VideoRecorder.step <sparsedff.sim.video.VideoRecorder.step>`; it must
+    not change the state).
     """
     config = config or sim.config
     for key in _BUILD_FIELDS:
@@ -167,7 +170,7 @@ def run_trial(
             table_distance_m=None, joint_error_rad=None, contacts=[], contacts_grasped=[],
             timing_s={"build": sim.build_s, "simulate": time.perf_counter() - t0}, **common,
         )
-    return _lift_test(sim, pose, q_pose, config, on_phase, common, t0)
+    return _lift_test(sim, pose, q_pose, config, (on_phase, on_step), common, t0)
 
 
 def judge_lift(lift_m: float, table_distance_m: float, config: GraspConfig) -> tuple[bool, str]:
@@ -188,8 +191,10 @@ def judge_lift(lift_m: float, table_distance_m: float, config: GraspConfig) -> t
 
 
 def _lift_test(sim: GraspSim, pose: HandPose, q_pose: FloatArray, config: GraspConfig,
-               on_phase: Callable[[str], None] | None, common: dict[str, Any], t0: float) -> GraspOutcome:
-    """Steps 1–5 of the protocol (module docstring) on a pose that passed the penetration check."""
+               watch: tuple[Callable[[str], None] | None, Callable[[str], None] | None],
+               common: dict[str, Any], t0: float) -> GraspOutcome:
+    """Steps 1–5 of the protocol (module docstring) on a pose that passed the penetration
+    check; ``watch`` = ``(on_phase, on_step)`` of :func:`run_trial`."""
     hand = sim.hand
     R = pose.rotation
     q_open = open_joints(hand)
@@ -204,7 +209,7 @@ def _lift_test(sim: GraspSim, pose: HandPose, q_pose: FloatArray, config: GraspC
     lift = np.array([0.0, 0.0, config.lift_height_m])
 
     def run(phase: str, seconds: float, update: Callable[[float], None]) -> None:
-        run_phase(sim, phase, seconds, update, on_phase)
+        run_phase(sim, phase, seconds, update, *watch)
 
     run("settle", config.settle_s, lambda tau: None)
     run("approach", config.approach_s, lambda tau: sim.set_palm_target(p_pre + (p_grasp - p_pre) * min_jerk(tau)))
@@ -247,7 +252,7 @@ def render_trial(
     distance_m: float = 0.45,
     elevation_deg: float = -30.0,
 ) -> tuple[GraspOutcome, npt.NDArray[np.uint8]]:
-    """Run a lift trial and picture it (:func:`render_phases`): one row per phase end in
+    """Run a lift trial and picture it (:func:`~sparsedff.sim.video.render_phases`): one row per phase end in
     ``phases`` (:data:`PHASES`), one column per view."""
     return render_phases(sim, lambda snap: run_trial(sim, pose, config, on_phase=snap), phases, azimuths_deg, size,
                          distance_m, elevation_deg)
@@ -274,6 +279,8 @@ def execute_grasp(
     hand: HandModel | None = None,
     out: str | Path | None = None,
     source: str | Path | None = None,
+    video: str | Path | None = None,
+    video_config: VideoConfig | None = None,
 ) -> GraspOutcome:
     """Execute a hand pose in a simulated scene and judge it (the paper's lift test).
 
@@ -285,10 +292,18 @@ def execute_grasp(
         hand: the hand model (default: the Shadow Hand).
         out: where to write ``OUTCOME.json`` (atomically), if given.
         source: the pose's file, named in errors and recorded in ``inputs``.
+        video: an ``.mp4`` or ``.gif`` to film the trial into
+            (:class:`~sparsedff.sim.video.VideoRecorder`; the outcome is the same without).
+        video_config: its cameras, size and frame rate.
     """
     config = config or GraspConfig()
     hand = hand or load_hand()
     pose, notes = pose.validate(hand, source or "pose", clamp=True)
     gt = load_gt(scene)
     sim = build_grasp_sim(gt, config, hand)
-    return run_trial(sim, pose, config, notes).with_inputs(scene, source, out)
+    if video is None:
+        return run_trial(sim, pose, config, notes).with_inputs(scene, source, out)
+    with VideoRecorder(sim, video, video_config) as recorder:
+        outcome = run_trial(sim, pose, config, notes, on_step=recorder.step)
+        recorder.finish(outcome_caption(outcome.success, outcome.reason, f"lift {100 * outcome.lift_m:.1f} cm"))
+    return outcome.with_inputs(scene, source, out)

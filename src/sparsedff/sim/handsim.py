@@ -529,60 +529,20 @@ def pregrasp_position(pose: HandPose, backoff_m: float, hand: HandModel | None =
 
 
 def run_phase(sim: GraspSim, phase: str, seconds: float, update: Callable[[float], None],
-              on_phase: Callable[[str], None] | None = None) -> None:
-    """Step ``sim`` for ``seconds``, calling ``update(tau)`` with τ ∈ (0, 1] before each step;
-    then ``mj_forward`` and ``on_phase(phase)``."""
+              on_phase: Callable[[str], None] | None = None, on_step: Callable[[str], None] | None = None) -> None:
+    """Step ``sim`` for ``seconds``, calling ``update(tau)`` with τ ∈ (0, 1] before each step
+    and ``on_step(phase)`` after it (a :class:`~sparsedff.sim.video.VideoRecorder`, which only
+    reads the state); then ``mj_forward`` and ``on_phase(phase)``."""
     m, d = sim.model, sim.data
     n = int(round(seconds / m.opt.timestep))
     for k in range(n):
         update((k + 1) / n)
         mujoco.mj_step(m, d)
+        if on_step is not None:
+            on_step(phase)
     mujoco.mj_forward(m, d)
     if on_phase is not None:
         on_phase(phase)
-
-
-def render_phases(
-    sim: GraspSim,
-    execute: Callable[[Callable[[str], None]], T],
-    phases: Sequence[str],
-    azimuths_deg: Sequence[float] = (0.0, 90.0),
-    size: tuple[int, int] = (320, 240),
-    distance_m: float = 0.45,
-    elevation_deg: float = -30.0,
-) -> tuple[T, npt.NDArray[np.uint8]]:
-    """Run ``execute(on_phase)`` (a trial that calls ``on_phase(name)`` at the end of each
-    phase) and picture it: one row per phase in ``phases``, one column per view.
-
-    The views look at the object's centre of mass from ``distance_m`` at ``elevation_deg``
-    (negative: from above) and the given azimuths (MuJoCo's free camera). Only visual geoms
-    are drawn. Returns the trial's result and the (rows·H, columns·W, 3) RGB image.
-    """
-    width, height = size
-    renderer = mujoco.Renderer(sim.model, height=height, width=width)
-    option = mujoco.MjvOption()
-    option.geomgroup[:] = 0
-    option.geomgroup[0] = option.geomgroup[builder.VISUAL_GROUP] = 1
-    rows: list[npt.NDArray[np.uint8]] = []
-
-    def snap(phase: str) -> None:
-        if phase not in phases:
-            return
-        views = []
-        for azimuth in azimuths_deg:
-            camera = mujoco.MjvCamera()
-            camera.lookat[:] = sim.object_centre()
-            camera.distance, camera.azimuth, camera.elevation = distance_m, azimuth, elevation_deg
-            renderer.update_scene(sim.data, camera=camera, scene_option=option)
-            views.append(renderer.render().copy())
-        rows.append(np.concatenate(views, axis=1))
-
-    try:
-        result = execute(snap)
-    finally:
-        renderer.close()
-    image = np.concatenate(rows, axis=0) if rows else np.zeros((0, 0, 3), dtype=np.uint8)
-    return result, image
 
 
 def load_gt(scene: str | Path | dict[str, Any]) -> dict[str, Any]:

@@ -48,7 +48,8 @@ from sparsedff.sim.assets import BodyRegion
 from sparsedff.sim.grasp_config import GraspConfig
 from sparsedff.sim.outcome import ExecutionRecord
 from sparsedff.sim.touch_config import TouchConfig
-from sparsedff.sim.handsim import GraspSim, HAND_PREFIX, build_grasp_sim, load_gt, min_jerk, pregrasp_position, render_phases, run_phase
+from sparsedff.sim.handsim import GraspSim, HAND_PREFIX, build_grasp_sim, load_gt, min_jerk, pregrasp_position, run_phase
+from sparsedff.sim.video import VideoConfig, VideoRecorder, outcome_caption, render_phases
 
 FloatArray = npt.NDArray[np.float64]
 
@@ -163,12 +164,13 @@ TOUCH_PHASES = ("settle", "approach", "press", "dwell")
 
 
 def run_touch(sim: GraspSim, pose: HandPose, part: str, config: TouchConfig | None = None,
-              notes: list[str] | None = None, on_phase: Callable[[str], None] | None = None) -> TouchOutcome:
+              notes: list[str] | None = None, on_phase: Callable[[str], None] | None = None,
+              on_step: Callable[[str], None] | None = None) -> TouchOutcome:
     """Execute one validated pose as a touch of body part ``part`` (the state is reset first).
 
     Like :func:`~sparsedff.sim.grasp.run_trial`, each trial starts from the settled scene;
     ``on_phase(name)`` is called at the end of each of :data:`TOUCH_PHASES` (after
-    ``mj_forward``, so ``sim.data`` can be rendered).
+    ``mj_forward``, so ``sim.data`` can be rendered), ``on_step(name)`` after every physics step.
     """
     config = config or TouchConfig()
     t0 = time.perf_counter()
@@ -214,7 +216,7 @@ def run_touch(sim: GraspSim, pose: HandPose, part: str, config: TouchConfig | No
              (config.press_m / config.press_speed_mps, lambda tau: guarded(p_pose - tau * config.press_m * back)),
              (config.dwell_s, lambda tau: None)]
     for phase, (seconds, update) in zip(TOUCH_PHASES, steps, strict=True):
-        run_phase(sim, phase, seconds, update, on_phase)
+        run_phase(sim, phase, seconds, update, on_phase, on_step)
     contacts = touch_contacts(sim, region)
     success, reason, palm, fingers, elsewhere, depth = judge(hand, contacts, config)
     return TouchOutcome(success=success, reason=reason, max_depth_m=depth, palm_on_part=palm,
@@ -225,7 +227,7 @@ def run_touch(sim: GraspSim, pose: HandPose, part: str, config: TouchConfig | No
 def render_touch(sim: GraspSim, pose: HandPose, part: str, phases: Sequence[str] = ("approach", "dwell"),
                  size: tuple[int, int] = (320, 240), config: TouchConfig | None = None,
                  ) -> tuple[TouchOutcome, npt.NDArray[np.uint8]]:
-    """Run a touch trial and picture it (:func:`~sparsedff.sim.handsim.render_phases`)."""
+    """Run a touch trial and picture it (:func:`~sparsedff.sim.video.render_phases`)."""
     return render_phases(sim, lambda snap: run_touch(sim, pose, part, config, on_phase=snap), phases, size=size)
 
 
@@ -237,6 +239,8 @@ def execute_touch(
     hand: HandModel | None = None,
     out: str | Path | None = None,
     source: str | Path | None = None,
+    video: str | Path | None = None,
+    video_config: VideoConfig | None = None,
 ) -> TouchOutcome:
     """Execute a hand pose as a touch of body part ``part`` in a simulated scene and judge it.
 
@@ -248,9 +252,16 @@ def execute_touch(
         hand: the hand model (default: the Shadow Hand).
         out: where to write the outcome JSON (atomically), if given.
         source: the pose's file, named in errors and recorded in ``inputs``.
+        video: an ``.mp4`` or ``.gif`` to film the trial into (the outcome is the same without).
+        video_config: its cameras, size and frame rate.
     """
     config = config or TouchConfig()
     hand = hand or load_hand()
     pose, notes = pose.validate(hand, source or "pose", clamp=True)
     sim = build_grasp_sim(load_gt(scene), GraspConfig(), hand, builder.PhysicsConfig())
-    return run_touch(sim, pose, part, config, notes).with_inputs(scene, source, out)
+    if video is None:
+        return run_touch(sim, pose, part, config, notes).with_inputs(scene, source, out)
+    with VideoRecorder(sim, video, video_config) as recorder:
+        outcome = run_touch(sim, pose, part, config, notes, on_step=recorder.step)
+        recorder.finish(outcome_caption(outcome.success, outcome.reason, f"the {part}"))
+    return outcome.with_inputs(scene, source, out)

@@ -1,0 +1,227 @@
+"""Pictures and videos of simulated executions.
+
+:func:`render_phases` pictures a trial at the end of some of its phases (the benchmark's
+failure galleries, ``scripts/trial_gallery.py``); a :class:`VideoRecorder` films it.
+
+A :class:`VideoRecorder` watches a trial (:func:`~sparsedff.sim.grasp.run_trial`,
+:func:`~sparsedff.sim.touch.run_touch`): after every physics step it is told the phase, and it
+renders a frame whenever ``1 / fps`` of simulated time has passed, so the video plays in real
+time (0.002 s steps, 30 fps: one frame every 16–17 steps). Rendering only reads the simulation's
+state (``mujoco.Renderer.update_scene``), so a recorded trial has the outcome of an unrecorded
+one, bit for bit (tested). Each frame shows the views side by side (MuJoCo's free camera, fixed
+for the whole trial, looking at a point above the object's starting centre of mass from the
+given azimuths), the phase in the corner, and the last second repeats the final frame with the
+outcome written on it.
+
+The file is written when the recorder is closed, atomically (nothing at the path until it is
+complete): ``.mp4`` through ``imageio`` with the ffmpeg binary of ``imageio-ffmpeg`` (H.264,
+yuv420p), ``.gif`` through Pillow (each frame's colours quantised).
+"""
+
+from __future__ import annotations
+
+from collections.abc import Callable, Sequence
+from pathlib import Path
+from typing import Any, TypeVar
+
+import mujoco
+import numpy as np
+import numpy.typing as npt
+from pydantic import BaseModel, ConfigDict, Field
+
+from sparsedff.atomic import atomic_file
+from sparsedff.errors import InputError
+from sparsedff.sim import builder
+
+#: File suffixes a recorder writes.
+VIDEO_SUFFIXES = (".mp4", ".gif")
+
+T = TypeVar("T")
+
+
+class VideoConfig(BaseModel):
+    """What a :class:`VideoRecorder` draws and how often."""
+
+    model_config = ConfigDict(frozen=True, extra="forbid")
+
+    fps: int = Field(30, ge=1, description="Frames per second of simulated time (the video plays in real time).")
+    width: int = Field(640, ge=16, description="Width of each view, pixels (a multiple of 16 for .mp4).")
+    height: int = Field(480, ge=16, description="Height of each view, pixels (a multiple of 16 for .mp4).")
+    azimuths_deg: tuple[float, ...] = Field(
+        (35.0, 125.0), min_length=1, description="One view per azimuth of MuJoCo's free camera, side by side."
+    )
+    distance_m: float = Field(0.75, gt=0, description="Camera distance from the point it looks at, metres.")
+    look_above_m: float = Field(
+        0.12, description="The cameras look at this far above where the object's centre of mass is at the first "
+        "frame (fixed cameras, so a lift is seen as one)."
+    )
+    elevation_deg: float = Field(-25.0, description="Camera elevation, degrees (negative: from above).")
+    hold_s: float = Field(1.0, ge=0, description="How long the final frame with the outcome is shown, seconds.")
+
+
+def check_video_path(path: str | Path, option: str = "--video") -> Path:
+    """``path`` as a :class:`Path` if its suffix is one a recorder writes; an
+    :class:`~sparsedff.errors.InputError` naming ``option`` otherwise."""
+    p = Path(path)
+    if p.suffix.lower() not in VIDEO_SUFFIXES:
+        raise InputError(option, f"{p}: a video must end in {' or '.join(VIDEO_SUFFIXES)}")
+    if p.exists() and p.is_dir():
+        raise InputError(option, f"{p}: is a directory")
+    return p
+
+
+class VideoRecorder:
+    """Frames of a simulated trial, written to ``path`` on :meth:`close` (module docstring).
+
+    Args:
+        sim: the trial's simulation (a :class:`~sparsedff.sim.handsim.GraspSim`: ``model``,
+            ``data`` and ``object_centre()``).
+        path: ``.mp4`` or ``.gif`` (:func:`check_video_path`).
+        config: cameras, size and frame rate.
+
+    Use :meth:`step` as a trial's ``on_step``, :meth:`finish` with the outcome's caption, and
+    close it (a context manager: the file is written on a clean exit only).
+    """
+
+    def __init__(self, sim: Any, path: str | Path, config: VideoConfig | None = None) -> None:
+        self.path = check_video_path(path)
+        self.config = config or VideoConfig()
+        self.sim = sim
+        self.frames: list[npt.NDArray[np.uint8]] = []
+        self._renderer = mujoco.Renderer(sim.model, height=self.config.height, width=self.config.width)
+        self._option = visual_scene_option()
+        self._next_t: float | None = None
+        self._lookat: npt.NDArray[np.float64] | None = None
+
+    def __enter__(self) -> VideoRecorder:
+        return self
+
+    def __exit__(self, kind: object, value: object, traceback: object) -> None:
+        self._renderer.close()
+        if kind is None:
+            self.write()
+
+    def close(self) -> None:
+        """Release the renderer and write the file."""
+        self.__exit__(None, None, None)
+
+    def step(self, phase: str) -> None:
+        """After a physics step of ``phase``: a frame when ``1 / fps`` of simulated time has passed."""
+        t = float(self.sim.data.time)
+        if self._next_t is not None and t + 1e-9 < self._next_t:
+            return
+        self._next_t = (t if self._next_t is None else self._next_t) + 1.0 / self.config.fps
+        self.frames.append(self._frame(phase))
+
+    def finish(self, caption: str) -> None:
+        """The final frame with ``caption`` (the outcome), shown for ``hold_s``."""
+        frame = self._frame(caption)
+        self.frames.extend([frame] * max(1, int(round(self.config.hold_s * self.config.fps))))
+
+    def _frame(self, text: str) -> npt.NDArray[np.uint8]:
+        c = self.config
+        if self._lookat is None:
+            self._lookat = np.asarray(self.sim.object_centre(), dtype=np.float64) + [0.0, 0.0, c.look_above_m]
+        views = []
+        for azimuth in c.azimuths_deg:
+            camera = mujoco.MjvCamera()
+            camera.lookat[:] = self._lookat
+            camera.distance, camera.azimuth, camera.elevation = c.distance_m, azimuth, c.elevation_deg
+            self._renderer.update_scene(self.sim.data, camera=camera, scene_option=self._option)
+            views.append(self._renderer.render())
+        return _caption(np.concatenate(views, axis=1), text)
+
+    def write(self) -> None:
+        """Write the frames to :attr:`path` (atomically)."""
+        if not self.frames:
+            return
+        suffix = self.path.suffix.lower()
+        with atomic_file(self.path) as tmp:
+            if suffix == ".gif":
+                _write_gif(tmp, self.frames, self.config.fps)
+            else:
+                _write_mp4(tmp, self.frames, self.config.fps)
+
+
+def visual_scene_option() -> mujoco.MjvOption:
+    """A scene option that draws only the visual geoms (group 0 and the hand's visual group),
+    not the collision primitives."""
+    option = mujoco.MjvOption()
+    option.geomgroup[:] = 0
+    option.geomgroup[0] = option.geomgroup[builder.VISUAL_GROUP] = 1
+    return option
+
+
+def render_phases(
+    sim: Any,
+    execute: Callable[[Callable[[str], None]], T],
+    phases: Sequence[str],
+    azimuths_deg: Sequence[float] = (0.0, 90.0),
+    size: tuple[int, int] = (320, 240),
+    distance_m: float = 0.45,
+    elevation_deg: float = -30.0,
+) -> tuple[T, npt.NDArray[np.uint8]]:
+    """Run ``execute(on_phase)`` (a trial that calls ``on_phase(name)`` at the end of each
+    phase) and picture it: one row per phase in ``phases``, one column per view.
+
+    The views look at the object's centre of mass from ``distance_m`` at ``elevation_deg``
+    (negative: from above) and the given azimuths (MuJoCo's free camera). Only visual geoms
+    are drawn. Returns the trial's result and the (rows·H, columns·W, 3) RGB image.
+    """
+    width, height = size
+    renderer = mujoco.Renderer(sim.model, height=height, width=width)
+    option = visual_scene_option()
+    rows: list[npt.NDArray[np.uint8]] = []
+
+    def snap(phase: str) -> None:
+        if phase not in phases:
+            return
+        views = []
+        for azimuth in azimuths_deg:
+            camera = mujoco.MjvCamera()
+            camera.lookat[:] = sim.object_centre()
+            camera.distance, camera.azimuth, camera.elevation = distance_m, azimuth, elevation_deg
+            renderer.update_scene(sim.data, camera=camera, scene_option=option)
+            views.append(renderer.render().copy())
+        rows.append(np.concatenate(views, axis=1))
+
+    try:
+        result = execute(snap)
+    finally:
+        renderer.close()
+    image = np.concatenate(rows, axis=0) if rows else np.zeros((0, 0, 3), dtype=np.uint8)
+    return result, image
+
+
+def outcome_caption(success: bool, reason: str, detail: str) -> str:
+    """An outcome as a video's last caption: ``success: lifted (lift 18.6 cm)``."""
+    return f"{'success' if success else 'failure'}: {reason} ({detail})"
+
+
+def _caption(frame: npt.NDArray[np.uint8], text: str) -> npt.NDArray[np.uint8]:
+    """``frame`` with ``text`` in white on a dark band at the top left."""
+    from PIL import Image, ImageDraw, ImageFont
+
+    image = Image.fromarray(frame)
+    draw = ImageDraw.Draw(image)
+    font = ImageFont.load_default(size=max(12, frame.shape[0] // 24))
+    left, top, right, bottom = draw.textbbox((10, 8), text, font=font)
+    draw.rectangle((left - 6, top - 4, right + 6, bottom + 4), fill=(0, 0, 0))
+    draw.text((10, 8), text, fill=(255, 255, 255), font=font)
+    return np.asarray(image)
+
+
+def _write_mp4(path: Path, frames: list[npt.NDArray[np.uint8]], fps: int) -> None:
+    import imageio.v2 as imageio
+
+    with imageio.get_writer(path, format="FFMPEG", mode="I", fps=fps, codec="libx264", pixelformat="yuv420p",
+                            quality=6, macro_block_size=16, ffmpeg_log_level="error") as writer:
+        for frame in frames:
+            writer.append_data(frame)
+
+
+def _write_gif(path: Path, frames: list[npt.NDArray[np.uint8]], fps: int) -> None:
+    from PIL import Image
+
+    images = [Image.fromarray(f).convert("P", palette=Image.Palette.ADAPTIVE) for f in frames]
+    images[0].save(path, format="GIF", save_all=True, append_images=images[1:], duration=round(1000 / fps), loop=0)
