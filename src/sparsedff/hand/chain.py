@@ -47,6 +47,7 @@ class _ChainConstants:
     link: torch.Tensor  # (J,) long, the link each joint moves
     axis_anchor: torch.Tensor  # (J, 4, 2): each joint's axis (w = 0) and anchor (w = 1), link frame
     hinge: torch.Tensor  # (J,) bool
+    reference: torch.Tensor  # (J,) each joint's value at the MJCF pose (qpos0)
     levels: tuple[tuple[torch.Tensor, torch.Tensor], ...]  # (links, their parents), deepest first
     later: tuple[tuple[torch.Tensor, torch.Tensor], ...]  # per step s ≥ 1: (joints, the joint s slots after each)
     vex_plus: torch.Tensor  # (3,) long, :data:`_VEX_PLUS`
@@ -93,6 +94,7 @@ def _constants(hand: HandModel, dtype: torch.dtype, device: torch.device) -> _Ch
         axis_anchor=torch.as_tensor(np.stack([np.c_[axis, np.zeros(n)], np.c_[anchor, np.ones(n)]], axis=-1),
                                     dtype=dtype, device=device),
         hinge=torch.as_tensor([j.type == "hinge" for j in joints], dtype=torch.bool, device=device),
+        reference=torch.as_tensor([j.reference for j in joints], dtype=dtype, device=device),
         levels=tuple((index(np.flatnonzero(depth == d)), index(parents[depth == d]))
                      for d in range(int(depth.max(initial=0)), 0, -1)),
         later=tuple((index(a), index(b)) for a, b in _later_joints(hand)),
@@ -133,17 +135,17 @@ def _vex(M: torch.Tensor, c: _ChainConstants) -> torch.Tensor:
     return M.index_select(-1, c.vex_plus) - M.index_select(-1, c.vex_minus)
 
 
-def _undo_later_joints(hand: HandModel, q: torch.Tensor, c: _ChainConstants) -> torch.Tensor:
+def _undo_later_joints(q: torch.Tensor, c: _ChainConstants) -> torch.Tensor:
     """(B, J, 4, 2) each joint's axis and anchor in its link frame *after* the later joints of
     its body: the inverse motions of those joints applied in turn (:func:`chain_gradient`)."""
     v = c.axis_anchor.expand(q.shape[0], -1, -1, -1).clone()
-    theta = q - torch.as_tensor([j.reference for j in hand.joints], dtype=q.dtype, device=q.device)
+    theta = q - c.reference
     for joints, later in c.later:
         x = v.index_select(1, joints)[..., :3, :]  # (B, n, 3, 2)
         w = c.axis_anchor.index_select(0, later)  # (n, 4, 2)
         a, o = w[:, :3, 0].unsqueeze(-1), w[:, :3, 1].unsqueeze(-1)  # (n, 3, 1)
         th = theta.index_select(1, later)[..., None, None]  # (B, n, 1, 1)
-        point = torch.tensor([0.0, 1.0], dtype=q.dtype, device=q.device)  # axis: direction, anchor: point
+        point = w[:, 3:, :]  # (n, 1, 2) the homogeneous w: 0 for the axis (a direction), 1 for the anchor
         rel = x - o * point
         cos, sin = torch.cos(-th), torch.sin(-th)
         turned = rel * cos + sin * torch.linalg.cross(a.expand_as(rel), rel, dim=-2) + (1 - cos) * (a * rel).sum(-2, True) * a
@@ -168,7 +170,7 @@ def chain_gradient(
     """
     c = _constants(hand, T.dtype, T.device)
     sub = subtree_sums(hand, link_wrenches(T, grad_T))  # (B, L, 12): f, then M row-major
-    local = c.axis_anchor if not c.later else _undo_later_joints(hand, q, c)
+    local = c.axis_anchor if not c.later else _undo_later_joints(q, c)
     axis_anchor = T.index_select(1, c.link)[..., :3, :] @ local  # (B, J, 3, 2): world axis, anchor
     axis, anchor = axis_anchor[..., 0], axis_anchor[..., 1]
     at_joint = sub.index_select(1, c.link)

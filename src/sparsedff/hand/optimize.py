@@ -434,10 +434,10 @@ def _iterate(
             if chain:
                 terms, grads = energy.terms_and_gradient(t.detach(), R.detach(), q.detach(), problem.objects, problem.scale)
                 torch.autograd.backward((t, R, q), grads)
-                total = terms.total(energy.weights)
             else:
                 terms = energy.terms(t, R, q, problem.objects, problem.scale)
-                total = terms.total(energy.weights)
+            total = terms.total(energy.weights)
+            if not chain:
                 total.sum().backward()
             last = total.detach().numpy().astype(np.float64)
             records.record(it, run.active, terms, last)

@@ -55,7 +55,7 @@ from sparsedff.sim.handsim import (
     pregrasp_position,
     run_phase,
 )
-from sparsedff.sim.video import VideoConfig, VideoRecorder, outcome_caption, render_phases
+from sparsedff.sim.video import VideoConfig, filmed, outcome_caption, render_phases
 
 FloatArray = npt.NDArray[np.float64]
 
@@ -301,9 +301,6 @@ def execute_grasp(
     pose, notes = pose.validate(hand, source or "pose", clamp=True)
     gt = load_gt(scene)
     sim = build_grasp_sim(gt, config, hand)
-    if video is None:
-        return run_trial(sim, pose, config, notes).with_inputs(scene, source, out)
-    with VideoRecorder(sim, video, video_config) as recorder:
-        outcome = run_trial(sim, pose, config, notes, on_step=recorder.step)
-        recorder.finish(outcome_caption(outcome.success, outcome.reason, f"lift {100 * outcome.lift_m:.1f} cm"))
+    outcome = filmed(sim, video, video_config, lambda on_step: run_trial(sim, pose, config, notes, on_step=on_step),
+                     lambda o: outcome_caption(o.success, o.reason, f"lift {100 * o.lift_m:.1f} cm"))
     return outcome.with_inputs(scene, source, out)

@@ -49,7 +49,7 @@ from sparsedff.sim.grasp_config import GraspConfig
 from sparsedff.sim.outcome import ExecutionRecord
 from sparsedff.sim.touch_config import TouchConfig
 from sparsedff.sim.handsim import GraspSim, HAND_PREFIX, build_grasp_sim, load_gt, min_jerk, pregrasp_position, run_phase
-from sparsedff.sim.video import VideoConfig, VideoRecorder, outcome_caption, render_phases
+from sparsedff.sim.video import VideoConfig, filmed, outcome_caption, render_phases
 
 FloatArray = npt.NDArray[np.float64]
 
@@ -259,9 +259,6 @@ def execute_touch(
     hand = hand or load_hand()
     pose, notes = pose.validate(hand, source or "pose", clamp=True)
     sim = build_grasp_sim(load_gt(scene), GraspConfig(), hand, builder.PhysicsConfig())
-    if video is None:
-        return run_touch(sim, pose, part, config, notes).with_inputs(scene, source, out)
-    with VideoRecorder(sim, video, video_config) as recorder:
-        outcome = run_touch(sim, pose, part, config, notes, on_step=recorder.step)
-        recorder.finish(outcome_caption(outcome.success, outcome.reason, f"the {part}"))
+    outcome = filmed(sim, video, video_config, lambda on_step: run_touch(sim, pose, part, config, notes, on_step=on_step),
+                     lambda o: outcome_caption(o.success, o.reason, f"the {part}"))
     return outcome.with_inputs(scene, source, out)

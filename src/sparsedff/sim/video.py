@@ -193,6 +193,18 @@ def render_phases(
     return result, image
 
 
+def filmed(sim: Any, path: str | Path | None, config: VideoConfig | None,
+           trial: Callable[[Callable[[str], None] | None], T], caption: Callable[[T], str]) -> T:
+    """``trial(on_step)`` run as it is when ``path`` is ``None``, else filmed into ``path``
+    (``on_step`` a :class:`VideoRecorder`'s, the last frames captioned ``caption(outcome)``)."""
+    if path is None:
+        return trial(None)
+    with VideoRecorder(sim, path, config) as recorder:
+        outcome = trial(recorder.step)
+        recorder.finish(caption(outcome))
+    return outcome
+
+
 def outcome_caption(success: bool, reason: str, detail: str) -> str:
     """An outcome as a video's last caption: ``success: lifted (lift 18.6 cm)``."""
     return f"{'success' if success else 'failure'}: {reason} ({detail})"
