@@ -8,6 +8,7 @@ from pathlib import Path
 
 import numpy as np
 import pytest
+from PIL import Image
 
 from sparsedff.bench import grasp as G
 from sparsedff.bench.cache import SceneCache
@@ -113,10 +114,14 @@ def test_a_touch_task_runs_end_to_end_and_is_judged_by_the_part_it_touches(tmp_p
     path.write_text(TOUCH_SUITE)
     out = tmp_path / "run"
     settings = TINY.model_copy(update={"touch": TouchConfig(press_m=0.02), "videos": True})  # --touch press_m=0.02 --videos
-    results = G.main_run(out, path, ["dff"], trials=1, settings=settings, quiet=True)
+    results = G.main_run(out, path, ["dff"], trials=1, settings=settings, quiet=True, html=True)
     (row,) = results["rows"]
     video = out / "videos" / "caress" / "000-dff.mp4"
     assert video.stat().st_size > 10_000 and video.read_bytes() == Layout(out / "work").video("caress", 0, "dff").read_bytes()
+    picture = np.asarray(Image.open(video.with_suffix(".png")).convert("RGB"))
+    assert picture.shape == (480, 1280, 3) and picture.std() > 10, "the video's final frame beside it"
+    page = (out / "report.html").read_text()
+    assert '<a href="videos/caress/000-dff.mp4">video</a>' in page and 'href="videos/caress/000-dff.png"' in page
     assert results["config"]["settings"]["touch"]["press_m"] == 0.02
     assert row["trials"] == 1 and row["median_lift_m"] is None and results["config"]["prepared"][0]["demo"] == "stored"
     layout = Layout(out / "work")

@@ -380,3 +380,28 @@ def test_a_preparation_that_loses_its_worker_every_time_costs_its_tasks_not_the_
     assert "its worker was lost on every attempt (WorkerCrashedError: lost)" in results["failed_tasks"]["bad"]
     by_task = {r["task"]: r for r in results["rows"]}
     assert by_task["good"]["trials"] == 1 and by_task["bad"]["trials"] == 0
+
+
+@pytest.mark.slow
+def test_ray_brings_back_each_trials_video(ray_instance, local_run, suite_path, tmp_path):
+    """``--videos`` on Ray: the trial folder a worker returns holds its video, which the driver
+    copies to ``OUT/videos`` with its final frame; the outcomes are those of the unfilmed run."""
+    out = tmp_path / "run"
+    settings = TINY.model_copy(update={"videos": True})
+    results = G.main_run(out, suite_path, ["dff"], trials=1, tasks=["box", "other"], workers=2, settings=settings,
+                         quiet=True, executor="ray", html=True)
+    assert results["config"]["executor"] == "ray" and results["config"]["settings"]["videos"] is True
+    unfilmed = {(r["task"], r["trial"]): r for r in _records(local_run[0])}
+    for record in _records(out):
+        assert record["success"] == unfilmed[(record["task"], record["trial"])]["success"]
+        assert record["reason"] == unfilmed[(record["task"], record["trial"])]["reason"]
+    for task in ("box", "other"):
+        video = out / "videos" / task / "000-dff.mp4"
+        assert video.stat().st_size > 10_000 and video.with_suffix(".png").is_file()
+        assert video.read_bytes() == Layout(out / "work").video(task, 0, "dff").read_bytes()
+        assert f'href="videos/{task}/000-dff.mp4"' in (out / "report.html").read_text()
+
+
+def _records(out: Path) -> list[dict]:
+    """The ``dff`` trial records of a run."""
+    return [json.loads(p.read_text()) for p in sorted((out / "work" / "trials").rglob("dff.json"))]

@@ -5,26 +5,18 @@ screenshot is not blank."""
 from __future__ import annotations
 
 import json
-import os
 import re
 import shutil
-import subprocess
 from pathlib import Path
 
 import numpy as np
 import pytest
-from PIL import Image
+from chromium import body_attributes, needs_chromium, screenshot, with_probe
 
 from sparsedff.cli import main
 from sparsedff.sim.demo_store import demo_path
 
-CHROMIUM = shutil.which("chromium") or shutil.which("chromium-browser")
-if CHROMIUM is None and os.environ.get("CI"):
-    raise RuntimeError("CI needs headless Chromium for the browser tests (setup.sh pytest installs it)")
-pytestmark = pytest.mark.skipif(CHROMIUM is None, reason="no Chromium (run the tests through ./setup.sh pytest)")
-
-FLAGS = ["--headless=new", "--no-sandbox", "--disable-gpu", "--use-angle=swiftshader", "--enable-unsafe-swiftshader",
-         "--virtual-time-budget=15000", "--window-size=1000,700", "--hide-scrollbars"]
+pytestmark = needs_chromium
 
 #: Test-side instrumentation, put at the top of a copy of the page: errors and what was drawn.
 PROBE = """<script>
@@ -42,16 +34,8 @@ window.addEventListener('load', () => setTimeout(() => {
 
 def open_in_chromium(page: Path, tmp: Path) -> tuple[dict, np.ndarray]:
     """Load ``page`` (a copy with :data:`PROBE`) and return the probe's findings and a screenshot."""
-    probed = tmp / f"probed_{page.name}"
-    probed.write_text(page.read_text(encoding="utf-8").replace("<head>", "<head>" + PROBE, 1), encoding="utf-8")
-    url = probed.resolve().as_uri()
-    dom = subprocess.run([CHROMIUM, *FLAGS, "--dump-dom", url], capture_output=True, text=True, timeout=180).stdout
-    body = re.search(r"<body([^>]*)>", dom)
-    assert body, "the page did not load"
-    attrs = dict(re.findall(r'data-([a-z]+)="([^"]*)"', body.group(1)))
-    shot = tmp / f"{page.stem}.png"
-    subprocess.run([CHROMIUM, *FLAGS, f"--screenshot={shot}", url], capture_output=True, timeout=180, check=True)
-    return attrs, np.asarray(Image.open(shot).convert("RGB"))
+    url = with_probe(page, PROBE, tmp / f"probed_{page.name}")
+    return body_attributes(url), screenshot(url, tmp / f"{page.stem}.png")
 
 
 @pytest.fixture(scope="module")

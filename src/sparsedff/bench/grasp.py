@@ -179,17 +179,27 @@ def main_run(
     return results
 
 
-def _copy_videos(out: Path, records: Sequence[dict[str, Any]], layout: Layout) -> None:
-    """Each trial's video (``--videos``) as ``OUT/videos/<task>/<trial>-<method>.mp4``, each atomically."""
+def _copy_videos(out: Path, records: Sequence[dict[str, Any]], layout: Layout) -> dict[tuple[str, int, str], str]:
+    """Each trial's video (``--videos``) as ``OUT/videos/<task>/<trial>-<method>.mp4`` and its
+    final frame, the outcome written on it, as ``….png`` beside it, each atomically. Returns the
+    videos' paths relative to ``out`` by (task, trial, method)."""
     import shutil
 
+    from sparsedff.sim.video import final_frame
+    from sparsedff.viz.render import save_png
+
+    copied = {}
     for r in records:
         video = layout.video(r["task"], r["trial"], r["method"])
         if video.is_file():
-            target = out / "videos" / r["task"] / f"{r['trial']:03d}-{r['method']}.mp4"
+            name = Path("videos") / r["task"] / f"{r['trial']:03d}-{r['method']}.mp4"
+            target = out / name
             target.parent.mkdir(parents=True, exist_ok=True)
             with atomic_file(target) as tmp:
                 shutil.copyfile(video, tmp)
+            save_png(final_frame(video), target.with_suffix(".png"))
+            copied[(r["task"], r["trial"], r["method"])] = name.as_posix()
+    return copied
 
 
 def select_tasks(suite: Suite, tasks: Sequence[str] | None, trials: int | None, seed_offset: int) -> list[TaskSpec]:
@@ -246,15 +256,15 @@ def _execute(suite: Suite, methods: Sequence[str], settings: RunSettings, layout
 
 def _write_results(out: Path, results: dict[str, Any], report: str, records: Sequence[dict[str, Any]], layout: Layout,
                    html: bool, videos: bool) -> None:
-    """``results.json``, ``report.md``, with ``html`` ``report.html`` (the table and a pictured
-    trial per task and method) and with ``videos`` the trials' videos under ``OUT/videos``
-    (:func:`_copy_videos`), each file atomically, in that order."""
+    """``results.json``, ``report.md``, with ``videos`` the trials' videos and final frames under
+    ``OUT/videos`` (:func:`_copy_videos`), and with ``html`` ``report.html`` (the table, a
+    pictured trial per task and method, every trial's outcome with links to its video and
+    picture), each file atomically, in that order."""
     write_json(out / "results.json", results)
     with atomic_file(out / "report.md") as tmp:
         tmp.write_text(report)
+    copied = _copy_videos(out, records, layout) if videos else {}
     if html:
-        from sparsedff.viz.html import benchmark_html
+        from sparsedff.viz.html import benchmark_html, trial_rows
 
-        benchmark_html(results, out / "report.html", trial_gallery(records, layout))
-    if videos:
-        _copy_videos(out, records, layout)
+        benchmark_html(results, out / "report.html", trial_gallery(records, layout), trial_rows(records, copied))

@@ -8,8 +8,8 @@ that fail or are interrupted leave no partial output behind: both signals unwind
 (:mod:`sparsedff.interrupt`), so the temporary outputs are removed and the previous ones stay.
 
 The commands live in one module per group: :mod:`~sparsedff.cli.pipeline` (``demo``, ``fit``,
-``corr``, ``transfer``), :mod:`~sparsedff.cli.sim`, :mod:`~sparsedff.cli.scene`,
-:mod:`~sparsedff.cli.bench` and :mod:`~sparsedff.cli.viz`; what they share is in
+``corr``, ``transfer``), :mod:`~sparsedff.cli.view` (``view``), :mod:`~sparsedff.cli.sim`,
+:mod:`~sparsedff.cli.scene`, :mod:`~sparsedff.cli.bench` and :mod:`~sparsedff.cli.viz`; what they share is in
 :mod:`~sparsedff.cli._common`. Heavy modules (torch, mujoco) are imported inside the commands,
 so that ``import sparsedff.cli`` stays light.
 """
@@ -28,6 +28,7 @@ from sparsedff.cli.bench import bench_app
 from sparsedff.cli.pipeline import corr_command, demo_command, fit_command, transfer_command
 from sparsedff.cli.scene import scene_app
 from sparsedff.cli.sim import sim_app
+from sparsedff.cli.view import view_command
 from sparsedff.cli.viz import viz_app
 from sparsedff.errors import InputError, environment_fault
 from sparsedff.interrupt import Interrupted, raise_interrupted, signal_actions
@@ -43,6 +44,7 @@ app.command("demo")(demo_command)
 app.command("fit")(fit_command)
 app.command("corr")(corr_command)
 app.command("transfer")(transfer_command)
+app.command("view")(view_command)
 app.add_typer(sim_app, name="sim")
 app.add_typer(scene_app, name="scene")
 app.add_typer(bench_app, name="bench")

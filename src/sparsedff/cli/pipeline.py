@@ -36,24 +36,26 @@ def demo_command(
     trial: Annotated[int, typer.Option(help="Which target placement of the bowl1_to_mug task.")] = 0,
     method: Annotated[str, typer.Option(help=f"Named method: {', '.join(METHOD_NAMES)}.")] = DEFAULT_METHOD,
     video: VideoOption = None,
+    no_video: Annotated[bool, typer.Option("--no-video", help="Do not film the execution (the report shows no video).")] = False,
     hand: HandOption = None,
     quiet: Annotated[bool, typer.Option("--quiet", help="Print nothing.")] = False,
 ) -> None:
-    """The whole pipeline on Bowl1 → Mug: render, demo, fit, transfer, execute; print success."""
+    """The whole pipeline on Bowl1 → Mug: render, demo, fit, transfer, execute (filmed); write report.html."""
     from sparsedff.cli.settings import settings_of
     from sparsedff.end_to_end import DemoSettings, run_demo
 
-    settings = settings_of(DemoSettings, trial=trial, method=method, hand=_hand(hand).spec)
+    settings = settings_of(DemoSettings, trial=trial, method=method, hand=_hand(hand).spec, film=not no_video)
     if quick:
-        settings = DemoSettings.quick(settings.trial, settings.method, settings.hand)
+        settings = DemoSettings.quick(settings.trial, settings.method, settings.hand, settings.film)
     summary = run_demo(out, settings, log=lambda m: _say(quiet, m), video=_video_out(video))
     p = summary["paths"]
     verdict = "success" if summary["success"] else "failure"
     _say(quiet, f"{summary['task']}: {verdict} ({summary['reason']}, lift {100 * summary['lift_m']:.1f} cm) "
                f"in {sum(summary['timing_s'].values()):.0f} s")
-    for key in ("source", "target", "model", "result", "outcome", "summary", "video"):
+    for key in ("source", "target", "model", "result", "outcome", "video", "summary"):
         if key in p:
             _say(quiet, f"  {key:8s} {p[key]}")
+    _say(quiet, f"  report   {p['report']}")
 
 
 def fit_command(

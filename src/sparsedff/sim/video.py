@@ -32,6 +32,7 @@ from pydantic import BaseModel, ConfigDict, Field
 from sparsedff.atomic import atomic_file
 from sparsedff.errors import InputError
 from sparsedff.sim import builder
+from sparsedff.raster import caption
 
 #: File suffixes a recorder writes.
 VIDEO_SUFFIXES = (".mp4", ".gif")
@@ -129,7 +130,7 @@ class VideoRecorder:
             camera.distance, camera.azimuth, camera.elevation = c.distance_m, azimuth, c.elevation_deg
             self._renderer.update_scene(self.sim.data, camera=camera, scene_option=self._option)
             views.append(self._renderer.render())
-        return _caption(np.concatenate(views, axis=1), text)
+        return caption(np.concatenate(views, axis=1), text)
 
     def write(self) -> None:
         """Write the frames to :attr:`path` (atomically)."""
@@ -141,6 +142,27 @@ class VideoRecorder:
                 _write_gif(tmp, self.frames, self.config.fps)
             else:
                 _write_mp4(tmp, self.frames, self.config.fps)
+
+
+def final_frame(path: str | Path) -> npt.NDArray[np.uint8]:
+    """The last frame of a video written by a :class:`VideoRecorder` (the outcome's caption on
+    it), (H, W, 3) uint8."""
+    import imageio.v2 as imageio
+
+    path = Path(path)
+    if path.suffix.lower() == ".gif":
+        from PIL import Image, ImageSequence
+
+        with Image.open(path) as image:
+            frames = list(ImageSequence.Iterator(image))
+            return np.asarray(frames[-1].convert("RGB"))
+    last = None
+    with imageio.get_reader(path, format="FFMPEG") as reader:
+        for frame in reader:
+            last = frame
+    if last is None:
+        raise InputError(path, "a video with no frames")
+    return np.asarray(last)
 
 
 def visual_scene_option() -> mujoco.MjvOption:
@@ -208,19 +230,6 @@ def filmed(sim: Any, path: str | Path | None, config: VideoConfig | None,
 def outcome_caption(success: bool, reason: str, detail: str) -> str:
     """An outcome as a video's last caption: ``success: lifted (lift 18.6 cm)``."""
     return f"{'success' if success else 'failure'}: {reason} ({detail})"
-
-
-def _caption(frame: npt.NDArray[np.uint8], text: str) -> npt.NDArray[np.uint8]:
-    """``frame`` with ``text`` in white on a dark band at the top left."""
-    from PIL import Image, ImageDraw, ImageFont
-
-    image = Image.fromarray(frame)
-    draw = ImageDraw.Draw(image)
-    font = ImageFont.load_default(size=max(12, frame.shape[0] // 24))
-    left, top, right, bottom = draw.textbbox((10, 8), text, font=font)
-    draw.rectangle((left - 6, top - 4, right + 6, bottom + 4), fill=(0, 0, 0))
-    draw.text((10, 8), text, fill=(255, 255, 255), font=font)
-    return np.asarray(image)
 
 
 def _write_mp4(path: Path, frames: list[npt.NDArray[np.uint8]], fps: int) -> None:

@@ -9,6 +9,7 @@
 
 from __future__ import annotations
 
+from collections.abc import Mapping, Sequence
 from pathlib import Path
 from typing import Any
 
@@ -16,6 +17,7 @@ import numpy as np
 import numpy.typing as npt
 
 from sparsedff.viz.colors import PRUNED_RGB, similarity_colors
+from sparsedff.viz.mesh_render import posed_hand_mesh, view_direction
 
 
 def _rgb(colors: npt.ArrayLike) -> list[str]:
@@ -33,20 +35,12 @@ def _points(points: npt.ArrayLike, colors: npt.ArrayLike, name: str, visible: bo
 
 
 def hand_mesh(hand: Any, pose: Any, color: str, name: str, scene: str = "scene") -> Any:
-    """A plotly ``Mesh3d`` of the hand's visual meshes at ``pose`` (posed by our FK)."""
+    """A plotly ``Mesh3d`` of the hand's visual meshes at ``pose``
+    (:func:`~sparsedff.viz.mesh_render.posed_hand_mesh`)."""
     import plotly.graph_objects as go
-    import torch
 
-    p, R, q = pose.to_arrays(hand)
-    with torch.no_grad():
-        T = hand.forward(torch.as_tensor(p)[None], torch.as_tensor(R)[None], torch.as_tensor(q)[None])[0].numpy()
-    vertices, faces, offset = [], [], 0
-    for mesh in hand.surface_meshes():
-        Tl = T[mesh.link]
-        vertices.append(np.asarray(mesh.vertices) @ Tl[:3, :3].T + Tl[:3, 3])
-        faces.append(np.asarray(mesh.faces) + offset)
-        offset += len(mesh.vertices)
-    v, f = np.concatenate(vertices), np.concatenate(faces)
+
+    v, f = posed_hand_mesh(hand, pose)
     return go.Mesh3d(x=v[:, 0], y=v[:, 1], z=v[:, 2], i=f[:, 0], j=f[:, 1], k=f[:, 2], color=color, opacity=0.85,
                      name=name, scene=scene, flatshading=True, hoverinfo="name")
 
@@ -60,7 +54,11 @@ def _write(fig: Any, path: Path) -> Path:
     return path
 
 
-_SCENE = {"aspectmode": "data", "xaxis": {"visible": False}, "yaxis": {"visible": False}, "zaxis": {"visible": False}}
+#: Plotly's 3D scene: axes hidden, equal scales, and the camera of the rendered pictures
+#: (:func:`~sparsedff.viz.mesh_render.view_direction`; plotly's eye is that direction in its
+#: normalised scene coordinates, at about its default distance).
+_SCENE = {"aspectmode": "data", "xaxis": {"visible": False}, "yaxis": {"visible": False}, "zaxis": {"visible": False},
+          "camera": {"eye": dict(zip("xyz", (2.0 * view_direction()).round(4).tolist(), strict=True)), "up": {"x": 0, "y": 0, "z": 1}}}
 
 
 def field_html(model: Any, views: Any, path: Path, title: str = "sparsedff field") -> Path:
@@ -125,10 +123,44 @@ def transfer_html(model: Any, source_points: Any, source_colors: Any, target_poi
     return _write(fig, path)
 
 
-def benchmark_html(results: dict[str, Any], path: Path, gallery: dict[str, npt.NDArray[np.uint8]] | None = None) -> Path:
+def trial_rows(records: Sequence[Mapping[str, Any]], videos: Mapping[tuple[str, int, str], str]) -> list[dict[str, Any]]:
+    """One row per trial record for :func:`benchmark_html`: task, trial, method, the outcome in
+    words and, where the trial was filmed, its video's path relative to the report (``videos``,
+    by (task, trial, method); its final frame is the ``.png`` beside it)."""
+    rows = []
+    for r in sorted(records, key=lambda r: (r["task"], r["trial"], r["method"])):
+        lift = r.get("lift_m")
+        outcome = f"{'success' if r['success'] else 'failure'}: {r['reason']}" + ("" if lift is None else f", lift {100 * lift:.1f} cm")
+        rows.append({"task": r["task"], "trial": r["trial"], "method": r["method"], "outcome": outcome,
+                     "video": videos.get((r["task"], r["trial"], r["method"]))})
+    return rows
+
+
+def _trials_table(trials: Sequence[Mapping[str, Any]]) -> str:
+    """Every trial's outcome, with links to its video and picture where it was filmed."""
+    import html as html_lib
+
+    if not trials:
+        return ""
+    body = []
+    for t in trials:
+        links = "—"
+        if t.get("video"):
+            video = html_lib.escape(t["video"], quote=True)
+            picture = html_lib.escape(str(Path(t["video"]).with_suffix(".png").as_posix()), quote=True)
+            links = f'<a href="{video}">video</a> · <a href="{picture}">picture</a>'
+        body.append(f"<tr><td>{html_lib.escape(t['task'])}</td><td>{t['trial']}</td><td>{html_lib.escape(t['method'])}</td>"
+                    f"<td>{html_lib.escape(t['outcome'])}</td><td>{links}</td></tr>")
+    return ("<h2>Every trial</h2><table class='trials'><tr><th>task</th><th>trial</th><th>method</th><th>outcome</th>"
+            f"<th>execution</th></tr>{''.join(body)}</table>")
+
+
+def benchmark_html(results: dict[str, Any], path: Path, gallery: dict[str, npt.NDArray[np.uint8]] | None = None,
+                   trials: Sequence[Mapping[str, Any]] = ()) -> Path:
     """A benchmark report: the success table shaped like the paper's (rows = methods, columns =
-    tasks, the paper's rate in brackets), a grouped bar chart against the paper's numbers, and a
-    gallery of trial pictures (``gallery``: caption → RGB image, embedded as PNG)."""
+    tasks, the paper's rate in brackets), a grouped bar chart against the paper's numbers, a
+    gallery of trial pictures (``gallery``: caption → RGB image, embedded as PNG) and every
+    trial's outcome with links to its video and picture (``trials``: :func:`trial_rows`)."""
     import base64
     import html as html_lib
     import io
@@ -182,7 +214,8 @@ def benchmark_html(results: dict[str, Any], path: Path, gallery: dict[str, npt.N
     page = (f"<!DOCTYPE html><html><head><meta charset='utf-8'><title>{html_lib.escape(results['suite'])}</title>"
             f"<style>{style}</style></head><body><h1>Benchmark {html_lib.escape(results['suite'])}</h1>"
             "<p>Success rate in % over the trials in simulation; the paper's real-robot rate in brackets.</p>"
-            f"{table}<h2>Against the paper</h2>{chart}<h2>Trials</h2>{''.join(pictures) or '<p>none</p>'}</body></html>")
+            f"{table}<h2>Against the paper</h2>{chart}<h2>Trials</h2>{''.join(pictures) or '<p>none</p>'}"
+            f"{_trials_table(trials)}</body></html>")
     from sparsedff.atomic import atomic_file
 
     with atomic_file(Path(path)) as tmp:

@@ -2,11 +2,12 @@
 where the restarts ended, and the energy terms over the iterations.
 
 Pictures (PNG, under ``out``): ``source_demo.png`` (the source cloud in its colours, the demo
-hand's surface in orange), ``target_result.png`` (the target cloud, the optimised hand in blue,
-the final palm positions of all restarts as black dots, the best one's path in grey),
-``energy.png`` (each unweighted energy term of the best restart per iteration; needs a result
-written with ``transfer --record``) and ``transfer.png`` (all in one). Hand surfaces are the
-hand model's visual meshes posed by our FK.
+hand in orange), ``target_result.png`` (the target cloud, the optimised hand in blue, the final
+palm positions of all restarts as black balls, the best one's path in grey), ``energy.png``
+(each unweighted energy term of the best restart per iteration; needs a result written with
+``transfer --record``) and ``transfer.png`` (all in one). The hands are the hand model's visual
+meshes posed by our FK and the clouds small spheres, rendered by MuJoCo
+(:func:`sparsedff.viz.mesh_render.render_view`) from the viewpoint of the HTML report.
 """
 
 from __future__ import annotations
@@ -19,24 +20,12 @@ import numpy as np
 import numpy.typing as npt
 
 from sparsedff.errors import InputError
-from sparsedff.viz.render import cloud_image, grid, save_png
+from sparsedff.viz.mesh_render import Dots, dot_radius, hand_surface, render_view
+from sparsedff.viz.render import grid, save_png
 
 DEMO_RGB, RESULT_RGB, RESTART_RGB, PATH_RGB = (1.0, 0.55, 0.1), (0.15, 0.35, 0.95), (0.0, 0.0, 0.0), (0.5, 0.5, 0.5)
-
-
-def hand_surface_points(hand: Any, pose: Any, spacing: int = 4) -> npt.NDArray[np.float64]:
-    """(M, 3) world vertices of the hand's visual meshes at ``pose`` (every ``spacing``-th)."""
-    import torch
-
-    p, R, q = pose.to_arrays(hand)
-    with torch.no_grad():
-        T = hand.forward(torch.as_tensor(p)[None], torch.as_tensor(R)[None], torch.as_tensor(q)[None])[0].numpy()
-    out = []
-    for mesh in hand.surface_meshes():
-        v = np.asarray(mesh.vertices, dtype=np.float64)[::spacing]
-        Tl = T[mesh.link]
-        out.append(v @ Tl[:3, :3].T + Tl[:3, 3])
-    return np.concatenate(out) if out else np.zeros((0, 3))
+#: Radii of the restarts' end points and of the best restart's path in the pictures, metres.
+RESTART_RADIUS_M, PATH_RADIUS_M = 0.006, 0.003
 
 
 def energy_plot(history: dict[str, list[float | None]], size: tuple[int, int] = (480, 400)) -> npt.NDArray[np.uint8]:
@@ -59,6 +48,39 @@ def energy_plot(history: dict[str, list[float | None]], size: tuple[int, int] = 
     fig.tight_layout()
     canvas.draw()
     return np.asarray(canvas.buffer_rgba())[..., :3].copy()
+
+
+def transfer_panels(
+    hand: Any,
+    demo: Any,
+    pose: Any,
+    source: tuple[npt.ArrayLike, npt.ArrayLike],
+    target: tuple[npt.ArrayLike, npt.ArrayLike],
+    record: dict[str, Any],
+    size: tuple[int, int] = (480, 400),
+) -> dict[str, npt.NDArray[np.uint8]]:
+    """The pictures of the module docstring, by name (``source_demo``, ``target_result`` and,
+    when ``record`` has a history, ``energy``), each (H, W, 3) uint8.
+
+    Args:
+        hand: the hand model; ``demo`` its pose on the source, ``pose`` the transferred one.
+        source, target: each cloud's (N, 3) world points and (N, 3) RGB colours in [0, 1].
+        record: the result's ``optimization`` record (``transfer --record``), or empty.
+    """
+    src_points, src_colors = np.asarray(source[0], dtype=np.float64), np.asarray(source[1], dtype=np.float64)
+    tgt_points, tgt_colors = np.asarray(target[0], dtype=np.float64), np.asarray(target[1], dtype=np.float64)
+    panels = {"source_demo": render_view([hand_surface(hand, demo, DEMO_RGB)],
+                                         [Dots(src_points, src_colors, dot_radius(src_points))], "source: demo hand", size)}
+    dots = [Dots(tgt_points, tgt_colors, dot_radius(tgt_points))]
+    if record.get("restart_positions"):
+        dots.append(Dots.uniform(record["restart_positions"], RESTART_RGB, RESTART_RADIUS_M))
+    if record.get("trajectory"):
+        dots.append(Dots.uniform(record["trajectory"]["positions"], PATH_RGB, PATH_RADIUS_M))
+    panels["target_result"] = render_view([hand_surface(hand, pose, RESULT_RGB)], dots,
+                                          "target: optimised hand, restart ends", size)
+    if record.get("history"):
+        panels["energy"] = energy_plot(record["history"], size)
+    return panels
 
 
 def transfer_pictures(result_path: Path, out: Path, size: tuple[int, int] = (480, 400), html: bool = False,
@@ -100,27 +122,11 @@ def transfer_pictures(result_path: Path, out: Path, size: tuple[int, int] = (480
     if (source_dir / "scene.json").is_file():
         cloud = cleaned_cloud(read_scene(source_dir), model.config)
         src_points, src_colors = cloud.points, cloud.colors / 255.0
-    demo = hand_surface_points(hand_model, model.demo)
-    save("source_demo", cloud_image(src_points, src_colors, "source: demo hand", size,
-                                    overlay=(demo, np.tile(DEMO_RGB, (len(demo), 1)))))
-
     tgt = cleaned_cloud(target, model.config)
-    mine = hand_surface_points(hand_model, pose)
-    extra = [mine]
-    colours = [np.tile(RESULT_RGB, (len(mine), 1))]
     record = raw.get("optimization") or {}
-    if record.get("restart_positions"):
-        ends = np.asarray(record["restart_positions"], dtype=np.float64)
-        extra.append(ends)
-        colours.append(np.tile(RESTART_RGB, (len(ends), 1)))
-    if record.get("trajectory"):
-        path = np.asarray(record["trajectory"]["positions"], dtype=np.float64)
-        extra.append(path)
-        colours.append(np.tile(PATH_RGB, (len(path), 1)))
-    save("target_result", cloud_image(tgt.points, tgt.colors / 255.0, "target: optimised hand, restart ends", size,
-                                      overlay=(np.concatenate(extra), np.concatenate(colours))))
-    if record.get("history"):
-        save("energy", energy_plot(record["history"], size))
+    for name, image in transfer_panels(hand_model, model.demo, pose, (src_points, src_colors),
+                                       (tgt.points, tgt.colors / 255.0), record, size).items():
+        save(name, image)
     written.append(save_png(grid(panels, len(panels)), out / "transfer.png"))
     if html:
         from sparsedff.viz.html import transfer_html
