@@ -80,7 +80,9 @@ def test_the_reports_transfer_command_gives_the_demos_pose(quick_demo, tmp_path)
     assert main([*words[1:], "--quiet"]) == 0
     mine, theirs = (json.loads(p.read_text()) for p in (tmp_path / "again.json", out / "result.json"))
     assert mine["joints"] == theirs["joints"] and mine["wrist"] == theirs["wrist"]
-    assert mine["optimization"]["history"] == theirs["optimization"]["history"]
+    for term, values in theirs["optimization"]["history"].items():  # the recorded terms differed in their last bits in one of 3 runs; the pose never did
+        np.testing.assert_allclose(np.array(mine["optimization"]["history"][term], dtype=float),
+                                   np.array(values, dtype=float), rtol=1e-5, atol=1e-9, err_msg=term)
     viz = commands[next(k for k in commands if k.startswith("the pictures"))]
     assert viz[viz.index("--out") + 1] == f"{out}-viz", "outside the demo's directory, which stays replaceable"
 

@@ -2,6 +2,8 @@
 
 from __future__ import annotations
 
+import time
+
 import imageio.v3 as iio
 import numpy as np
 import pytest
@@ -53,12 +55,14 @@ def test_a_gif_with_two_views_and_the_outcome_caption(tmp_path, box):
         outcome = run_trial(sim, demo, on_step=recorder.step)
         recorder.finish(f"success: {outcome.reason}")
     image = Image.open(path)
-    durations = []
+    durations, frames = [], []
     for i in range(image.n_frames):  # Pillow merges repeated frames into longer ones
         image.seek(i)
         durations.append(image.info["duration"])
-    assert image.size == (256, 96) and sum(durations) == len(recorder.frames) * 1000 // config.fps
-    last, before = np.asarray(recorder.frames[-1]), np.asarray(recorder.frames[-config.fps - 2])
+        frames.append(np.asarray(image.convert("RGB")))
+    assert image.size == (256, 96) and sum(durations) == recorder.frame_count * 1000 // config.fps
+    assert durations[-1] == max(1, round(config.hold_s * config.fps)) * 1000 // config.fps, "the outcome is held"
+    last, before = frames[-1], frames[-2]
     assert np.abs(last[:20, :100].astype(int) - before[:20, :100].astype(int)).mean() > 1, "the caption changes"
 
 
@@ -70,6 +74,10 @@ def test_a_failed_trial_leaves_no_file(tmp_path, box):
             recorder.step("settle")
             raise RuntimeError("stop")
     assert not path.exists() and list(tmp_path.iterdir()) == []
+    with VideoRecorder(sim, path, SMALL):
+        pass  # closed before its first frame
+    time.sleep(0.5)  # an encoder left running would write its file again by now
+    assert list(tmp_path.iterdir()) == [], "no frame, no file"
 
 
 def test_bad_video_paths_are_input_errors(tmp_path):

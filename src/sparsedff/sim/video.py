@@ -13,14 +13,16 @@ for the whole trial, looking at a point above the object's starting centre of ma
 given azimuths), the phase in the corner, and the last second repeats the final frame with the
 outcome written on it.
 
-The file is written when the recorder is closed, atomically (nothing at the path until it is
-complete): ``.mp4`` through ``imageio`` with the ffmpeg binary of ``imageio-ffmpeg`` (H.264,
-yuv420p), ``.gif`` through Pillow (each frame's colours quantised).
+The file is complete when the recorder is closed, and atomic (nothing at the path until then;
+nothing at all after a failure): ``.mp4`` frames go to ``imageio`` with the ffmpeg binary of
+``imageio-ffmpeg`` (H.264, yuv420p) as they are rendered, so a long trial holds no frames in
+memory; ``.gif`` frames are kept quantised (one byte per pixel) and written by Pillow at the end.
 """
 
 from __future__ import annotations
 
 from collections.abc import Callable, Sequence
+from contextlib import ExitStack
 from pathlib import Path
 from typing import Any, TypeVar
 
@@ -88,19 +90,44 @@ class VideoRecorder:
         self.path = check_video_path(path)
         self.config = config or VideoConfig()
         self.sim = sim
-        self.frames: list[npt.NDArray[np.uint8]] = []
+        self.frame_count = 0
+        """Frames written so far (the last second's repeats of the outcome included)."""
+        self.last_frame: npt.NDArray[np.uint8] | None = None
+        """The latest (H, W, 3) frame."""
+        self._gif: list[Any] = []  # a GIF's frames, quantised (Pillow writes them all at the end)
         self._renderer = mujoco.Renderer(sim.model, height=self.config.height, width=self.config.width)
         self._option = visual_scene_option()
+        self._files = ExitStack()  # the temporary file and, for .mp4, its open encoder
+        self._writer = None
+        try:
+            self._tmp = self._files.enter_context(atomic_file(self.path))
+            if self.path.suffix.lower() == ".mp4":
+                self._writer = _mp4_writer(self._tmp, self.config.fps)
+                # closed whatever happens (imageio's own __exit__ leaves ffmpeg running after an
+                # exception, and ffmpeg would write the temporary file again once it was removed)
+                self._files.callback(self._writer.close)
+        except BaseException:
+            self._files.close()
+            self._renderer.close()
+            raise
         self._next_t: float | None = None
         self._lookat: npt.NDArray[np.float64] | None = None
 
     def __enter__(self) -> VideoRecorder:
         return self
 
-    def __exit__(self, kind: object, value: object, traceback: object) -> None:
+    def __exit__(self, kind: Any, value: Any, traceback: Any) -> None:
+        """Release the renderer, then on a clean exit with frames complete the file at
+        :attr:`path`; otherwise (an exception, or no frame) leave nothing there."""
         self._renderer.close()
-        if kind is None:
-            self.write()
+        if kind is None and self.frame_count == 0:
+            kind, value = _NoFrames, _NoFrames()
+        if kind is None and self._writer is None:
+            _write_gif(self._tmp, self._gif, self.config.fps)
+        try:
+            self._files.__exit__(kind, value, traceback)
+        except _NoFrames:
+            pass
 
     def close(self) -> None:
         """Release the renderer and write the file."""
@@ -112,12 +139,24 @@ class VideoRecorder:
         if self._next_t is not None and t + 1e-9 < self._next_t:
             return
         self._next_t = (t if self._next_t is None else self._next_t) + 1.0 / self.config.fps
-        self.frames.append(self._frame(phase))
+        self._add(self._frame(phase))
 
     def finish(self, caption: str) -> None:
         """The final frame with ``caption`` (the outcome), shown for ``hold_s``."""
         frame = self._frame(caption)
-        self.frames.extend([frame] * max(1, int(round(self.config.hold_s * self.config.fps))))
+        for _ in range(max(1, int(round(self.config.hold_s * self.config.fps)))):
+            self._add(frame)
+
+    def _add(self, frame: npt.NDArray[np.uint8]) -> None:
+        """Encode ``frame`` now (.mp4), or keep it quantised (.gif)."""
+        if self._writer is not None:
+            self._writer.append_data(frame)
+        else:
+            from PIL import Image
+
+            self._gif.append(Image.fromarray(frame).convert("P", palette=Image.Palette.ADAPTIVE))
+        self.frame_count += 1
+        self.last_frame = frame
 
     def _frame(self, text: str) -> npt.NDArray[np.uint8]:
         c = self.config
@@ -132,16 +171,9 @@ class VideoRecorder:
             views.append(self._renderer.render())
         return caption(np.concatenate(views, axis=1), text)
 
-    def write(self) -> None:
-        """Write the frames to :attr:`path` (atomically)."""
-        if not self.frames:
-            return
-        suffix = self.path.suffix.lower()
-        with atomic_file(self.path) as tmp:
-            if suffix == ".gif":
-                _write_gif(tmp, self.frames, self.config.fps)
-            else:
-                _write_mp4(tmp, self.frames, self.config.fps)
+
+class _NoFrames(Exception):
+    """A recorder closed before its first frame: nothing is written."""
 
 
 def final_frame(path: str | Path) -> npt.NDArray[np.uint8]:
@@ -232,17 +264,15 @@ def outcome_caption(success: bool, reason: str, detail: str) -> str:
     return f"{'success' if success else 'failure'}: {reason} ({detail})"
 
 
-def _write_mp4(path: Path, frames: list[npt.NDArray[np.uint8]], fps: int) -> None:
+def _mp4_writer(path: Path, fps: int) -> Any:
+    """An ``imageio`` writer of H.264 (yuv420p) frames into ``path``, through the ffmpeg binary
+    of ``imageio-ffmpeg`` (a context manager; each ``append_data`` is encoded at once)."""
     import imageio.v2 as imageio
 
-    with imageio.get_writer(path, format="FFMPEG", mode="I", fps=fps, codec="libx264", pixelformat="yuv420p",
-                            quality=6, macro_block_size=16, ffmpeg_log_level="error") as writer:
-        for frame in frames:
-            writer.append_data(frame)
+    return imageio.get_writer(path, format="FFMPEG", mode="I", fps=fps, codec="libx264", pixelformat="yuv420p",
+                              quality=6, macro_block_size=16, ffmpeg_log_level="error")
 
 
-def _write_gif(path: Path, frames: list[npt.NDArray[np.uint8]], fps: int) -> None:
-    from PIL import Image
-
-    images = [Image.fromarray(f).convert("P", palette=Image.Palette.ADAPTIVE) for f in frames]
-    images[0].save(path, format="GIF", save_all=True, append_images=images[1:], duration=round(1000 / fps), loop=0)
+def _write_gif(path: Path, frames: list[Any], fps: int) -> None:
+    """Write Pillow images (quantised) as a looping GIF."""
+    frames[0].save(path, format="GIF", save_all=True, append_images=frames[1:], duration=round(1000 / fps), loop=0)
