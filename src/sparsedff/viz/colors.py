@@ -13,6 +13,10 @@ FloatArray = npt.NDArray[np.float64]
 #: Colour of the pruned points in the field pictures and the field report, RGB in [0, 1].
 PRUNED_RGB = (0.85, 0.1, 0.1)
 
+#: Colours of the demo hand, the transferred hand, the restarts' end points and the best
+#: restart's path in the pictures and the live view, RGB in [0, 1].
+DEMO_RGB, RESULT_RGB, RESTART_RGB, PATH_RGB = (1.0, 0.55, 0.1), (0.15, 0.35, 0.95), (0.0, 0.0, 0.0), (0.5, 0.5, 0.5)
+
 #: Rows used to fit the PCA (a deterministic subsample of the stacked features).
 PCA_SAMPLE = 20000
 

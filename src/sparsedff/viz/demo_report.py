@@ -12,7 +12,6 @@ from __future__ import annotations
 
 import base64
 import html
-import io
 import shlex
 from collections.abc import Mapping, Sequence
 from dataclasses import dataclass
@@ -24,6 +23,7 @@ import numpy.typing as npt
 
 from sparsedff.viz.colors import pca_colors
 from sparsedff.viz.mesh_render import Dots, dot_radius, render_view
+from sparsedff.viz.render import png_data_uri
 from sparsedff.viz.transfer import transfer_panels
 
 #: ``sparsedff sim scene`` flags of the request fields (``None``: not a flag of the command).
@@ -91,9 +91,7 @@ def _png(image: npt.NDArray[np.uint8], width: int | None = None) -> str:
     picture = Image.fromarray(image)
     if width is not None and picture.width > width:
         picture = picture.resize((width, round(picture.height * width / picture.width)), Image.Resampling.LANCZOS)
-    buffer = io.BytesIO()
-    picture.save(buffer, format="PNG", optimize=True)
-    return f'<img alt="" src="data:image/png;base64,{base64.b64encode(buffer.getvalue()).decode()}">'
+    return f'<img alt="" src="{png_data_uri(np.asarray(picture))}">'
 
 
 def _video(path: Path) -> str:

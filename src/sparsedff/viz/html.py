@@ -18,6 +18,7 @@ import numpy.typing as npt
 
 from sparsedff.viz.colors import PRUNED_RGB, similarity_colors
 from sparsedff.viz.mesh_render import posed_hand_mesh, view_direction
+from sparsedff.viz.render import png_data_uri, side_by_side
 
 
 def _rgb(colors: npt.ArrayLike) -> list[str]:
@@ -38,7 +39,6 @@ def hand_mesh(hand: Any, pose: Any, color: str, name: str, scene: str = "scene")
     """A plotly ``Mesh3d`` of the hand's visual meshes at ``pose``
     (:func:`~sparsedff.viz.mesh_render.posed_hand_mesh`)."""
     import plotly.graph_objects as go
-
 
     v, f = posed_hand_mesh(hand, pose)
     return go.Mesh3d(x=v[:, 0], y=v[:, 1], z=v[:, 2], i=f[:, 0], j=f[:, 1], k=f[:, 2], color=color, opacity=0.85,
@@ -68,12 +68,7 @@ def field_html(model: Any, views: Any, path: Path, title: str = "sparsedff field
     from sparsedff.hand.hands import recorded_hand
 
     traces, groups = [], []
-    shift = {}
-    x0 = 0.0
-    for name, side in views.sides.items():  # target placed beside the source
-        lo, hi = side.cloud.points.min(0), side.cloud.points.max(0)
-        shift[name] = np.array([x0 - lo[0], 0.0, 0.0])
-        x0 += float(hi[0] - lo[0]) + 0.1
+    shift = side_by_side({name: side.cloud.points for name, side in views.sides.items()})  # target beside the source
     for name, side in views.sides.items():
         pts = side.cloud.points + shift[name]
         kept = side.kept
@@ -161,12 +156,9 @@ def benchmark_html(results: dict[str, Any], path: Path, gallery: dict[str, npt.N
     tasks, the paper's rate in brackets), a grouped bar chart against the paper's numbers, a
     gallery of trial pictures (``gallery``: caption → RGB image, embedded as PNG) and every
     trial's outcome with links to its video and picture (``trials``: :func:`trial_rows`)."""
-    import base64
     import html as html_lib
-    import io
 
     import plotly.graph_objects as go
-    from PIL import Image
 
     rows = results["rows"]
     tasks = list(dict.fromkeys(r["task"] for r in rows))
@@ -204,10 +196,7 @@ def benchmark_html(results: dict[str, Any], path: Path, gallery: dict[str, npt.N
 
     pictures = []
     for caption, image in (gallery or {}).items():
-        buffer = io.BytesIO()
-        Image.fromarray(image).save(buffer, format="PNG", optimize=True)
-        data = base64.b64encode(buffer.getvalue()).decode()
-        pictures.append(f'<figure><img src="data:image/png;base64,{data}"><figcaption>{html_lib.escape(caption)}'
+        pictures.append(f'<figure><img src="{png_data_uri(image)}"><figcaption>{html_lib.escape(caption)}'
                         "</figcaption></figure>")
     style = ("body{font-family:sans-serif;margin:20px} table{border-collapse:collapse} td,th{border:1px solid #ccc;"
              "padding:4px 8px;text-align:center} figure{display:inline-block;margin:8px} img{max-width:480px}")

@@ -62,6 +62,21 @@ def cloud_image(
     return image
 
 
+#: Gap between the source and the target cloud when they are shown side by side, metres.
+SIDE_GAP_M = 0.1
+
+
+def side_by_side(clouds: dict[str, npt.NDArray[np.float64]], gap_m: float = SIDE_GAP_M) -> dict[str, npt.NDArray[np.float64]]:
+    """Per cloud ((N, 3) world points, by name), the (3,) shift along world x that puts the
+    clouds side by side in the order given (source first), ``gap_m`` apart."""
+    out, x0 = {}, 0.0
+    for name, points in clouds.items():
+        lo, hi = points.min(0), points.max(0)
+        out[name] = np.array([x0 - lo[0], 0.0, 0.0])
+        x0 += float(hi[0] - lo[0]) + gap_m
+    return out
+
+
 def grid(images: Sequence[npt.NDArray[np.uint8]], columns: int) -> npt.NDArray[np.uint8]:
     """Tile equally sized (H, W, 3) images row by row (missing cells white)."""
     if not images:
@@ -75,15 +90,27 @@ def grid(images: Sequence[npt.NDArray[np.uint8]], columns: int) -> npt.NDArray[n
     return out
 
 
-def save_png(image: npt.NDArray[np.uint8], path: Path) -> Path:
-    """Write an (H, W, 3) uint8 picture as a PNG, atomically (never a half-written file)."""
+def png_bytes(image: npt.NDArray[np.uint8]) -> bytes:
+    """An (H, W, 3) uint8 picture encoded as PNG."""
     import io
 
     from PIL import Image
 
-    from sparsedff.atomic import write_bytes
-
     buffer = io.BytesIO()
     Image.fromarray(image).save(buffer, format="PNG", optimize=True)
-    write_bytes(Path(path), buffer.getvalue())
+    return buffer.getvalue()
+
+
+def png_data_uri(image: npt.NDArray[np.uint8]) -> str:
+    """An (H, W, 3) uint8 picture as a ``data:image/png;base64,…`` URI, for pages that need no other file."""
+    import base64
+
+    return "data:image/png;base64," + base64.b64encode(png_bytes(image)).decode()
+
+
+def save_png(image: npt.NDArray[np.uint8], path: Path) -> Path:
+    """Write an (H, W, 3) uint8 picture as a PNG, atomically (never a half-written file)."""
+    from sparsedff.atomic import write_bytes
+
+    write_bytes(Path(path), png_bytes(image))
     return Path(path)

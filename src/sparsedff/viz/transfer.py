@@ -20,10 +20,10 @@ import numpy as np
 import numpy.typing as npt
 
 from sparsedff.errors import InputError
+from sparsedff.viz.colors import DEMO_RGB, PATH_RGB, RESTART_RGB, RESULT_RGB
 from sparsedff.viz.mesh_render import Dots, dot_radius, hand_surface, render_view
 from sparsedff.viz.render import grid, save_png
 
-DEMO_RGB, RESULT_RGB, RESTART_RGB, PATH_RGB = (1.0, 0.55, 0.1), (0.15, 0.35, 0.95), (0.0, 0.0, 0.0), (0.5, 0.5, 0.5)
 #: Radii of the restarts' end points and of the best restart's path in the pictures, metres.
 RESTART_RADIUS_M, PATH_RADIUS_M = 0.006, 0.003
 

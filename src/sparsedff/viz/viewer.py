@@ -4,8 +4,8 @@
 The view shows, in the world frame (metres, z up):
 
 * the source scene's cleaned cloud and, with a target scene, the target's beside it (each
-  shifted along +x so that the clouds do not overlap, as :func:`sparsedff.viz.html.field_html`
-  places them);
+  shifted along +x so that the clouds do not overlap: :func:`sparsedff.viz.render.side_by_side`,
+  as in :func:`sparsedff.viz.html.field_html`);
 * a colouring to choose in the panel: the scene's RGB, the joint PCA of the raw or of the
   refined features (:func:`sparsedff.viz.field.field_views`), or the similarity of each kept
   point's refined feature to the demo region's (:func:`~sparsedff.viz.colors.similarity_colors`,
@@ -35,7 +35,7 @@ import numpy as np
 import numpy.typing as npt
 
 from sparsedff.errors import InputError
-from sparsedff.viz.colors import PRUNED_RGB, similarity_colors
+from sparsedff.viz.colors import DEMO_RGB, PRUNED_RGB, RESTART_RGB, RESULT_RGB, similarity_colors
 
 #: The colourings of the panel's dropdown: key → label.
 COLORINGS = {
@@ -44,9 +44,7 @@ COLORINGS = {
     "refined": "refined features (PCA)",
     "similarity": "similarity to the demo region",
 }
-DEMO_RGB, RESULT_RGB, RESTART_RGB, UNSCORED_RGB = (1.0, 0.55, 0.1), (0.15, 0.35, 0.95), (0.0, 0.0, 0.0), (0.6, 0.6, 0.6)
-#: Gap between the source and the target cloud along x, metres.
-GAP_M = 0.1
+UNSCORED_RGB = (0.6, 0.6, 0.6)
 POINT_SIZE_M = 0.004
 
 
@@ -132,17 +130,6 @@ def check_address(host: str, port: int) -> None:
                 if exc.errno == errno.EADDRINUSE:
                     raise InputError("--port", f"port {port} on {host} is in use") from None
                 raise InputError("--host", f"cannot listen on {host}:{port}: {exc.strerror or exc}") from None
-
-
-def _shifts(sides: dict[str, Any]) -> dict[str, npt.NDArray[np.float64]]:
-    """Per side, the (3,) shift along x that puts the clouds side by side, source first
-    (:func:`sparsedff.viz.html.field_html`'s layout)."""
-    out, x0 = {}, 0.0
-    for name, side in sides.items():
-        lo, hi = side.cloud.points.min(0), side.cloud.points.max(0)
-        out[name] = np.array([x0 - lo[0], 0.0, 0.0])
-        x0 += float(hi[0] - lo[0]) + GAP_M
-    return out
 
 
 def _side_colors(views: Any, name: str) -> dict[str, npt.NDArray[np.uint8]]:
@@ -317,6 +304,7 @@ def serve_view(model: Any, source: Any, target: Any = None, result: Path | None 
     """
     from sparsedff.hand.hands import recorded_hand
     from sparsedff.viz.field import field_views
+    from sparsedff.viz.render import side_by_side
 
     check_address(host, port)
     hand_model = recorded_hand(model.info, hand)
@@ -328,7 +316,7 @@ def serve_view(model: Any, source: Any, target: Any = None, result: Path | None 
     viewer = Viewer(server=None, url=f"http://{host}:{port}", client_dir=client_dir)
     try:  # from here on, a failure stops the server and removes the client folder
         viewer.server = _start_server(host, port, client_dir)
-        viewer.shifts = _shifts(views.sides)
+        viewer.shifts = side_by_side({name: side.cloud.points for name, side in views.sides.items()})
         points = _add_clouds(viewer, views)
         _add_hands(viewer, model, hand_model, overlay)
         _add_gui(viewer)
