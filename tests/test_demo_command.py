@@ -80,9 +80,11 @@ def test_the_reports_transfer_command_gives_the_demos_pose(quick_demo, tmp_path)
     assert main([*words[1:], "--quiet"]) == 0
     mine, theirs = (json.loads(p.read_text()) for p in (tmp_path / "again.json", out / "result.json"))
     assert mine["joints"] == theirs["joints"] and mine["wrist"] == theirs["wrist"]
-    for term, values in theirs["optimization"]["history"].items():  # the recorded terms differed in their last bits in one of 3 runs; the pose never did
+    # The recorded terms are float32 sums whose order follows each iteration's thread count
+    # (timed, so it differs between runs): they differed by up to 1.1e-5 relative; the pose never did.
+    for term, values in theirs["optimization"]["history"].items():
         np.testing.assert_allclose(np.array(mine["optimization"]["history"][term], dtype=float),
-                                   np.array(values, dtype=float), rtol=1e-5, atol=1e-9, err_msg=term)
+                                   np.array(values, dtype=float), rtol=1e-4, atol=1e-9, err_msg=term)
     viz = commands[next(k for k in commands if k.startswith("the pictures"))]
     assert viz[viz.index("--out") + 1] == f"{out}-viz", "outside the demo's directory, which stays replaceable"
 
@@ -123,8 +125,11 @@ def test_the_report_opens_offline_and_its_video_plays(quick_demo, tmp_path):
     left, top, width, height = (int(v) for v in attrs["box"].split(","))
     assert top + height < 2600, "the video is inside the screenshot"
     url = (out / "report.html").resolve().as_uri()
-    early, late = (screenshot(url, tmp_path / f"shot{ms}.png", *OFFLINE, *window, budget_ms=ms) for ms in (1500, 4500))
+    # Media play on real time under the virtual-time budget: one later screenshot showed the
+    # first one's frame in one full-suite run, so three later ones are taken.
+    early, *later = (screenshot(url, tmp_path / f"shot{ms}.png", *OFFLINE, *window, budget_ms=ms)
+                     for ms in (1500, 3000, 4500, 6000))
     assert early.std() > 5, "the screenshot is blank"
     frame = (slice(top, top + int(0.8 * height)), slice(left, left + width))  # above the player's controls
-    changed = np.abs(early[frame].astype(int) - late[frame].astype(int)).max(axis=-1) > 30
-    assert changed.mean() > 0.002, "the video's frame changes between screenshots 3 s apart"
+    changed = max((np.abs(early[frame].astype(int) - late[frame].astype(int)).max(axis=-1) > 30).mean() for late in later)
+    assert changed > 0.002, "the video's frame changes in the 1.5–4.5 s after the first screenshot"

@@ -8,7 +8,7 @@ import pytest
 from sparsedff.errors import InputError
 from sparsedff.hand.hands import shadow_hand
 from sparsedff.hand.pose import HandPose
-from sparsedff.sim.demo_config import DemoConfig, region_prior
+from sparsedff.sim.demo_config import DemoConfig, hand_search_config, region_prior
 from sparsedff.sim.demo_search import close_until_contact, perturb, synthesize_demo
 from sparsedff.sim.demo_store import (
     DEMO_OBJECTS,
@@ -45,6 +45,22 @@ def test_stored_demo_lifts_its_object_by_the_right_region(name):
             force[c.part] = force.get(c.part, 0.0) + c.normal_force_n
     on_region = sum(v for k, v in force.items() if k in prior.allowed_parts)
     assert on_region >= prior.min_allowed_fraction * sum(force.values()), force
+
+
+def test_the_demos_chosen_under_joint_errors_were_searched_and_checked_under_them():
+    """Issue 14: the drill's and the small bear's stored demos are the ones the search finds with
+    joint errors in its robustness check (each chosen on validation placements, docs/grasping.md);
+    the others were searched without. Each file records the check it passed."""
+    config = hand_search_config(shadow_hand())
+    for name in DEMO_OBJECTS:
+        record = stored_demo(name).extra["demo"]
+        passed, of = (int(v) for v in record["perturbation_passes"].split("/"))
+        assert of == config.perturbations and passed >= of - config.allowed_failures, name
+        joint_rad = record["perturbation"]["joint_rad"]
+        if name in ("drill", "small_bear"):
+            assert joint_rad == config.perturb_joint_rad > 0 and "--perturb-joint-rad" not in record["regenerate"], name
+        else:
+            assert joint_rad == 0 and record["regenerate"].endswith("--perturb-joint-rad 0"), name
 
 
 def test_demo_moves_with_its_re_placed_object():
