@@ -80,8 +80,8 @@ def test_the_reports_transfer_command_gives_the_demos_pose(quick_demo, tmp_path)
     assert main([*words[1:], "--quiet"]) == 0
     mine, theirs = (json.loads(p.read_text()) for p in (tmp_path / "again.json", out / "result.json"))
     assert mine["joints"] == theirs["joints"] and mine["wrist"] == theirs["wrist"]
-    # The recorded terms are float32 sums whose order follows each iteration's thread count
-    # (timed, so it differs between runs): they differed by up to 1.1e-5 relative; the pose never did.
+    # The recorded terms (float32) differed between runs in their last bits, by up to 1.1e-5
+    # relative (seen in 2 of about 6 runs); the pose never did.
     for term, values in theirs["optimization"]["history"].items():
         np.testing.assert_allclose(np.array(mine["optimization"]["history"][term], dtype=float),
                                    np.array(values, dtype=float), rtol=1e-4, atol=1e-9, err_msg=term)
