@@ -183,13 +183,15 @@ def run_demo(out: Path, settings: DemoSettings | None = None, log: Callable[[str
         demo.write(work["demo"])
         method = get_method(settings.method)
         config = method.fit_config().with_iterations(settings.fit_iterations)
-        model = stage("fit", lambda: fit(read_scene(work["source"]), demo, config))
+        scenes = {"source": read_scene(work["source"])}  # read once, for the fit and the report
+        model = stage("fit", lambda: fit(scenes["source"], demo, config))
         model = replace(model, info={**model.info, "scene": str(paths["source"]), "hand": hand.record()})
         save_model(model, work["model"])
         stage("render target", lambda: render_scene(requests[1], work["target"]))
+        scenes["target"] = read_scene(work["target"])
         opt = method.optimize_config().model_copy(update={"record_terms": True} | {
             k: v for k, v in (("restarts", settings.restarts), ("iterations", settings.iterations)) if v is not None})
-        result = stage("transfer", lambda: transfer(model, read_scene(work["target"]), hand, opt,
+        result = stage("transfer", lambda: transfer(model, scenes["target"], hand, opt,
                                                     inputs={"model": str(paths["model"]), "scene": str(paths["target"])}))
         result.pose.write(work["result"])
         outcome = stage("execute", lambda: execute_grasp(work["target"], result.pose, hand=hand, video=film_to))
@@ -203,19 +205,19 @@ def run_demo(out: Path, settings: DemoSettings | None = None, log: Callable[[str
             "paths": {k: str(v) for k, v in paths.items()},
             "commands": [{"stage": name, "command": command_line(words)} for name, words in commands],
         }
-        stage("report", lambda: _report(summary, model, work, result, hand, film_to, commands))
+        stage("report", lambda: _report(summary, model, scenes, work, result, hand, film_to, commands))
         work["summary"].write_text(json.dumps(summary, indent=1, allow_nan=False) + "\n")
     return summary
 
 
-def _report(summary: dict[str, Any], model: Any, work: dict[str, Path], result: Any, hand: Any, video: Path | None,
-            commands: list[tuple[str, list[str]]]) -> None:
-    """Write the demo's ``report.html`` into ``work["report"]`` (:mod:`sparsedff.viz.demo_report`)."""
+def _report(summary: dict[str, Any], model: Any, scenes: dict[str, Any], work: dict[str, Path], result: Any, hand: Any,
+            video: Path | None, commands: list[tuple[str, list[str]]]) -> None:
+    """Write the demo's ``report.html`` into ``work["report"]`` (:mod:`sparsedff.viz.demo_report`);
+    ``scenes``: the source and target scenes as read for the fit and the transfer."""
     from sparsedff.pipeline import cleaned_cloud
-    from sparsedff.scene.io import read_scene
     from sparsedff.viz.demo_report import DemoRun, write_report
 
-    source, target = read_scene(work["source"]), read_scene(work["target"])
+    source, target = scenes["source"], scenes["target"]
     run = DemoRun(summary, model, source, cleaned_cloud(source, model.config), result,
                   cleaned_cloud(target, model.config), hand, video, commands)
     write_report(run, work["report"])
