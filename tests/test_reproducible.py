@@ -10,7 +10,7 @@ from sparsedff.cli import main
 from sparsedff.sim.demo_store import demo_path
 
 VOLATILE = {"timing_s", "inputs", "transfer_s", "grasp_s", "render_s", "wall_s", "search_s", "fit_s", "prepared",
-            "median_transfer_s"}
+            "median_transfer_s", "thread_steps"}  # thread_steps: the thread count each iteration ran on, chosen by timing
 
 
 def assert_same(a, b, where="result"):

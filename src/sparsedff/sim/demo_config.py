@@ -93,6 +93,11 @@ class DemoConfig(BaseModel):
     names a thumb)."""
     grasp: GraspConfig = GraspConfig()
     """The execution protocol the candidates are judged by (the benchmark's)."""
+    stop_hopeless_lifts: bool = True
+    """End a candidate's lift trial once the object can no longer be lifted (it lies still,
+    below the whole hand: :func:`~sparsedff.sim.grasp.lift_is_hopeless`). The verdicts, and so
+    the demo found, are the same as with every trial run to its end (tested); only the
+    failures are shorter."""
 
 
 class TouchDemoConfig(BaseModel):

@@ -72,6 +72,9 @@ class HandChains:
     link order; ``joint_finger`` gives each joint's finger (−1: none); ``stop[l]`` lists the
     joints to freeze when link ``l`` touches something (the joints from the finger's base down
     to ``l``). ``thumb`` indexes the description's thumb (−1: the hand has none).
+    ``geom_link`` maps each hand collision geom to its link; ``link_of_geom`` (ngeom,) is the
+    same for every geom of the model (−1: not the hand's) and ``link_finger`` (L,) the finger
+    that touches when a link does (−1: none), for :func:`close_until_contact`'s per-step test.
     """
 
     fingers: tuple[str, ...]
@@ -79,6 +82,8 @@ class HandChains:
     geom_link: dict[int, int]
     stop: dict[int, npt.NDArray[np.int64]]
     thumb: int
+    link_of_geom: npt.NDArray[np.int64]
+    link_finger: npt.NDArray[np.int64]
 
 
 def hand_chains(sim: GraspSim) -> HandChains:
@@ -103,7 +108,11 @@ def hand_chains(sim: GraspSim) -> HandChains:
     names = {n: i for i, n in enumerate(hand.link_names)}
     geom_link = {int(g): names[m.body(m.geom_bodyid[g]).name.removeprefix(HAND_PREFIX)] for g in sim.hand_geoms}
     thumb = fingers.index(hand.link_names[hand.finger_bases[hand.thumb]]) if hand.thumb is not None else -1
-    return HandChains(fingers, joint_finger, geom_link, stop, thumb)
+    link_of_geom = np.full(m.ngeom, -1, dtype=np.int64)
+    link_of_geom[list(geom_link)] = list(geom_link.values())
+    link_finger = np.asarray([-1] + [int(joint_finger[stop[lk][-1]]) if stop[lk].size else -1
+                                     for lk in range(1, hand.num_links)], dtype=np.int64)
+    return HandChains(fingers, joint_finger, geom_link, stop, thumb, link_of_geom, link_finger)
 
 
 # ---------------------------------------------------------------------- search pieces
@@ -225,7 +234,8 @@ def close_until_contact(
     sim.place_hand(position, R, q_open)
     frozen = np.zeros(sim.hand.num_joints, dtype=bool)
     target = q_open.copy()
-    objects = set(sim.object_geoms.tolist())
+    is_object = np.zeros(m.ngeom, dtype=bool)
+    is_object[sim.object_geoms] = True
     touched: set[int] = set()
     n = max(1, int(round(sweep_s / m.opt.timestep)))
     for k in range(n):
@@ -233,22 +243,31 @@ def close_until_contact(
         target = np.where(frozen, target, q_open + s * (q_closed - q_open))
         sim.set_targets(target)
         mujoco.mj_step(m, d)
-        for c in d.contact[: d.ncon]:
-            g1, g2 = int(c.geom1), int(c.geom2)
-            for hg, og in ((g1, g2), (g2, g1)):
-                link = chains.geom_link.get(hg)
-                if link is None or og in chains.geom_link or link == 0:
-                    continue
+        if d.ncon:
+            links, on_object = _links_in_contact(d.contact.geom, chains.link_of_geom, is_object)
+            for link in links:
                 stop = chains.stop[link]
                 newly = stop[~frozen[stop]]
                 if newly.size:
                     target[newly] = d.qpos[sim.joint_qpos[newly]]
                     frozen[newly] = True
-                if og in objects:
-                    touched.add(int(chains.joint_finger[stop[-1]]) if stop.size else -1)
+            touched.update(chains.link_finger[on_object].tolist())
     # the servos may overshoot a limit by a hair (a jaw 0.05 mm past its stop): the pose keeps
     # the limit, so that it validates
     return np.clip(sim.hand_joints(), sim.hand.joint_limits[:, 0], sim.hand.joint_limits[:, 1]), touched
+
+
+def _links_in_contact(
+    pairs: npt.NDArray[np.int32], link_of_geom: npt.NDArray[np.int64], is_object: npt.NDArray[np.bool_]
+) -> tuple[list[int], npt.NDArray[np.int64]]:
+    """The hand links (not the root) in contact with anything but the hand, and those of them
+    in contact with the object, from the contacts' geom pairs (ncon, 2) of one step: the links
+    whose fingers :func:`close_until_contact` stops (distinct, ascending)."""
+    hand_link = link_of_geom[pairs]  # (ncon, 2)
+    other = hand_link[:, ::-1]
+    outside = (hand_link > 0) & (other < 0)  # a hand link (not the root) against a geom not the hand's
+    links = hand_link[outside]
+    return np.unique(links).tolist(), np.unique(links[is_object[pairs[:, ::-1][outside]]])
 
 
 def _finger_fraction(contacts: Iterable[Contact], prior: RegionPrior, root: str) -> tuple[float, float]:
@@ -337,7 +356,8 @@ def _robustness(
             for _ in range(config.perturbations)
         ]
         survive = need if step == config.refine_steps else min(need, config.refine_min_passes)
-        trials = trials_until_hopeless(lambda p: run_trial(sim, p, config.grasp), perturbed, survive)
+        trials = trials_until_hopeless(
+            lambda p: run_trial(sim, p, config.grasp, stop_when_hopeless=config.stop_hopeless_lifts), perturbed, survive)
         passes = sum(t.success for t in trials)
         if passes >= need:
             good = [t for t in (outcome, *trials) if t.success]
@@ -346,7 +366,7 @@ def _robustness(
         if step == config.refine_steps or passes < config.refine_min_passes:
             return None
         pose = recentre(pose, [p for p, t in zip(perturbed, trials, strict=True) if t.success])
-        outcome = run_trial(sim, pose, config.grasp)
+        outcome = run_trial(sim, pose, config.grasp, stop_when_hopeless=config.stop_hopeless_lifts)
         if not outcome.success:
             return None
     return None
@@ -469,7 +489,7 @@ def _judge_grasp(
     counts["swept"] += 1
     pose = HandPose(position=position, quaternion_wxyz=matrix_to_quat_np(R),
                     joints={n: float(v) for n, v in zip(hand.joint_names, q, strict=True)}, hand=hand.name)
-    outcome = run_trial(sim, pose, config.grasp)
+    outcome = run_trial(sim, pose, config.grasp, stop_when_hopeless=config.stop_hopeless_lifts)
     if not outcome.success:
         return None
     counts["lifted"] += 1

@@ -27,6 +27,7 @@ The mounted hand and its simulation are :mod:`sparsedff.sim.handsim`; the protoc
 
 from __future__ import annotations
 
+import itertools
 import time
 from collections.abc import Callable, Sequence
 from pathlib import Path
@@ -134,6 +135,7 @@ def run_trial(
     notes: list[str] | None = None,
     on_phase: Callable[[str], None] | None = None,
     on_step: Callable[[str], None] | None = None,
+    stop_when_hopeless: bool = False,
 ) -> GraspOutcome:
     """Execute one validated pose on a built simulation (the state is reset first).
 
@@ -143,7 +145,10 @@ def run_trial(
     ``warnings``; ``on_phase(name)`` is called at the end of each of :data:`PHASES` (after
     ``mj_forward``, so ``sim.data`` can be rendered), ``on_step(name)`` after every physics
     step of each (:meth:`VideoRecorder.step <sparsedff.sim.video.VideoRecorder.step>`; it must
-    not change the state).
+    not change the state). ``stop_when_hopeless`` ends the lift or the hold as soon as the
+    object can no longer be lifted (:func:`lift_is_hopeless`): the verdict is the same, a
+    failure, but the outcome's figures are those of that moment (``warnings`` says when); the
+    demo search uses it, the benchmark and ``sim grasp`` do not.
     """
     config = config or sim.config
     for key in _BUILD_FIELDS:
@@ -170,7 +175,7 @@ def run_trial(
             table_distance_m=None, joint_error_rad=None, contacts=[], contacts_grasped=[],
             timing_s={"build": sim.build_s, "simulate": time.perf_counter() - t0}, **common,
         )
-    return _lift_test(sim, pose, q_pose, config, (on_phase, on_step), common, t0)
+    return _lift_test(sim, pose, q_pose, config, (on_phase, on_step), common, t0, stop_when_hopeless)
 
 
 def judge_lift(lift_m: float, table_distance_m: float, config: GraspConfig) -> tuple[bool, str]:
@@ -190,9 +195,64 @@ def judge_lift(lift_m: float, table_distance_m: float, config: GraspConfig) -> t
     return lifted and off_table, "lifted" if lifted and off_table else ("not lifted" if not lifted else "touching table")
 
 
+class _Hopeless(Exception):
+    """Raised between two steps of a lift trial that can no longer succeed."""
+
+
+#: Steps between two :func:`lift_is_hopeless` tests of a trial run with ``stop_when_hopeless``.
+HOPELESS_EVERY = 10
+
+
+def lift_is_hopeless(sim: GraspSim, rest_z: float, config: GraspConfig, phase: str,
+                     dofs: tuple[npt.NDArray[np.int64], npt.NDArray[np.int64]], margin_m: float = 0.02,
+                     still: float = 0.05) -> bool:
+    """Whether a lift trial under way can no longer succeed, whatever the rest of it does.
+
+    The object's centre of mass is less than ``success_lift_m`` above ``rest_z`` and every
+    object dof moves slower than ``still`` (m/s or rad/s), and either
+    - in the ``"hold"`` (the palm held still): every hand dof is that slow too: nothing moves
+      and nothing will; or
+    - in the ``"lift"`` (the palm only rises): the whole object lies ``margin_m`` below the whole
+      hand (the world-z extents of their collision geoms' bounding boxes), so that the rising
+      hand cannot touch it again.
+
+    ``dofs`` = (the object's dofs, the hand's dofs), :func:`_subtree_dofs`.
+    """
+    d = sim.data
+    object_dofs, hand_dofs = dofs
+    if sim.object_centre()[2] - rest_z >= config.success_lift_m or _fastest(d.qvel, object_dofs) >= still:
+        return False
+    if phase == "hold":
+        return _fastest(d.qvel, hand_dofs) < still
+    hand_bottom = np.min(_z_extent(sim, sim.hand_geoms)[0])
+    object_top = np.max(_z_extent(sim, sim.object_geoms)[1])
+    return bool(hand_bottom - object_top > margin_m)
+
+
+def _fastest(qvel: FloatArray, dofs: npt.NDArray[np.int64]) -> float:
+    return float(np.max(np.abs(qvel[dofs]))) if dofs.size else 0.0
+
+
+def _z_extent(sim: GraspSim, geoms: npt.NDArray[np.int64]) -> tuple[FloatArray, FloatArray]:
+    """(lowest, highest) world z of each geom's bounding box (``geom_aabb``: centre and
+    half-sizes in the geom's frame), each (G,)."""
+    box = sim.model.geom_aabb[geoms]
+    up = sim.data.geom_xmat[geoms, 6:9]  # the world z row of each geom's rotation
+    centre = sim.data.geom_xpos[geoms, 2] + np.einsum("gi,gi->g", up, box[:, :3])
+    half = np.einsum("gi,gi->g", np.abs(up), box[:, 3:])
+    return centre - half, centre + half
+
+
+def _subtree_dofs(sim: GraspSim, body: int) -> npt.NDArray[np.int64]:
+    """(K,) the dofs of the bodies under the same child of the world as ``body``."""
+    m = sim.model
+    bodies = np.flatnonzero(m.body_rootid == m.body_rootid[body])
+    return np.flatnonzero(np.isin(m.dof_bodyid, bodies))
+
+
 def _lift_test(sim: GraspSim, pose: HandPose, q_pose: FloatArray, config: GraspConfig,
                watch: tuple[Callable[[str], None] | None, Callable[[str], None] | None],
-               common: dict[str, Any], t0: float) -> GraspOutcome:
+               common: dict[str, Any], t0: float, stop_when_hopeless: bool = False) -> GraspOutcome:
     """Steps 1–5 of the protocol (module docstring) on a pose that passed the penetration
     check; ``watch`` = ``(on_phase, on_step)`` of :func:`run_trial`."""
     hand = sim.hand
@@ -207,9 +267,19 @@ def _lift_test(sim: GraspSim, pose: HandPose, q_pose: FloatArray, config: GraspC
     q_squeeze = squeezed_joints(hand, q_pose, config)
     q_target_pose = couple_joints(hand, q_pose)
     lift = np.array([0.0, 0.0, config.lift_height_m])
+    on_step = watch[1]
+    if stop_when_hopeless:
+        dofs, steps = (_subtree_dofs(sim, sim.object_root), _subtree_dofs(sim, sim.hand_root)), itertools.count(1)
+
+        def on_step(phase: str) -> None:
+            if watch[1] is not None:
+                watch[1](phase)
+            if phase in ("lift", "hold") and next(steps) % HOPELESS_EVERY == 0 and lift_is_hopeless(
+                    sim, rest[2], config, phase, dofs):
+                raise _Hopeless(phase)
 
     def run(phase: str, seconds: float, update: Callable[[float], None]) -> None:
-        run_phase(sim, phase, seconds, update, *watch)
+        run_phase(sim, phase, seconds, update, watch[0], on_step)
 
     run("settle", config.settle_s, lambda tau: None)
     run("approach", config.approach_s, lambda tau: sim.set_palm_target(p_pre + (p_grasp - p_pre) * min_jerk(tau)))
@@ -218,12 +288,20 @@ def _lift_test(sim: GraspSim, pose: HandPose, q_pose: FloatArray, config: GraspC
     run("squeeze", config.squeeze_s,
         lambda tau: sim.set_targets(q_target_pose + (q_squeeze - q_target_pose) * min_jerk(tau)))
     grasped = sim.contacts()
-    run("lift", config.lift_s, lambda tau: sim.set_palm_target(p_grasp + lift * min_jerk(tau)))
-    palm_p, palm_R = sim.palm_pose()
-    held = palm_R.T @ (sim.object_centre() - palm_p)
-    run("hold", config.hold_s, lambda tau: None)
-    palm_p, palm_R = sim.palm_pose()
-    slip = float(np.linalg.norm(palm_R.T @ (sim.object_centre() - palm_p) - held))
+    slip: float | None = None
+    try:
+        run("lift", config.lift_s, lambda tau: sim.set_palm_target(p_grasp + lift * min_jerk(tau)))
+        palm_p, palm_R = sim.palm_pose()
+        held = palm_R.T @ (sim.object_centre() - palm_p)
+        run("hold", config.hold_s, lambda tau: None)
+    except _Hopeless as stop:
+        mujoco.mj_forward(sim.model, sim.data)
+        common = {**common, "warnings": [*common["warnings"], f"stopped in the {stop.args[0]} at "
+                                         f"{sim.data.time:.3f} s: the object can no longer be lifted"]}
+    else:
+        palm_p, palm_R = sim.palm_pose()
+        slip = float(np.linalg.norm(palm_R.T @ (sim.object_centre() - palm_p) - held))
+    palm_p = sim.palm_pose()[0]
     lift_m = float(sim.object_centre()[2] - rest[2])
     table_distance = sim.table_distance()
     success, reason = judge_lift(lift_m, table_distance, config)
