@@ -14,7 +14,7 @@ from sparsedff.sim.demo_search import GraspJudge, close_until_contact, hand_chai
 from sparsedff.sim.demo_store import canonical_source_request, stored_demo
 from sparsedff.sim.grasp import _subtree_dofs, lift_is_hopeless, run_trial
 from sparsedff.sim.grasp_config import GraspConfig
-from sparsedff.sim.handsim import build_grasp_sim, couple_joints, open_joints, settled_gt
+from sparsedff.sim.handsim import HAND_PREFIX, build_grasp_sim, couple_joints, open_joints, settled_gt
 
 
 def _close_until_contact_naive(sim, position, R, q_closed, sweep_s, chains):
@@ -26,6 +26,8 @@ def _close_until_contact_naive(sim, position, R, q_closed, sweep_s, chains):
     frozen = np.zeros(sim.hand.num_joints, dtype=bool)
     target = q_open.copy()
     objects = set(sim.object_geoms.tolist())
+    names = {n: i for i, n in enumerate(sim.hand.link_names)}  # each hand geom's link, read from the model
+    geom_link = {int(g): names[m.body(m.geom_bodyid[g]).name.removeprefix(HAND_PREFIX)] for g in sim.hand_geoms}
     touched: set[int] = set()
     n = max(1, int(round(sweep_s / m.opt.timestep)))
     for k in range(n):
@@ -35,8 +37,8 @@ def _close_until_contact_naive(sim, position, R, q_closed, sweep_s, chains):
         for c in d.contact[: d.ncon]:
             g1, g2 = int(c.geom1), int(c.geom2)
             for hg, og in ((g1, g2), (g2, g1)):
-                link = chains.geom_link.get(hg)
-                if link is None or og in chains.geom_link or link == 0:
+                link = geom_link.get(hg)
+                if link is None or og in geom_link or link == 0:
                     continue
                 stop = chains.stop[link]
                 newly = stop[~frozen[stop]]

@@ -72,14 +72,13 @@ class HandChains:
     link order; ``joint_finger`` gives each joint's finger (−1: none); ``stop[l]`` lists the
     joints to freeze when link ``l`` touches something (the joints from the finger's base down
     to ``l``). ``thumb`` indexes the description's thumb (−1: the hand has none).
-    ``geom_link`` maps each hand collision geom to its link; ``link_of_geom`` (ngeom,) is the
-    same for every geom of the model (−1: not the hand's) and ``link_finger`` (L,) the finger
-    that touches when a link does (−1: none), for :func:`close_until_contact`'s per-step test.
+    ``link_of_geom`` (ngeom,) gives each geom of the model its hand link (−1: not the hand's)
+    and ``link_finger`` (L,) the finger that touches when a link does (−1: none), for
+    :func:`close_until_contact`'s per-step test.
     """
 
     fingers: tuple[str, ...]
     joint_finger: npt.NDArray[np.int64]
-    geom_link: dict[int, int]
     stop: dict[int, npt.NDArray[np.int64]]
     thumb: int
     link_of_geom: npt.NDArray[np.int64]
@@ -106,13 +105,13 @@ def hand_chains(sim: GraspSim) -> HandChains:
             a = int(parents[a])
         stop[link] = np.flatnonzero(np.isin(joint_link, list(path)))
     names = {n: i for i, n in enumerate(hand.link_names)}
-    geom_link = {int(g): names[m.body(m.geom_bodyid[g]).name.removeprefix(HAND_PREFIX)] for g in sim.hand_geoms}
     thumb = fingers.index(hand.link_names[hand.finger_bases[hand.thumb]]) if hand.thumb is not None else -1
     link_of_geom = np.full(m.ngeom, -1, dtype=np.int64)
-    link_of_geom[list(geom_link)] = list(geom_link.values())
+    for g in sim.hand_geoms:
+        link_of_geom[g] = names[m.body(m.geom_bodyid[g]).name.removeprefix(HAND_PREFIX)]
     link_finger = np.asarray([-1] + [int(joint_finger[stop[lk][-1]]) if stop[lk].size else -1
                                      for lk in range(1, hand.num_links)], dtype=np.int64)
-    return HandChains(fingers, joint_finger, geom_link, stop, thumb, link_of_geom, link_finger)
+    return HandChains(fingers, joint_finger, stop, thumb, link_of_geom, link_finger)
 
 
 # ---------------------------------------------------------------------- search pieces

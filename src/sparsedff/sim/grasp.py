@@ -288,20 +288,19 @@ def _lift_test(sim: GraspSim, pose: HandPose, q_pose: FloatArray, config: GraspC
     run("squeeze", config.squeeze_s,
         lambda tau: sim.set_targets(q_target_pose + (q_squeeze - q_target_pose) * min_jerk(tau)))
     grasped = sim.contacts()
-    slip: float | None = None
+    held: FloatArray | None = None  # the object in the palm's frame at the end of the lift
     try:
         run("lift", config.lift_s, lambda tau: sim.set_palm_target(p_grasp + lift * min_jerk(tau)))
         palm_p, palm_R = sim.palm_pose()
         held = palm_R.T @ (sim.object_centre() - palm_p)
         run("hold", config.hold_s, lambda tau: None)
     except _Hopeless as stop:
+        held = None  # no slip over a hold that did not run to its end
         mujoco.mj_forward(sim.model, sim.data)
         common = {**common, "warnings": [*common["warnings"], f"stopped in the {stop.args[0]} at "
                                          f"{sim.data.time:.3f} s: the object can no longer be lifted"]}
-    else:
-        palm_p, palm_R = sim.palm_pose()
-        slip = float(np.linalg.norm(palm_R.T @ (sim.object_centre() - palm_p) - held))
-    palm_p = sim.palm_pose()[0]
+    palm_p, palm_R = sim.palm_pose()
+    slip = None if held is None else float(np.linalg.norm(palm_R.T @ (sim.object_centre() - palm_p) - held))
     lift_m = float(sim.object_centre()[2] - rest[2])
     table_distance = sim.table_distance()
     success, reason = judge_lift(lift_m, table_distance, config)
