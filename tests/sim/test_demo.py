@@ -186,3 +186,32 @@ def test_a_robustness_round_stops_once_it_cannot_pass():
     assert len(trials_until_hopeless(run([1, 0, 1, 1, 1, 1, 1, 1]), list(range(8)), 7)) == 8  # 7 still reachable
     assert len(trials_until_hopeless(run([0, 0, 0, 0, 0, 1, 1, 1]), list(range(8)), 4)) == 5
     assert len(trials_until_hopeless(run([1] * 8), list(range(8)), 8)) == 8
+
+
+def test_a_search_may_replace_an_objects_region_prior() -> None:
+    from sparsedff.sim.demo_config import REGION_PRIORS, RegionPrior
+
+    top = RegionPrior(target_parts=("top",), allowed_parts=("large_face", "narrow_side"))
+    config = DemoConfig(regions={"box": top})
+    assert region_prior("box1", "box", config.regions) == top  # by category
+    assert region_prior("box1", "box") == REGION_PRIORS["box"]
+    assert region_prior("mug", "mug", config.regions) == REGION_PRIORS["mug"]
+    assert region_prior("box1", "box", {"box1": REGION_PRIORS["mug"]}) == REGION_PRIORS["mug"]  # by name
+
+
+def test_the_gripper_holds_boxes_from_above() -> None:
+    """The Panda gripper's search aims at a box's top (its description's ``demo_search.regions``),
+    and its stored box1 demo holds the box level: the box rises with the jaws (a side grasp at
+    the narrow edge pivoted it 30 degrees)."""
+    from sparsedff.hand.hands import load_hand
+
+    hand = load_hand("panda-gripper")
+    config = hand_search_config(hand)
+    asset = make_object("box1")
+    prior = region_prior("box1", asset.category, config.regions)
+    assert prior.target_parts == ("top",)
+    assert region_prior("bowl1", "bowl", config.regions) == region_prior("bowl1", "bowl")
+    demo = stored_demo("box1", hand)
+    assert demo.rotation[2, 2] < -0.9  # the jaws' approach axis (root +z) points down
+    outcome = run_trial(build_grasp_sim(settled_gt(canonical_source_request("box1")), hand=hand), demo)
+    assert outcome.success and outcome.lift_m > 0.19, (outcome.reason, outcome.lift_m)

@@ -5,6 +5,8 @@ overrides (:func:`hand_search_config`).
 
 from __future__ import annotations
 
+from collections.abc import Mapping
+
 from pydantic import BaseModel, ConfigDict, Field, ValidationError
 
 from sparsedff.errors import InputError
@@ -93,6 +95,9 @@ class DemoConfig(BaseModel):
     names a thumb)."""
     grasp: GraspConfig = GraspConfig()
     """The execution protocol the candidates are judged by (the benchmark's)."""
+    regions: dict[str, RegionPrior] = Field(default_factory=dict)
+    """Region priors that replace :data:`REGION_PRIORS` entries (by object or category name)
+    in this search: a hand's own, e.g. a top grasp of a box for a parallel gripper."""
     stop_hopeless_lifts: bool = True
     """End a candidate's lift trial once the object can no longer be lifted (it lies still,
     below the whole hand: :func:`~sparsedff.sim.grasp.lift_is_hopeless`). The verdicts, and so
@@ -152,9 +157,11 @@ class TouchDemoConfig(BaseModel):
 
 
 
-def region_prior(name: str, category: str) -> RegionPrior:
-    """The region prior of an object (by library name, else by category)."""
-    return REGION_PRIORS.get(name) or REGION_PRIORS.get(category) or REGION_PRIORS["mesh"]
+def region_prior(name: str, category: str, overrides: Mapping[str, RegionPrior] | None = None) -> RegionPrior:
+    """The region prior of an object: by library name, else by category; ``overrides``
+    (:attr:`DemoConfig.regions`) before :data:`REGION_PRIORS`."""
+    table = {**REGION_PRIORS, **(overrides or {})}
+    return table.get(name) or table.get(category) or table["mesh"]
 
 
 def hand_search_config(hand: HandModel, touch: bool = False) -> DemoConfig | TouchDemoConfig:

@@ -454,7 +454,8 @@ class GraspJudge(SceneJudge):
 
     def __init__(self, gt: dict[str, Any], config: DemoConfig, hand: HandModel, seed: int) -> None:
         super().__init__(gt, config.grasp, config, hand, "grasp")
-        self.prior = region_prior(self.sim.request.object if not self.sim.request.is_mesh else "", self.sim.asset.category)
+        self.prior = region_prior(self.sim.request.object if not self.sim.request.is_mesh else "", self.sim.asset.category,
+                                  config.regions)
         self.aims = _aim_points(self.sim, self.prior.target_parts, np.random.default_rng(seed))
 
     def judge(self, palm: tuple[FloatArray, FloatArray], q: FloatArray, rng: np.random.Generator,

@@ -32,6 +32,11 @@ thumb: left                       # the opposing jaw
 palm_links: [right_gripper]
 fingertip_links: [finger_joint1_tip, finger_joint2_tip]
 demo_search:
+  # a box is held across its thickness: from above, over its centre (from a side, the jaws reach
+  # only the edge, and the box pivots in them: the side grasp stored before tilted box1 by 30
+  # degrees in the lift and lifted box2 1/10 in paper-rigid; docs/benchmark.md)
+  regions:
+    box: {target_parts: [top], allowed_parts: [large_face, narrow_side]}
   # the aim point between the jaw pads: centred across and along, the pads 1-2.5 cm past it
   offset_x_m: [-0.005, 0.005]
   along_m: [-0.01, 0.01]
