@@ -89,6 +89,19 @@ def test_transfer_settings_change_only_what_they_name():
     assert init.model_dump(exclude={"feature_guided", "seed"}) == InitConfig().model_dump(exclude={"feature_guided", "seed"})
 
 
+def test_halve_by_reaches_the_optimiser_from_transfer_and_bench_run():
+    from sparsedff.bench.run_config import RunSettings
+
+    assert OptimizeConfig().halve_by == "estimate"
+    for settings in (TransferSettings(halve_by="exact"), RunSettings(halve_by="exact")):
+        config = settings.optimize_config()
+        assert config.halve_by == "exact" and config.model_copy(update={"halve_by": "estimate"}) == OptimizeConfig()
+    assert RunSettings().optimize_config().halve_by == "estimate"
+    with pytest.raises(InputError) as info:
+        settings_of(TransferSettings, TRANSFER_FLAGS, halve_by="best")
+    assert info.value.source == "--halve-by" and "'estimate' or 'exact'" in info.value.problem
+
+
 def test_settings_of_names_the_flag_and_the_value():
     with pytest.raises(InputError) as info:
         settings_of(TransferSettings, TRANSFER_FLAGS, surface_distance=-1.0)

@@ -314,6 +314,49 @@ def test_default_halves_the_restarts_down_to_one(shadow: HandModel, small_proble
     assert r.restart_iterations[r.best_index] == 40
 
 
+@pytest.mark.parametrize("halve_by", ["estimate", "exact"])
+def test_halving_ranks_by_the_chosen_energy(shadow: HandModel, small_problem, halve_by: str) -> None:
+    """The restarts stopped at a halving are the worse half by the iteration's own estimate or by
+    the exact, clamped energy of the final choice. Without the learning-rate decay, a run of half
+    the iterations ends where the halving looks at them: its ``restart_totals`` are the exact
+    totals there and its last ``history`` row is the estimate one step before."""
+    task, cfg, query, f_src, target, init = small_problem
+    flat = cfg.model_copy(update={"lr_final_factor": 1.0})
+    half = optimize_grasp(shadow, target, f_src, query, task.tgt, init, flat.model_copy(update={"iterations": 20}))
+    halved = optimize_grasp(shadow, target, f_src, query, task.tgt, init,
+                            flat.model_copy(update={"halve_at": (0.5,), "halve_by": halve_by}))
+    kept = np.flatnonzero(halved.restart_iterations == 40)
+    ranking = half.restart_totals if halve_by == "exact" else half.history[-1]
+    assert sorted(kept.tolist()) == sorted(np.argsort(ranking, kind="stable")[:2].tolist())
+    stopped = np.flatnonzero(halved.restart_iterations == 20)
+    np.testing.assert_allclose(halved.restart_totals[stopped], half.restart_totals[stopped], rtol=1e-12)
+
+
+def test_exact_halving_evaluates_what_the_final_choice_does(shadow: HandModel, small_problem, monkeypatch) -> None:
+    """``halve_by="exact"`` ranks by :func:`_exact_totals`, which at the halving gives the totals
+    the final evaluation gives for the same poses (a spy hands the ranking the negated values,
+    so the survivors are then the exact worse half)."""
+    import sparsedff.hand.optimize as opt
+
+    task, cfg, query, f_src, target, init = small_problem
+    flat = cfg.model_copy(update={"lr_final_factor": 1.0})
+    half = optimize_grasp(shadow, target, f_src, query, task.tgt, init, flat.model_copy(update={"iterations": 20}))
+    seen: list[np.ndarray] = []
+    exact_totals = opt._exact_totals
+
+    def spy(*args, **kwargs):
+        seen.append(exact_totals(*args, **kwargs))
+        return -seen[-1]
+
+    monkeypatch.setattr(opt, "_exact_totals", spy)
+    halved = optimize_grasp(shadow, target, f_src, query, task.tgt, init,
+                            flat.model_copy(update={"halve_at": (0.5,), "halve_by": "exact"}))
+    assert len(seen) == 1
+    np.testing.assert_allclose(seen[0], half.restart_totals, rtol=1e-12)
+    kept = np.flatnonzero(halved.restart_iterations == 40)
+    assert sorted(kept.tolist()) == sorted(np.argsort(half.restart_totals)[2:].tolist())
+
+
 def test_restarts_are_independent_so_halving_keeps_the_survivors_results(shadow: HandModel, small_problem) -> None:
     """Every term is per batch element: a restart's trajectory is the same, bit for bit, in any
     batch (alone, with others, or after the others stopped), so successive halving returns the

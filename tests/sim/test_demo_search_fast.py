@@ -4,6 +4,8 @@ trials stopped once hopeless against trials run to their end."""
 
 from __future__ import annotations
 
+import re
+
 import mujoco
 import numpy as np
 import pytest
@@ -86,7 +88,10 @@ def test_stopping_hopeless_lifts_keeps_every_verdict(hand_name, obj):
         if short.warnings:
             stopped += 1
             assert not short.success and "can no longer be lifted" in short.warnings[-1]
-            assert short.slip_m is None and short.timing_s["simulate"] <= full.timing_s["simulate"] * 1.5
+            # cut short in simulated time (wall-clock time is not compared: it varies with the load)
+            stopped_at = float(re.search(r" at ([0-9.]+) s:", short.warnings[-1]).group(1))
+            c = GraspConfig()
+            assert short.slip_m is None and stopped_at < c.settle_s + c.approach_s + c.close_s + c.squeeze_s + c.lift_s + c.hold_s
         else:
             assert short.lift_m == full.lift_m and short.slip_m == full.slip_m
     assert stopped >= 1

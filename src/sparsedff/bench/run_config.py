@@ -6,7 +6,7 @@ from __future__ import annotations
 import json
 from dataclasses import dataclass
 from pathlib import Path
-from typing import Any
+from typing import Any, Literal
 
 from pydantic import BaseModel, ConfigDict, Field, ValidationError
 
@@ -95,6 +95,9 @@ class RunSettings(BaseModel):
     halving: bool = True
     """Successive halving of the restarts (``transfer``'s default; ``False``: every restart to
     the end, ``--no-halving``)."""
+    halve_by: Literal["estimate", "exact"] | None = None
+    """What the halving ranks the restarts by (``--halve-by``, ``OptimizeConfig.halve_by``;
+    ``None``: its default)."""
     refine: dict[str, Any] = Field(default_factory=dict)
     """Overrides of :class:`~sparsedff.field.refine.RefineConfig` fields for the methods with φ
     (``--refine KEY=VALUE``)."""
@@ -144,6 +147,8 @@ class RunSettings(BaseModel):
         update: dict[str, Any] = {k: v for k, v in (("restarts", self.restarts), ("iterations", self.iterations)) if v is not None}
         if not self.halving:
             update["halve_at"] = ()
+        if self.halve_by is not None:
+            update["halve_by"] = self.halve_by
         update["weights"] = base.weights.overridden(
             surface_distance=self.surface_distance, joint_prior=self.joint_prior, contact_weight=self.contact_weight)
         return base.model_copy(update=update)

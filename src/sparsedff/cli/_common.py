@@ -29,6 +29,12 @@ ContactWeight = Annotated[
     float | None,
     typer.Option(help="Weight of the demo's contact points in the surface-distance term (1 = every point alike)."),
 ]
+#: How successive halving ranks the restarts (``None``: :class:`~sparsedff.hand.optimize.OptimizeConfig`'s default).
+HalveBy = Annotated[
+    str | None,
+    typer.Option(help="What successive halving ranks the restarts by: estimate (the iteration's energy, the "
+                 "default) or exact (the final choice's energy, every object point)."),
+]
 
 
 def _file_out(*paths: Path | None) -> None:

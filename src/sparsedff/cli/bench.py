@@ -11,6 +11,7 @@ import typer
 from sparsedff.cli._common import (
     METHOD_NAMES,
     ContactWeight,
+    HalveBy,
     HandOption,
     JointPriorWeight,
     SurfaceDistanceWeight,
@@ -116,6 +117,7 @@ def bench_run(
     contact_weight: ContactWeight = None,
     no_feature_init: Annotated[bool, typer.Option("--no-feature-init", help="Transfer without the feature-guided initial guess.")] = False,
     no_halving: Annotated[bool, typer.Option("--no-halving", help="Transfer without successive halving of the restarts.")] = False,
+    halve_by: HalveBy = None,
     align_views: Annotated[bool, typer.Option("--align-views", help="Refine the views' calibration by multi-view ICP.")] = False,
     drop_views: Annotated[int, typer.Option(help="Target views withheld from the method (sensor fault).")] = 0,
     extrinsic_noise_m: Annotated[float, typer.Option(help="Calibration error of every target view, metres.")] = 0.0,
@@ -147,7 +149,8 @@ def bench_run(
                                joint_prior=joint_prior_weight, contact_weight=contact_weight,
                                sensor={"drop_views": drop_views, "extrinsic_m": extrinsic_noise_m,
                                        "extrinsic_deg": extrinsic_noise_deg, "missing_depth": missing_depth_fraction},
-                               feature_init=not no_feature_init, halving=not no_halving, align_views=align_views,
+                               feature_init=not no_feature_init, halving=not no_halving, halve_by=halve_by,
+                               align_views=align_views,
                                refine=parse_overrides(refine or [], "--refine"), seed_offset=seed_offset,
                                closing=_closing_config(no_closing, closing), touch=parse_overrides(touch or [], "--touch"),
                                hand=_hand(hand).spec, videos=videos)

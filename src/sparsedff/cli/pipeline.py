@@ -15,6 +15,7 @@ import typer
 from sparsedff.cli._common import (
     METHOD_NAMES,
     ContactWeight,
+    HalveBy,
     HandOption,
     JointPriorWeight,
     SurfaceDistanceWeight,
@@ -157,6 +158,7 @@ def transfer_command(
     no_halving: Annotated[
         bool, typer.Option("--no-halving", help="Run every restart to the end (no successive halving; 3-4× slower).")
     ] = False,
+    halve_by: HalveBy = None,
     no_closing: Annotated[
         bool, typer.Option("--no-closing", help="Return the optimum as it is (no palm advance and finger closing onto the target).")
     ] = False,
@@ -173,6 +175,7 @@ def transfer_command(
         TransferSettings, TRANSFER_FLAGS, restarts=restarts, iterations=iterations, seed=seed,
         feature_init=not no_feature_init, surface_distance=surface_distance_weight, joint_prior=joint_prior_weight,
         contact_weight=contact_weight, record=record, threads=threads, halving=not no_halving,
+        halve_by=halve_by,
     )
     closing = _closing_config(no_closing, None)
     _file_out(out)

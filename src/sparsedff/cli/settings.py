@@ -15,7 +15,7 @@ from __future__ import annotations
 
 from collections.abc import Mapping
 from pathlib import Path
-from typing import TYPE_CHECKING, Any, TypeVar
+from typing import TYPE_CHECKING, Any, Literal, TypeVar
 
 from pydantic import BaseModel, ConfigDict, Field, ValidationError, field_validator
 
@@ -107,6 +107,8 @@ class TransferSettings(BaseModel):
     """Threads of the optimiser (``None``: torch's, one per core)."""
     halving: bool = True
     """Successive halving of the restarts (``--no-halving``: every restart to the end)."""
+    halve_by: Literal["estimate", "exact"] | None = None
+    """What the halving ranks the restarts by (``OptimizeConfig.halve_by``; ``None``: its default)."""
 
     def optimize_config(self) -> OptimizeConfig:
         """The :class:`~sparsedff.hand.optimize.OptimizeConfig` of these settings."""
@@ -123,6 +125,8 @@ class TransferSettings(BaseModel):
             updates["record_terms"] = True
         if not self.halving:
             updates["halve_at"] = ()
+        if self.halve_by is not None:
+            updates["halve_by"] = self.halve_by
         return base.model_copy(update=updates)
 
     def init_config(self) -> InitConfig:

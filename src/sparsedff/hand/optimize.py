@@ -25,7 +25,8 @@ that ran to the end wins.
 **Schedule** (:mod:`sparsedff.hand.schedule`): Adam (the update of ``torch.optim.Adam``), every
 learning rate cosine-decayed to ``lr_final_factor``, and successive halving (``halve_at``,
 default :data:`~sparsedff.hand.schedule.HALVING`): at 10, 20, 30 and 50 % of the iterations the
-worse half of the running restarts (by total energy) stops. This changes which restart can win,
+worse half of the running restarts (by total energy: the iteration's estimate, or with
+``halve_by="exact"`` the final choice's exact energy) stops. This changes which restart can win,
 not how any restart moves: a restart that runs to the end ends exactly where it would without
 halving (tested). ``halve_at=()`` runs every restart to the end.
 
@@ -149,6 +150,15 @@ class OptimizeConfig(BaseModel):
         "restarts run every iteration). Measured on the paper suite's 150 trials: the same 78.0 % "
         "success as without (docs/performance.md). Read from ``prune_at`` too (its name before "
         "issue 15).",
+    )
+    halve_by: Literal["estimate", "exact"] = Field(
+        "estimate",
+        description="What the successive halving ranks the running restarts by: \"estimate\" = the "
+        "iteration's own energy (float32, the penetration subset); \"exact\" = the energy the "
+        "final choice uses (:meth:`GraspEnergy.exact`: float64, every object point, the joints "
+        "clamped), evaluated at each halving. The subset misses a thin finger that has passed "
+        "through the cloud (few points inside it), so a restart can be stopped that ends lower "
+        "than the winner (docs/performance.md).",
     )
     clamp: bool = Field(True, description="Clamp the joints to their limits at the end (reported).")
     trajectory_every: int = Field(
@@ -424,7 +434,7 @@ def _iterate(
     chain = cfg.gradient == "chain"
     for it in range(cfg.iterations):
         if it in halve and run.active.size > 1:
-            run.halve(it, last)
+            run.halve(it, last if cfg.halve_by == "estimate" else _exact_totals(hand, problem, run, cfg))
             threads.changed()
         with threads.step():
             t, r6, qf = run.adam.params
@@ -449,6 +459,27 @@ def _iterate(
     run.store()
 
 
+def _clamped(hand: HandModel, q_free: torch.Tensor, cfg: OptimizeConfig) -> tuple[torch.Tensor, torch.Tensor]:
+    """(B, J) joints before and after the end's clamp (:attr:`OptimizeConfig.clamp`) of free
+    joints ``q_free`` (B, F) float64."""
+    q_raw = hand.expand(q_free)
+    if not cfg.clamp:
+        return q_raw, q_raw
+    lo, hi = free_joint_limits(hand)
+    q = hand.expand(torch.clamp(q_free, torch.as_tensor(lo), torch.as_tensor(hi)))
+    lower, upper = hand.limits(torch.float64)
+    return q_raw, torch.minimum(torch.maximum(q, lower), upper)
+
+
+@torch.no_grad()
+def _exact_totals(hand: HandModel, problem: _Problem, run: _Restarts, cfg: OptimizeConfig) -> FloatArray:
+    """(A,) the running restarts' totals as the final choice computes them (clamped, exact)."""
+    t, r6, qf = (p.detach().double() for p in run.adam.params)
+    _, q = _clamped(hand, qf, cfg)
+    terms = problem.energy.exact().terms(t, rotation_6d_to_matrix(r6), q, torch.as_tensor(problem.all_points), 1.0)
+    return terms.total(cfg.weights).numpy()
+
+
 @dataclass(frozen=True)
 class _Final:
     """Every restart's final pose (float64), before and after the clamp, and its exact terms."""
@@ -464,19 +495,11 @@ class _Final:
     def evaluate(cls, hand: HandModel, problem: _Problem, run: _Restarts, records: _Records, cfg: OptimizeConfig) -> _Final:
         """Clamp every restart and evaluate it exactly (:meth:`GraspEnergy.exact`, all points)."""
         R = rotation_6d_to_matrix(run.r6.double())
-        q_free = run.qf.double()
-        q_raw = hand.expand(q_free)
+        q_raw, q = _clamped(hand, run.qf.double(), cfg)
         t = run.t.double()
         if cfg.trajectory_every:
             a = run.active
             records.snaps.append(Snapshot.take(cfg.iterations, t.shape[0], a, t[a], R[a], q_raw[a], None))
-        if cfg.clamp:
-            lo, hi = free_joint_limits(hand)
-            q_free = torch.clamp(q_free, torch.as_tensor(lo), torch.as_tensor(hi))
-        q = hand.expand(q_free)
-        if cfg.clamp:
-            lower, upper = hand.limits(torch.float64)
-            q = torch.minimum(torch.maximum(q, lower), upper)
         terms = problem.energy.exact().terms(t, R, q, torch.as_tensor(problem.all_points), 1.0)
         return cls(t, R, q_raw, q, terms)
 
