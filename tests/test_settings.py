@@ -92,7 +92,13 @@ def test_transfer_settings_change_only_what_they_name():
 def test_halve_by_reaches_the_optimiser_from_transfer_and_bench_run():
     from sparsedff.bench.run_config import RunSettings
 
+    from typing import get_args
+
+    from sparsedff.hand.optimize import HalvingRank
+
     assert OptimizeConfig().halve_by == "estimate"
+    for model in (TransferSettings, RunSettings):  # the same values as the optimiser's
+        assert get_args(get_args(model.model_fields["halve_by"].annotation)[0]) == get_args(HalvingRank)
     for settings in (TransferSettings(halve_by="exact"), RunSettings(halve_by="exact")):
         config = settings.optimize_config()
         assert config.halve_by == "exact" and config.model_copy(update={"halve_by": "estimate"}) == OptimizeConfig()

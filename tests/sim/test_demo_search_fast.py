@@ -90,8 +90,7 @@ def test_stopping_hopeless_lifts_keeps_every_verdict(hand_name, obj):
             assert not short.success and "can no longer be lifted" in short.warnings[-1]
             # cut short in simulated time (wall-clock time is not compared: it varies with the load)
             stopped_at = float(re.search(r" at ([0-9.]+) s:", short.warnings[-1]).group(1))
-            c = GraspConfig()
-            assert short.slip_m is None and stopped_at < c.settle_s + c.approach_s + c.close_s + c.squeeze_s + c.lift_s + c.hold_s
+            assert short.slip_m is None and stopped_at < GraspConfig().duration_s
         else:
             assert short.lift_m == full.lift_m and short.slip_m == full.slip_m
     assert stopped >= 1

@@ -6,13 +6,14 @@ from __future__ import annotations
 import json
 from dataclasses import dataclass
 from pathlib import Path
-from typing import Any, Literal
+from typing import Any
 
 from pydantic import BaseModel, ConfigDict, Field, ValidationError
 
 from sparsedff.bench.perturb import SensorPerturbation
 from sparsedff.hand.closing import ClosingConfig
 from sparsedff.hand.description import DEFAULT_HAND
+from sparsedff.hand.optimize import HalvingRank
 from sparsedff.methods import DEFAULT_METHOD, Method, get_method
 from sparsedff.model import FitConfig
 from sparsedff.outputs import OutputKind, format_is
@@ -95,7 +96,7 @@ class RunSettings(BaseModel):
     halving: bool = True
     """Successive halving of the restarts (``transfer``'s default; ``False``: every restart to
     the end, ``--no-halving``)."""
-    halve_by: Literal["estimate", "exact"] | None = None
+    halve_by: HalvingRank | None = None
     """What the halving ranks the restarts by (``--halve-by``, ``OptimizeConfig.halve_by``;
     ``None``: its default)."""
     refine: dict[str, Any] = Field(default_factory=dict)

@@ -108,7 +108,9 @@ class TransferSettings(BaseModel):
     halving: bool = True
     """Successive halving of the restarts (``--no-halving``: every restart to the end)."""
     halve_by: Literal["estimate", "exact"] | None = None
-    """What the halving ranks the restarts by (``OptimizeConfig.halve_by``; ``None``: its default)."""
+    """What the halving ranks the restarts by (``OptimizeConfig.halve_by``; ``None``: its default).
+    The values of :data:`~sparsedff.hand.optimize.HalvingRank`, spelt out so that this module
+    does not import the optimiser (tested to agree)."""
 
     def optimize_config(self) -> OptimizeConfig:
         """The :class:`~sparsedff.hand.optimize.OptimizeConfig` of these settings."""

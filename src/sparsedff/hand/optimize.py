@@ -84,6 +84,10 @@ FloatArray = npt.NDArray[np.float64]
 Progress = Callable[[int, int], None]
 
 
+#: What successive halving ranks the running restarts by (:attr:`OptimizeConfig.halve_by`).
+HalvingRank = Literal["estimate", "exact"]
+
+
 class OptimizeConfig(BaseModel):
     """Settings of :func:`optimize_grasp`; defaults follow the paper where it gives a value."""
 
@@ -151,7 +155,7 @@ class OptimizeConfig(BaseModel):
         "success as without (docs/performance.md). Read from ``prune_at`` too (its name before "
         "issue 15).",
     )
-    halve_by: Literal["estimate", "exact"] = Field(
+    halve_by: HalvingRank = Field(
         "estimate",
         description="What the successive halving ranks the running restarts by: \"estimate\" = the "
         "iteration's own energy (float32, the penetration subset); \"exact\" = the energy the "
@@ -318,6 +322,7 @@ class _Problem:
     """The energy and the object points of one optimisation (float32 inputs checked)."""
 
     energy: GraspEnergy
+    exact: GraspEnergy  # energy.exact(), built once: the halving's (halve_by="exact") and the final choice's
     objects: torch.Tensor  # (N_sub, 3) float32, the penetration subset
     scale: float  # N / N_sub
     all_points: FloatArray  # (N, 3)
@@ -352,7 +357,7 @@ class _Problem:
             qp = hand.reduce(torch.as_tensor(np.asarray(q_prior, dtype=np.float64))[None])[0].to(torch.float32)
         energy = GraspEnergy(hand, target_field, fs, query, cfg.weights, d_src=ds, q_prior=qp,
                              knn_candidates=cfg.knn_candidates)
-        return cls(energy, torch.as_tensor(x_sub, dtype=torch.float32), scale, x_all)
+        return cls(energy, energy.exact(), torch.as_tensor(x_sub, dtype=torch.float32), scale, x_all)
 
 
 @dataclass
@@ -476,7 +481,7 @@ def _exact_totals(hand: HandModel, problem: _Problem, run: _Restarts, cfg: Optim
     """(A,) the running restarts' totals as the final choice computes them (clamped, exact)."""
     t, r6, qf = (p.detach().double() for p in run.adam.params)
     _, q = _clamped(hand, qf, cfg)
-    terms = problem.energy.exact().terms(t, rotation_6d_to_matrix(r6), q, torch.as_tensor(problem.all_points), 1.0)
+    terms = problem.exact.terms(t, rotation_6d_to_matrix(r6), q, torch.as_tensor(problem.all_points), 1.0)
     return terms.total(cfg.weights).numpy()
 
 
@@ -500,7 +505,7 @@ class _Final:
         if cfg.trajectory_every:
             a = run.active
             records.snaps.append(Snapshot.take(cfg.iterations, t.shape[0], a, t[a], R[a], q_raw[a], None))
-        terms = problem.energy.exact().terms(t, R, q, torch.as_tensor(problem.all_points), 1.0)
+        terms = problem.exact.terms(t, R, q, torch.as_tensor(problem.all_points), 1.0)
         return cls(t, R, q_raw, q, terms)
 
 
