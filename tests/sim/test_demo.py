@@ -25,6 +25,28 @@ from sparsedff.sim.objects import make_object
 QUICK = DemoConfig(max_candidates=1500, keep=1, perturbations=2, allowed_failures=0, refine_min_passes=1)
 
 
+#: The Inspire hand's first bowl1 demo (searched before ``hold_fingers``; its bowl hangs from the
+#: index fingertip): T_world_palm and joints.
+HOOKED_INSPIRE_BOWL1 = dict(
+    position=[0.11024615915324501, 0.09387653726886507, 0.1466605722597877],
+    quaternion_wxyz=[0.543935609100006, -0.18139625955589359, -0.6428454541932777, -0.5079165012038642],
+    joints={
+        "joint_r_thumb_proximal_1": 0.8550011975006795,
+        "joint_r_thumb_proximal_2": 0.24536844589810017,
+        "joint_r_thumb_middle": 0.29295750616432104,
+        "joint_r_thumb_distal": 0.19683704448793835,
+        "joint_r_index_proximal": 0.7218946736664263,
+        "joint_r_index_distal": 0.9238109180435133,
+        "joint_r_middle_proximal": 0.5960812893489068,
+        "joint_r_middle_distal": 0.6947467713106433,
+        "joint_r_ring_proximal": 0.42202064076886275,
+        "joint_r_ring_distal": 0.3745320147991131,
+        "joint_r_pinky_proximal": 0.09666885154209771,
+        "joint_r_pinky_distal": 0.11469620103674696,
+    },
+)
+
+
 @pytest.fixture(scope="module")
 def box_gt():
     return settled_gt(canonical_source_request("box1"))
@@ -215,3 +237,33 @@ def test_the_gripper_holds_boxes_from_above() -> None:
     assert demo.rotation[2, 2] < -0.9  # the jaws' approach axis (root +z) points down
     outcome = run_trial(build_grasp_sim(settled_gt(canonical_source_request("box1")), hand=hand), demo)
     assert outcome.success and outcome.lift_m > 0.19, (outcome.reason, outcome.lift_m)
+
+
+def test_a_search_can_ask_for_a_grasp_held_by_the_thumb_and_another_finger() -> None:
+    """``hold_fingers`` and ``hold_thumb``: the Inspire hand's first bowl1 demo hangs the bowl
+    from its index fingertip alone (the only finger on the object at the end of the squeeze), so
+    it passes the default check and fails an opposed one; the Shadow Hand's bowl1 demo holds the
+    bowl with the thumb and four fingers and passes both."""
+    from sparsedff.hand.hands import load_hand
+    from sparsedff.sim.demo_search import _held, hand_chains, holding_fingers
+
+    opposed = DemoConfig(hold_fingers=2, hold_thumb=True)
+    gt = settled_gt(canonical_source_request("bowl1"))
+    prior = region_prior("bowl1", "bowl")
+    inspire = load_hand("inspire")
+    hook = HandPose(**HOOKED_INSPIRE_BOWL1, hand="inspire")
+    for hand, pose, fingers, passes_opposed in ((inspire, hook, {"r_index"}, False),
+                                                (shadow_hand(), stored_demo("bowl1"), None, True)):
+        sim = build_grasp_sim(gt, hand=hand)
+        chains = hand_chains(sim)
+        outcome = run_trial(sim, pose)
+        assert outcome.success
+        held = {chains.fingers[i] for i in holding_fingers(outcome.contacts_grasped, chains, hand)}
+        if fingers is not None:
+            assert held == fingers
+        else:
+            assert chains.fingers[chains.thumb] in held and len(held) >= 2
+        assert _held(outcome, chains, hand, prior, DemoConfig())
+        assert _held(outcome, chains, hand, prior, opposed) is passes_opposed
+    with pytest.raises(ValueError):
+        DemoConfig(hold_fingers=0)

@@ -8,6 +8,7 @@ from __future__ import annotations
 
 import argparse
 import json
+import sys
 from collections.abc import Callable, Sequence
 from concurrent.futures import ProcessPoolExecutor
 from pathlib import Path
@@ -53,7 +54,9 @@ def regenerate_demos(
 
     A search that finds nothing, or a demo that fails a re-placement, moves on to the next
     seed (at most ``attempts`` seeds; the last demo found is kept whatever its re-placement
-    score, which its record shows; none found at all is an :class:`InputError`). Objects run in ``workers`` processes. Returns per object the search record with
+    score, which its record shows; none found at all is an :class:`InputError`). Objects run in
+    ``workers`` processes; with fewer objects than workers, one after the other, each search
+    judging its candidates in ``workers`` processes. Returns per object the search record with
     the re-placement successes; ``log`` gets one line per finished object. ``hand`` is a
     built-in hand name or a description file; ``out_dir`` defaults to the package's
     ``data/demos`` (``data/demos/<hand>`` for another hand than the default). ``config``
@@ -62,9 +65,13 @@ def regenerate_demos(
     hand_name = load_hand(hand).name
     out = Path(out_dir) if out_dir is not None else demo_path(DEMO_OBJECTS[0], None, hand_name).parent
     out.mkdir(parents=True, exist_ok=True)
-    jobs = [(name, out, seed, config if ":" not in name else None, check_trials, attempts, str(hand)) for name in names]
+    # fewer objects than workers: one at a time, each search judging its candidates in ``workers``
+    # processes (the same demo as in one, :mod:`sparsedff.sim.candidates`)
+    search_workers = workers if len(names) < workers else 1
+    jobs = [(name, out, seed, config if ":" not in name else None, check_trials, attempts, str(hand), search_workers)
+            for name in names]
     summary: dict[str, dict[str, Any]] = {}
-    if workers > 1:
+    if workers > 1 and search_workers == 1:
         with ProcessPoolExecutor(max_workers=workers) as pool:
             results = list(pool.map(_regenerate_one, jobs))
     else:
@@ -88,10 +95,10 @@ REGENERATE_TOUCH_COMMAND = "python -m sparsedff.sim.demo --workers 2 " + " ".joi
 
 
 def _regenerate_one(
-    job: tuple[str, Path, int, DemoConfig | None, int, int, str],
+    job: tuple[str, Path, int, DemoConfig | None, int, int, str, int],
 ) -> tuple[str, dict[str, Any] | None, str | None]:
     """One object of :func:`regenerate_demos` → (name, record, None) or (name, None, error)."""
-    name, out, seed, config, check_trials, attempts, hand_spec = job
+    name, out, seed, config, check_trials, attempts, hand_spec, search_workers = job
     hand = load_hand(hand_spec)
     obj, _, part = name.partition(":")
     request = canonical_source_request(obj)
@@ -99,8 +106,8 @@ def _regenerate_one(
     demo, outcomes, wins, error = None, [], 0, None
     for attempt in range(attempts):
         try:
-            found = (synthesize_demo(gt, seed + attempt, config, hand) if not part
-                     else synthesize_touch_demo(gt, part, seed + attempt, hand=hand))
+            found = (synthesize_demo(gt, seed + attempt, config, hand, workers=search_workers) if not part
+                     else synthesize_touch_demo(gt, part, seed + attempt, hand=hand, workers=search_workers))
         except InputError as exc:
             error = exc.problem
             continue
@@ -148,12 +155,26 @@ def perturbation_check(name: str, trials: int = 16, seed: int = 123, config: Dem
                                       config.perturb_joint_rad, hand), config.grasp).success for _ in range(trials))
 
 
-def main(argv: Sequence[str] | None = None) -> None:
-    """``python -m sparsedff.sim.demo [NAME ...] [--workers N] [--out DIR] [--perturb-joint-rad R]``: regenerate demos."""
-    parser = argparse.ArgumentParser(prog="python -m sparsedff.sim.demo", description=main.__doc__)
+def main(argv: Sequence[str] | None = None) -> int:
+    """``python -m sparsedff.sim.demo [NAME ...] [--workers N] [--out DIR] [--perturb-joint-rad R]``: regenerate demos.
+
+    Returns the exit code: 0, or 2 with one ``sparsedff: error:`` line (a bad name or hand
+    file, a search that found no demo)."""
+    try:
+        _main(argv)
+    except InputError as exc:
+        print(f"sparsedff: error: {exc}", file=sys.stderr)
+        return 2
+    return 0
+
+
+def _main(argv: Sequence[str] | None) -> None:
+    parser = argparse.ArgumentParser(prog="python -m sparsedff.sim.demo", description="regenerate demos")
     parser.add_argument("names", nargs="*", default=list(DEMO_OBJECTS),
                         help="library objects, or object:part for a touch demo (default: the benchmark's grasp sources)")
-    parser.add_argument("--workers", type=int, default=1, help="objects searched in parallel processes")
+    parser.add_argument("--workers", type=int, default=1,
+                        help="processes: objects searched in parallel, or one object's candidates judged in parallel "
+                             "when there are fewer objects than workers (the same demos)")
     parser.add_argument("--out", type=Path, default=None, help="directory to write (default: the package data)")
     parser.add_argument("--perturb-joint-rad", type=float, default=None,
                         help="σ of the joint errors of the robustness check, joint units (default: the hand's search "
@@ -177,4 +198,4 @@ def main(argv: Sequence[str] | None = None) -> None:
 
 
 if __name__ == "__main__":
-    main()
+    sys.exit(main())

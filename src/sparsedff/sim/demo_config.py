@@ -93,6 +93,13 @@ class DemoConfig(BaseModel):
     require_thumb: bool = True
     """Whether the thumb must be one of them (an opposing grasp; for a hand whose description
     names a thumb)."""
+    hold_fingers: int = Field(1, ge=1)
+    """Fingers (the thumb counted) that must touch the object at the end of the squeeze of a
+    candidate that lifts (1: any lift counts; 2 or more rule out an object that hangs from one
+    hooked finger, a hold that carries over to no other shape)."""
+    hold_thumb: bool = False
+    """Whether the thumb must be one of the fingers that hold the object at the end of the
+    squeeze: an opposed grasp (for a hand whose description names a thumb)."""
     grasp: GraspConfig = GraspConfig()
     """The execution protocol the candidates are judged by (the benchmark's)."""
     regions: dict[str, RegionPrior] = Field(default_factory=dict)

@@ -281,6 +281,25 @@ def _finger_fraction(contacts: Iterable[Contact], prior: RegionPrior, root: str)
     return (good / total if total > 0 else 0.0), total
 
 
+def holding_fingers(contacts: Iterable[Contact], chains: HandChains, hand: HandModel) -> set[int]:
+    """The fingers (indices into ``chains.fingers``) with a link on the object in ``contacts``."""
+    names = {n: i for i, n in enumerate(hand.link_names)}
+    fingers = {int(chains.link_finger[names[c.hand_link]]) for c in contacts
+               if c.other == "object" and c.hand_link in names}
+    return fingers - {-1}
+
+
+def _held(outcome: GraspOutcome, chains: HandChains, hand: HandModel, prior: RegionPrior, config: DemoConfig) -> bool:
+    """Whether a lifting candidate's grasp at the end of the squeeze is where ``prior`` wants
+    it and held as ``config`` asks (:attr:`DemoConfig.hold_fingers`, ``hold_thumb``)."""
+    fraction, _ = _finger_fraction(outcome.contacts_grasped, prior, hand.root_body)
+    if fraction < prior.min_allowed_fraction:
+        return False
+    fingers = holding_fingers(outcome.contacts_grasped, chains, hand)
+    need = min(config.hold_fingers, len(chains.fingers))
+    return len(fingers) >= need and not (config.hold_thumb and chains.thumb >= 0 and chains.thumb not in fingers)
+
+
 def perturb(pose: HandPose, rng: np.random.Generator, translation_m: float, rotation_deg: float,
             joint_rad: float = 0.0, hand: HandModel | None = None) -> HandPose:
     """The pose with its palm moved by ``translation_m`` in a random direction and turned by
@@ -493,17 +512,16 @@ def _judge_grasp(
     if not outcome.success:
         return None
     counts["lifted"] += 1
-    fraction, _ = _finger_fraction(outcome.contacts_grasped, prior, hand.root_body)
-    if fraction < prior.min_allowed_fraction:
+    if not _held(outcome, chains, hand, prior, config):
         return None
     counts["in_region"] += 1
     robust = _robustness(sim, pose, outcome, rng, config, need)
     if robust is None:
         return None
     pose, outcome, passes, slip, lift = robust
-    fraction, _ = _finger_fraction(outcome.contacts_grasped, prior, hand.root_body)
-    if fraction < prior.min_allowed_fraction:
+    if not _held(outcome, chains, hand, prior, config):
         return None
+    fraction, _ = _finger_fraction(outcome.contacts_grasped, prior, hand.root_body)
     counts["robust"] += 1
     return _Candidate(pose, outcome, passes, slip, lift, fraction)
 
