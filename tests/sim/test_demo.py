@@ -263,7 +263,7 @@ def test_a_search_can_ask_for_a_grasp_held_by_the_thumb_and_another_finger() -> 
             assert held == fingers
         else:
             assert chains.fingers[chains.thumb] in held and len(held) >= 2
-        assert _held(outcome, chains, hand, prior, DemoConfig())
-        assert _held(outcome, chains, hand, prior, opposed) is passes_opposed
+        assert _held(outcome, chains, hand, prior, DemoConfig()) is not None
+        assert (_held(outcome, chains, hand, prior, opposed) is not None) is passes_opposed
     with pytest.raises(ValueError):
         DemoConfig(hold_fingers=0)

@@ -41,7 +41,7 @@ from __future__ import annotations
 
 import functools
 import time
-from collections.abc import Callable, Iterable, Sequence
+from collections.abc import Callable, Collection, Iterable, Sequence
 from dataclasses import dataclass
 from pathlib import Path
 from typing import Any
@@ -283,21 +283,25 @@ def _finger_fraction(contacts: Iterable[Contact], prior: RegionPrior, root: str)
 
 def holding_fingers(contacts: Iterable[Contact], chains: HandChains, hand: HandModel) -> set[int]:
     """The fingers (indices into ``chains.fingers``) with a link on the object in ``contacts``."""
-    names = {n: i for i, n in enumerate(hand.link_names)}
-    fingers = {int(chains.link_finger[names[c.hand_link]]) for c in contacts
-               if c.other == "object" and c.hand_link in names}
-    return fingers - {-1}
+    return {int(chains.link_finger[hand.link_index(c.hand_link)]) for c in contacts if c.other == "object"} - {-1}
 
 
-def _held(outcome: GraspOutcome, chains: HandChains, hand: HandModel, prior: RegionPrior, config: DemoConfig) -> bool:
-    """Whether a lifting candidate's grasp at the end of the squeeze is where ``prior`` wants
-    it and held as ``config`` asks (:attr:`DemoConfig.hold_fingers`, ``hold_thumb``)."""
+def _enough_fingers(fingers: Collection[int], need: int, thumb: bool, chains: HandChains) -> bool:
+    """Whether ``fingers`` (indices into ``chains.fingers``) are at least ``need`` (at most the
+    hand's number of fingers) and, with ``thumb``, include the hand's thumb where it names one."""
+    return (len(fingers) >= min(need, len(chains.fingers))
+            and not (thumb and chains.thumb >= 0 and chains.thumb not in fingers))
+
+
+def _held(outcome: GraspOutcome, chains: HandChains, hand: HandModel, prior: RegionPrior,
+          config: DemoConfig) -> float | None:
+    """A lifting candidate's region fraction (:func:`_finger_fraction`) if its grasp at the end
+    of the squeeze is where ``prior`` wants it and held as ``config`` asks
+    (:attr:`DemoConfig.hold_fingers`, ``hold_thumb``), else ``None``."""
     fraction, _ = _finger_fraction(outcome.contacts_grasped, prior, hand.root_body)
-    if fraction < prior.min_allowed_fraction:
-        return False
-    fingers = holding_fingers(outcome.contacts_grasped, chains, hand)
-    need = min(config.hold_fingers, len(chains.fingers))
-    return len(fingers) >= need and not (config.hold_thumb and chains.thumb >= 0 and chains.thumb not in fingers)
+    held = holding_fingers(outcome.contacts_grasped, chains, hand)
+    ok = fraction >= prior.min_allowed_fraction and _enough_fingers(held, config.hold_fingers, config.hold_thumb, chains)
+    return fraction if ok else None
 
 
 def perturb(pose: HandPose, rng: np.random.Generator, translation_m: float, rotation_deg: float,
@@ -502,8 +506,7 @@ def _judge_grasp(
     hand = sim.hand
     position, R = palm
     q, touched = close_until_contact(sim, position, R, q_closed, config.sweep_s, chains)
-    need_fingers = min(config.min_fingers, len(chains.fingers))
-    if len(touched) < need_fingers or (config.require_thumb and chains.thumb >= 0 and chains.thumb not in touched):
+    if not _enough_fingers(touched, config.min_fingers, config.require_thumb, chains):
         return None
     counts["swept"] += 1
     pose = HandPose(position=position, quaternion_wxyz=matrix_to_quat_np(R),
@@ -512,16 +515,16 @@ def _judge_grasp(
     if not outcome.success:
         return None
     counts["lifted"] += 1
-    if not _held(outcome, chains, hand, prior, config):
+    if _held(outcome, chains, hand, prior, config) is None:
         return None
     counts["in_region"] += 1
     robust = _robustness(sim, pose, outcome, rng, config, need)
     if robust is None:
         return None
     pose, outcome, passes, slip, lift = robust
-    if not _held(outcome, chains, hand, prior, config):
+    fraction = _held(outcome, chains, hand, prior, config)
+    if fraction is None:
         return None
-    fraction, _ = _finger_fraction(outcome.contacts_grasped, prior, hand.root_body)
     counts["robust"] += 1
     return _Candidate(pose, outcome, passes, slip, lift, fraction)
 
