@@ -9,7 +9,7 @@ from test_import_graph import package_imports
 #: benchmarks, the pictures or the command line.
 METHOD_SIDE = {"scene", "features", "field", "hand", "model", "methods", "pipeline", "grasp_transfer",
                "transforms", "validation", "errors", "atomic", "outputs", "overrides", "versions", "_version",
-               "interrupt", "shipped", "raster"}
+               "interrupt", "shipped", "raster", "device"}
 
 #: Top-level part → the parts it must not import.
 FORBIDDEN: dict[str, set[str]] = {

@@ -284,6 +284,38 @@ def _empty_capture(v: Inputs, tmp: Path):
             str(tmp / "table.yaml"), "--out", str(tmp / "out")], "capture", tmp / "out"
 
 
+# ----------------------------------------------------------------------------------- devices
+
+
+def _device_argv(command: str, v: Inputs, tmp: Path) -> list[str]:
+    """``command``'s smallest valid arguments, writing ``tmp/out``."""
+    np.save(tmp / "points.npy", np.zeros((2, 3)))
+    return {
+        "fit": _fit(v.scene, v.demo, tmp),
+        "transfer": _transfer(v.model, v.scene, tmp),
+        "corr": ["corr", "--model", str(v.model), "--scene", str(v.scene), "--points", str(tmp / "points.npy"),
+                 "--out", str(tmp / "out")],
+        "bench run": ["bench", "run", "--suite", "paper-rigid", "--trials", "1", "--out", str(tmp / "out")],
+        "bench corr": ["bench", "corr", "--quick", "--out", str(tmp / "out")],
+        "bench perf": ["bench", "perf", "--out", str(tmp / "out")],
+        "demo": ["demo", "--quick", "--out", str(tmp / "out")],
+    }[command]
+
+
+def _device_case(command: str, device: str, needle: str) -> Case:
+    def build(v: Inputs, tmp: Path) -> tuple[list[str], str, Path]:
+        return [*_device_argv(command, v, tmp), "--device", device], needle, tmp / "out"
+    return build
+
+
+for _command in ("fit", "transfer", "corr", "bench run", "bench corr", "bench perf", "demo"):
+    CASES[f"device: {_command} --device gpu"] = _device_case(_command, "gpu", "--device: must be auto, cpu, cuda or cuda:N")
+    if not __import__("torch").cuda.is_available():
+        CASES[f"device: {_command} --device cuda without a GPU"] = _device_case(_command, "cuda", "torch sees no CUDA device")
+CASES["device: bench perf --scaling on a GPU"] = lambda v, tmp: (
+    ["bench", "perf", "--scaling", "--device", "cuda:0", "--out", str(tmp / "out")], "--device: not with --scaling", tmp / "out")
+
+
 def test_the_corpus_is_large_enough():
     assert len(CASES) >= 30
 

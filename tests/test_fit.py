@@ -229,3 +229,20 @@ def test_transfer_follows_the_rigid_motion(scenes, model_dir, tmp_path, capsys):
     assert set(raw["energy"]) >= {"total", "feature", "penetration", "self_penetration", "joint_limits"}
     assert len(raw["restarts"]) == 8 and raw["iterations"] == 120
     assert raw["inputs"]["model"] == str(model_dir) and "optimize" in raw["timing_s"]
+
+
+def test_device_cpu_is_the_default_path_bit_for_bit(scenes, model_dir, tmp_path):
+    """Where torch sees no GPU, ``--device auto`` (the default) is ``--device cpu``, and both are
+    the library's ``device="cpu"``: the same pose to the last bit."""
+    import torch
+
+    if torch.cuda.is_available():
+        pytest.skip("auto is CUDA here")
+    poses = []
+    for name, extra in (("default", []), ("cpu", ["--device", "cpu"])):
+        out = tmp_path / f"{name}.json"
+        assert main(["transfer", "--model", str(model_dir), "--scene", str(scenes / "tgt"), "--out", str(out),
+                     "--restarts", "4", "--iterations", "60", "--quiet", *extra]) == 0
+        raw = json.loads(out.read_text())
+        poses.append((raw["wrist"], raw["joints"], raw["energy"], raw["restarts"]))
+    assert poses[0] == poses[1]

@@ -46,6 +46,7 @@ _EXPORTS: dict[str, str] = {
     "fit": "sparsedff.pipeline",
     "transfer": "sparsedff.grasp_transfer",
     "TransferResult": "sparsedff.grasp_transfer",
+    "resolve_device": "sparsedff.device",
     # the simulated tabletop
     "SceneRequest": "sparsedff.sim.tabletop",
     "render_scene": "sparsedff.sim.tabletop",
@@ -76,6 +77,7 @@ __all__ = [
     "fit",
     "transfer",
     "TransferResult",
+    "resolve_device",
     "SceneRequest",
     "render_scene",
     "stored_demo",
@@ -88,6 +90,7 @@ __all__ = [
 ]
 
 if TYPE_CHECKING:  # for type checkers and IDEs; at run time the names load lazily
+    from sparsedff.device import resolve_device
     from sparsedff.errors import InputError
     from sparsedff.grasp_transfer import TransferResult, transfer
     from sparsedff.hand.hands import load_hand, shadow_hand

@@ -130,14 +130,15 @@ def _output_names(settings: DemoSettings, video: Path | None) -> dict[str, str]:
 
 
 def run_demo(out: Path, settings: DemoSettings | None = None, log: Callable[[str], None] | None = None,
-             video: Path | None = None) -> dict[str, Any]:
+             video: Path | None = None, device: Any = "cpu") -> dict[str, Any]:
     """Run the demo into ``out`` and return the summary.
 
     ``out`` is written atomically: it may be missing, empty or an earlier demo's outputs
     (replaced when the new ones are complete); anything else is refused before the demo runs.
     The files record the final paths under ``out``. ``log`` gets one line per finished stage.
     The execution is filmed (:class:`~sparsedff.sim.video.VideoRecorder`) into ``video``
-    (``.mp4`` or ``.gif``; default ``out/execution.mp4``) and shown in ``out/report.html``.
+    (``.mp4`` or ``.gif``; default ``out/execution.mp4``) and shown in ``out/report.html``;
+    ``device``: where the fit and the transfer run (:mod:`sparsedff.device`).
 
     Raises:
         InputError: ``out`` holds something else, or cannot be written.
@@ -184,15 +185,15 @@ def run_demo(out: Path, settings: DemoSettings | None = None, log: Callable[[str
         method = get_method(settings.method)
         config = method.fit_config().with_iterations(settings.fit_iterations)
         scenes = {"source": read_scene(work["source"])}  # read once, for the fit and the report
-        model = stage("fit", lambda: fit(scenes["source"], demo, config))
+        model = stage("fit", lambda: fit(scenes["source"], demo, config, device=device))
         model = replace(model, info={**model.info, "scene": str(paths["source"]), "hand": hand.record()})
         save_model(model, work["model"])
         stage("render target", lambda: render_scene(requests[1], work["target"]))
         scenes["target"] = read_scene(work["target"])
         opt = method.optimize_config().model_copy(update={"record_terms": True} | {
             k: v for k, v in (("restarts", settings.restarts), ("iterations", settings.iterations)) if v is not None})
-        result = stage("transfer", lambda: transfer(model, scenes["target"], hand, opt,
-                                                    inputs={"model": str(paths["model"]), "scene": str(paths["target"])}))
+        result = stage("transfer", lambda: transfer(model, scenes["target"], hand, opt, device=device, inputs={
+            "model": str(paths["model"]), "scene": str(paths["target"])}))
         result.pose.write(work["result"])
         outcome = stage("execute", lambda: execute_grasp(work["target"], result.pose, hand=hand, video=film_to))
         commands = _commands(paths, settings, requests, stored)

@@ -16,6 +16,7 @@ import math
 import time
 from dataclasses import dataclass, replace
 from pathlib import Path
+from typing import TYPE_CHECKING
 
 from sparsedff.hand.closing import ClosingConfig, close_onto, demo_contacts
 from sparsedff.hand.init import InitConfig, initial_poses
@@ -34,6 +35,9 @@ from sparsedff.model import FieldModel
 from sparsedff.pipeline import SceneFeatures, scene_features, source_field, target_field
 from sparsedff.scene.types import Scene
 from sparsedff.versions import software_versions
+
+if TYPE_CHECKING:
+    import torch
 
 
 @dataclass(frozen=True)
@@ -74,6 +78,7 @@ def transfer(
     inputs: dict[str, str] | None = None,
     *,
     closing: ClosingConfig | None = None,
+    device: str | torch.device = "cpu",
 ) -> TransferResult:
     """Optimise the demo's grasp on ``scene`` with the model's fields.
 
@@ -89,8 +94,11 @@ def transfer(
         init: initialisation settings (``feature_guided=False`` for the ablation).
         inputs: paths to record in the result (``model``, ``scene``).
         closing: closing onto the target after the optimisation (default on).
+        device: where the backbone, φ, the fields and the optimiser run
+            (:func:`sparsedff.device.resolve_device`'s result, or ``"cpu"``: today's path).
     """
-    return transfer_features(model, scene_features(model, scene), hand or load_hand(), optimize, init, inputs, closing=closing)
+    return transfer_features(model, scene_features(model, scene, device=device), hand or load_hand(), optimize, init,
+                             inputs, closing=closing, device=device)
 
 
 def transfer_features(
@@ -102,17 +110,19 @@ def transfer_features(
     inputs: dict[str, str] | None = None,
     *,
     closing: ClosingConfig | None = None,
+    device: str | torch.device = "cpu",
 ) -> TransferResult:
     """:func:`transfer` on a target whose features are already computed
     (:func:`sparsedff.pipeline.scene_features`, or :func:`~sparsedff.pipeline.apply_features`
     on raw features that several models share). ``target.timing_s`` is counted in the result's
-    ``timing_s`` (a missing ``features`` stage counts as 0)."""
+    ``timing_s`` (a missing ``features`` stage counts as 0). The fields and the optimiser run
+    on ``device``."""
     optimize = optimize or OptimizeConfig()
     timing: dict[str, float] = {"features": 0.0, **target.timing_s}
 
     t = time.perf_counter()
-    src = source_field(model)
-    tgt = target_field(model, target)
+    src = source_field(model, device=device)
+    tgt = target_field(model, target, device=device)
     query = query_points(hand, optimize)
     f_src = source_features(hand, src, model.demo, query)
     d_src = source_distances(hand, src, model.demo, query)

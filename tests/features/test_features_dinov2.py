@@ -103,6 +103,8 @@ def test_tiny_checkpoint_loads_through_the_registry(
     again = make_backbone(str(tiny_dir), short_side=56).extract(view)
     np.testing.assert_array_equal(fmap.features, again.features)
     np.testing.assert_allclose(fmap.features, direct_tokens(backbone, view.color, 1), atol=1e-6)
+    assert backbone.device == torch.device("cpu") and backbone.to("cpu") is backbone  # --device cpu: unchanged
+    np.testing.assert_array_equal(backbone.extract(view).features, fmap.features)
 
 
 def test_unnormalised_tokens_and_registers(tmp_path: Path, rng: np.random.Generator) -> None:

@@ -503,3 +503,16 @@ def test_the_chain_gradient_is_autograds(shadow: HandModel, small_problem) -> No
     assert chain.best_index == autograd.best_index
     np.testing.assert_allclose(chain.history, autograd.history, rtol=1e-3)
     np.testing.assert_allclose(chain.final.positions, autograd.final.positions, atol=1e-4)
+
+
+def test_a_brute_force_target_field_gives_the_same_optimisation(shadow: HandModel, small_problem) -> None:
+    """The device path's neighbour search (``FeatureField(search="brute")``, what a field on a
+    GPU uses) run on the CPU: the same restarts, energies and picks as the kd-tree, bit for bit."""
+    task, cfg, query, f_src, target, init = small_problem
+    brute = FeatureField(task.tgt, task.f_tgt_points, search="brute")
+    cfg = cfg.model_copy(update={"halve_at": (0.25, 0.5), "halve_by": "exact"})
+    runs = [optimize_grasp(shadow, field, f_src, query, task.tgt, init, cfg) for field in (target, brute)]
+    assert np.array_equal(runs[0].history, runs[1].history, equal_nan=True)
+    assert np.array_equal(runs[0].final.positions, runs[1].final.positions)
+    assert np.array_equal(runs[0].final.q, runs[1].final.q)
+    assert runs[0].best_index == runs[1].best_index and runs[0].energy == runs[1].energy

@@ -132,11 +132,13 @@ class SceneCache:
         return cloud, names
 
     # raw features --------------------------------------------------------------------------
-    def features(self, entry: CachedScene, config: FitConfig) -> tuple[PointCloud, npt.NDArray[np.float32], dict[str, Any]]:
-        """(cloud, raw backbone features, resolved backbone options) of a scene for a config."""
-        from sparsedff.features.registry import backbone_options, make_backbone
+    def features(self, entry: CachedScene, config: FitConfig, device: Any = "cpu") -> tuple[PointCloud, npt.NDArray[np.float32], dict[str, Any]]:
+        """(cloud, raw backbone features, resolved backbone options) of a scene for a config (a
+        network backbone computes them on ``device``; the cache does not tell the devices apart)."""
+        from sparsedff.features.registry import backbone_options
+        from sparsedff.pipeline import backbone_on
 
-        backbone = make_backbone(config.backbone, **config.backbone_options)
+        backbone = backbone_on(config, device)
         options = backbone_options(backbone)
         cloud, _ = self.cloud(entry, config)
         ckey = _digest(config.cloud.model_dump(mode="json"))

@@ -171,8 +171,10 @@ def run_corr_bench(
     width: int = 640,
     height: int = 480,
     log: Callable[[str], None] | None = None,
+    device: str = "cpu",
 ) -> list[dict[str, Any]]:
-    """Run the benchmark; returns one result row (a JSON-compatible dict) per task × method ×
+    """Run the benchmark (the backbone, φ and the fields on ``device``,
+    :mod:`sparsedff.device`); returns one result row (a JSON-compatible dict) per task × method ×
     noise level × training seed × query set (``object``, ``grasp``).
 
     Methods without φ are deterministic and run once (their rows have ``seed: None``); methods
@@ -196,7 +198,7 @@ def run_corr_bench(
         for task in tasks:
             setup = _setup(cache, task, noise, width, height, next(iter(methods.values())), queries)
             for name, config in methods.items():
-                rows += _run_method(cache, setup, name, config, seeds, refiners, say)
+                rows += _run_method(cache, setup, name, config, seeds, refiners, say, device)
     return rows
 
 
@@ -232,12 +234,15 @@ def _setup(cache: SceneCache, task: CorrTask, noise: float, width: int, height: 
 
 
 def _run_method(cache: SceneCache, s: _Setup, name: str, config: FitConfig, seeds: Sequence[int],
-                refiners: dict[str, Any], say: Callable[[str], None]) -> list[dict[str, Any]]:
+                refiners: dict[str, Any], say: Callable[[str], None], device: str = "cpu") -> list[dict[str, Any]]:
     """The rows of one method on one task and noise level: once per seed with φ, else once."""
-    cloud, raw, opts = cache.features(s.src, config)
+    from sparsedff.device import resolve_device
+
+    on = resolve_device(device)
+    cloud, raw, opts = cache.features(s.src, config, on)
     if cloud.points.shape != s.qcloud.points.shape or not np.array_equal(cloud.points, s.qcloud.points):
         raise ValueError(f"method {name} uses other cloud settings than the queries")
-    targets = [cache.features(t, config) for t in s.tgts]
+    targets = [cache.features(t, config, on) for t in s.tgts]
     tgt_views = [cache.cloud(t, config)[1] for t in s.tgts]
     rows: list[dict[str, Any]] = []
     run_seeds: list[int | None] = list(seeds) if config.refine is not None else [None]
@@ -251,18 +256,18 @@ def _run_method(cache: SceneCache, s: _Setup, name: str, config: FitConfig, seed
         }
         t0 = time.perf_counter()
         try:
-            model, train_s, rkey = _fit(cache, s, config, cfg, cloud, raw, opts, refiners)
+            model, train_s, rkey = _fit(cache, s, config, cfg, cloud, raw, opts, refiners, on)
         except InputError as exc:  # a method that cannot be fitted is a result, not a crash
             rows += [{**base, "queries": qs, "error": str(exc)} for qs in s.q.sets]
             continue
         # φ training time counts for every method that uses the (shared) φ
         fit_s = train_s + model.info["timing_s"]["prune"] if rkey else time.perf_counter() - t0
-        rows += _apply_and_score(s, model, targets, tgt_views, base, fit_s)
+        rows += _apply_and_score(s, model, targets, tgt_views, base, fit_s, on)
     return rows
 
 
 def _fit(cache: SceneCache, s: _Setup, config: FitConfig, cfg: FitConfig, cloud: PointCloud, raw: npt.NDArray[np.float32],
-         opts: dict[str, Any], refiners: dict[str, Any]) -> tuple[FieldModel, float, str | None]:
+         opts: dict[str, Any], refiners: dict[str, Any], device: Any = "cpu") -> tuple[FieldModel, float, str | None]:
     """Fit ``cfg`` on the task's source from cached raw features: ``(model, φ training seconds,
     φ's cache key or None)``. A trained φ is shared (in memory and on disk) by the methods that
     differ only in pruning."""
@@ -272,7 +277,8 @@ def _fit(cache: SceneCache, s: _Setup, config: FitConfig, cfg: FitConfig, cloud:
     shared = None
     if rkey:
         shared = refiners.get(rkey) or cache.load_refiner(rkey, cfg.refine)
-    model = fit_features(cloud, raw, cfg, s.demo, opts, label=str(s.src.scene_dir), refiner=None if shared is None else shared[0])
+    model = fit_features(cloud, raw, cfg, s.demo, opts, label=str(s.src.scene_dir), refiner=None if shared is None else shared[0],
+                         device=device)
     if rkey and shared is None:
         shared = (model.refiner, model.info["timing_s"]["refine"])
         cache.save_refiner(rkey, *shared)
@@ -283,14 +289,15 @@ def _fit(cache: SceneCache, s: _Setup, config: FitConfig, cfg: FitConfig, cloud:
 
 
 def _apply_and_score(s: _Setup, model: FieldModel, targets: Sequence[tuple[PointCloud, npt.NDArray[np.float32], Any]],
-                     tgt_views: Sequence[Sequence[str]], base: Mapping[str, Any], fit_s: float) -> list[dict[str, Any]]:
+                     tgt_views: Sequence[Sequence[str]], base: Mapping[str, Any], fit_s: float,
+                     device: Any = "cpu") -> list[dict[str, Any]]:
     """Apply a fitted model to every target, match the queries and score them: one row per
     query set."""
     matched, consistency = [], []
     for (tcloud, traw, _), tev, tviews in zip(targets, s.tgt_evs, tgt_views, strict=True):
-        applied = apply_features(model, tcloud, traw)
+        applied = apply_features(model, tcloud, traw, device=device)
         kept, feats = applied.cloud, applied.features
-        idx = match(model, kept, feats, s.q.points)
+        idx = match(model, kept, feats, s.q.points, device)
         mparts = pixel_labels(tev.parts, tviews, kept.view_id[idx], kept.pixel[idx])
         matched.append((kept.points[idx], mparts))
         consistency.append(view_consistency(kept.points, kept.view_id, feats))
@@ -360,6 +367,7 @@ def main_corr(
     workers: int = 1,
     executor: str = "local",
     ray_address: str | None = None,
+    device: str = "cpu",
 ) -> None:
     """Everything ``sparsedff bench corr`` does: run the benchmark and write
     ``OUT/results.json`` and ``OUT/report.md`` (atomically: a failed run leaves no partial
@@ -383,8 +391,7 @@ def main_corr(
             (default ``OUT.parent / ".sparsedff-corr-cache"``).
         quiet: no progress output (progress is shown only on a TTY anyway).
         refine: overrides of :class:`~sparsedff.field.refine.RefineConfig` fields for the
-            methods with φ (e.g. ``{"temperature": 0.1}``; see
-            :func:`sparsedff.overrides.parse_overrides`).
+            methods with φ (``{"temperature": 0.1}``; :func:`sparsedff.overrides.parse_overrides`).
         prune: overrides of :class:`~sparsedff.model.PruneConfig` fields for the methods
             with pruning.
         command: the command line that reproduces the run, quoted at the top of the report
@@ -396,6 +403,7 @@ def main_corr(
             their own cache on their node (``cache`` is the driver's).
         ray_address: the Ray cluster to join (default ``$RAY_ADDRESS``, else a local instance
             of ``workers`` CPUs).
+        device: where the backbone, φ and the fields run (``--device``, resolved: ``cpu``, ``cuda:N``).
     """
 
     out = Path(out)
@@ -403,12 +411,13 @@ def main_corr(
         quick, tasks, backbones, methods, noise, seeds, split, poses, width, height, iterations, refine, prune, workers)
     t0 = time.perf_counter()
     cache_dir = Path(cache) if cache else out.parent / ".sparsedff-corr-cache"
-    rows, stats = _run_on(executor, workers, ray_address, out, task_list, configs, noise, seeds, cache_dir, width, height, quiet, t0)
+    rows, stats = _run_on(executor, workers, ray_address, out, task_list, configs, noise, seeds, cache_dir, width, height,
+                          quiet, t0, device)
     config = {
         "tasks": [asdict(t) for t in task_list], "methods": {k: v.model_dump(mode="json") for k, v in configs.items()},
         "noise_m": noise, "seeds": seeds, "split": split, "width": width, "height": height,
         "queries": asdict(QuerySpec()), "wall_s": time.perf_counter() - t0, "workers": workers, "executor": executor,
-        "executor_stats": stats,
+        "executor_stats": stats, "device": device,
     }
     results = {"format": CORR_FORMAT, "bench": "corr", "rows": rows, "aggregate": aggregate(rows), "config": config, "versions": software_versions()}
     report = format_markdown(rows, "Correspondence benchmark")
@@ -489,21 +498,21 @@ def _base_config(quick: bool, iterations: int | None, refine: Mapping[str, Any] 
 
 def _run_with_progress(task_list: Sequence[CorrTask], configs: Mapping[str, FitConfig], noise: Sequence[float],
                        seeds: Sequence[int], cache_dir: Path, width: int, height: int, quiet: bool,
-                       t0: float) -> list[dict[str, Any]]:
+                       t0: float, device: str = "cpu") -> list[dict[str, Any]]:
     """:func:`run_corr_bench` with the default queries, with a progress line on a TTY."""
     if quiet or not sys.stderr.isatty():
-        return run_corr_bench(task_list, configs, noise, seeds, cache_dir, QuerySpec(), width, height)
+        return run_corr_bench(task_list, configs, noise, seeds, cache_dir, QuerySpec(), width, height, device=device)
     from rich.console import Console
 
     console = Console(stderr=True)
     with console.status("bench corr") as status:
         return run_corr_bench(task_list, configs, noise, seeds, cache_dir, QuerySpec(), width, height,
-                              log=lambda m: status.update(f"bench corr · {m} · {time.perf_counter() - t0:.0f} s"))
+                              log=lambda m: status.update(f"bench corr · {m} · {time.perf_counter() - t0:.0f} s"), device=device)
 
 
 def _run_on(executor: str, workers: int, ray_address: str | None, out: Path, task_list: Sequence[CorrTask],
             configs: Mapping[str, FitConfig], noise: Sequence[float], seeds: Sequence[int], cache_dir: Path, width: int,
-            height: int, quiet: bool, t0: float) -> tuple[list[dict[str, Any]], dict[str, Any] | None]:
+            height: int, quiet: bool, t0: float, device: str = "cpu") -> tuple[list[dict[str, Any]], dict[str, Any] | None]:
     """The benchmark's rows, in this process (one local worker) or as jobs on an executor
     (:func:`_run_jobs`), with the executor's statistics; ``out`` is claimed once the executor
     is there (a cluster that cannot be used fails before it)."""
@@ -511,28 +520,31 @@ def _run_on(executor: str, workers: int, ray_address: str | None, out: Path, tas
     try:
         claim_directory(out, CORR_OUTPUT)  # refuse a foreign --out before the benchmark runs, not after
         if pool is None:
-            return _run_with_progress(task_list, configs, noise, seeds, cache_dir, width, height, quiet, t0), None
-        return _run_jobs(pool, task_list, configs, noise, seeds, cache_dir, width, height, quiet, t0), asdict(pool.stats)
+            return _run_with_progress(task_list, configs, noise, seeds, cache_dir, width, height, quiet, t0, device), None
+        return _run_jobs(pool, task_list, configs, noise, seeds, cache_dir, width, height, quiet, t0, device), asdict(pool.stats)
     finally:
         if pool is not None:
             pool.close()
 
 
 def corr_job(task: CorrTask, methods: Mapping[str, FitConfig], noise: float, seeds: Sequence[int], cache_dir: str | None,
-             width: int, height: int) -> list[dict[str, Any]]:
+             width: int, height: int, device: str = "cpu") -> list[dict[str, Any]]:
     """One task at one noise level, every method and seed (:func:`run_corr_bench`'s rows for
-    them, in its order), with the cache at ``cache_dir`` (``None``: the worker's node's)."""
+    them, in its order), with the cache at ``cache_dir`` (``None``: the worker's node's), on
+    ``device``."""
     from sparsedff.bench.remote import worker_dir
 
-    return run_corr_bench([task], methods, [noise], seeds, cache_dir or worker_dir() / "corr-cache", QuerySpec(), width, height)
+    return run_corr_bench([task], methods, [noise], seeds, cache_dir or worker_dir() / "corr-cache", QuerySpec(), width, height,
+                          device=device)
 
 
 def _run_jobs(pool: Executor, task_list: Sequence[CorrTask], configs: Mapping[str, FitConfig], noise: Sequence[float],
-              seeds: Sequence[int], cache_dir: Path, width: int, height: int, quiet: bool, t0: float) -> list[dict[str, Any]]:
+              seeds: Sequence[int], cache_dir: Path, width: int, height: int, quiet: bool, t0: float,
+              device: str = "cpu") -> list[dict[str, Any]]:
     """:func:`run_corr_bench` as one :func:`corr_job` per task and noise level on ``pool``,
     the rows in its order; a progress line per finished job on a TTY."""
     shared = str(cache_dir) if pool.shared_filesystem else None
-    jobs = [(task, dict(configs), level, list(seeds), shared, width, height) for level in noise for task in task_list]
+    jobs = [(task, dict(configs), level, list(seeds), shared, width, height, device) for level in noise for task in task_list]
     results: dict[int, list[dict[str, Any]]] = {}
     index = {id(job): i for i, job in enumerate(jobs)}
     show = not quiet and sys.stderr.isatty()

@@ -18,18 +18,14 @@ FloatArray = npt.NDArray[np.float64]
 IntArray = npt.NDArray[np.int64]
 
 
-def match(model: FieldModel, target_cloud: PointCloud, target_features: npt.NDArray[np.float32], queries: FloatArray) -> IntArray:
+def match(model: FieldModel, target_cloud: PointCloud, target_features: npt.NDArray[np.float32], queries: FloatArray,
+          device: Any = "cpu") -> IntArray:
     """Index into ``target_cloud`` of the point whose feature is nearest to the source field's
-    feature at each (Q, 3) query (:func:`sparsedff.pipeline.correspond`, returning indices so
-    that the evaluation can read the matched point's view and pixel)."""
-    import torch
+    feature at each (Q, 3) query (:func:`sparsedff.pipeline.correspondence_index`: the
+    evaluation reads the matched point's view and pixel), on ``device``."""
+    from sparsedff.pipeline import correspondence_index
 
-    from sparsedff.field.nearest import nearest_feature
-    from sparsedff.pipeline import source_field
-
-    with torch.no_grad():
-        f_src = source_field(model)(torch.as_tensor(queries, dtype=torch.float32))
-    return nearest_feature(f_src.numpy(), target_features)
+    return correspondence_index(model, target_features, queries, device=device)
 
 
 _HAND: Any = None

@@ -72,6 +72,7 @@ def prepare_task(suite: Suite, task: TaskSpec, methods: Sequence[str], settings:
     Returns a record: the demo's origin and, per method, the fit seconds (``None`` if cached).
     """
     from sparsedff.bench.cache import SceneCache
+    from sparsedff.device import resolve_device
     from sparsedff.hand.hands import load_hand
     from sparsedff.model import save_model
     from sparsedff.pipeline import fit_features
@@ -84,6 +85,7 @@ def prepare_task(suite: Suite, task: TaskSpec, methods: Sequence[str], settings:
     demo, origin = _demo_pose(suite, task, gt, request, layout, hand, search_workers)
     fit_s: dict[str, float | None] = {}
     refiners: dict[str, Any] = {}
+    device = resolve_device(settings.device)
     for method in methods:
         if method == "oracle-pose":  # executes the moved demo: nothing to fit
             continue
@@ -93,9 +95,10 @@ def prepare_task(suite: Suite, task: TaskSpec, methods: Sequence[str], settings:
             continue
         config = settings.fit_config(method)
         t = time.perf_counter()
-        cloud, raw, opts = cache.features(entry, config)
+        cloud, raw, opts = cache.features(entry, config, device)
         key = "" if config.refine is None else json.dumps(config.refine.model_dump(mode="json"), sort_keys=True)
-        model = fit_features(cloud, raw, config, demo, opts, label=str(entry.scene_dir), refiner=refiners.get(key))
+        model = fit_features(cloud, raw, config, demo, opts, label=str(entry.scene_dir), refiner=refiners.get(key),
+                             device=device)
         if model.refiner is not None:
             refiners[key] = model.refiner
         model.info["hand"] = hand.record()
@@ -134,6 +137,7 @@ def run_bench_trial(
     Returns the records written now (finished ones are skipped).
     """
     from sparsedff.bench.cache import SceneCache
+    from sparsedff.device import resolve_device
     from sparsedff.grasp_transfer import transfer_features
     from sparsedff.hand.hands import load_hand
     from sparsedff.pipeline import apply_features
@@ -153,6 +157,7 @@ def run_bench_trial(
     source = cache.scene(src_request, masks=not has_clutter(src_request))
     source_gt = source.ground_truth()
     hand = load_hand(settings.hand)
+    device = resolve_device(settings.device)
     records = []
     extraction_s: dict[str, float] = {}
     for method in todo:
@@ -164,18 +169,18 @@ def run_bench_trial(
             model = _model(layout.model_dir(task.name, method))
             demo = model.demo
             t = time.perf_counter()
-            cloud, raw, _ = cache.features(entry, model.config)
+            cloud, raw, _ = cache.features(entry, model.config, device)
             # methods with the same backbone and cloud share one extraction; each is charged its cost
             key = json.dumps([model.config.backbone, model.config.backbone_options, model.config.cloud.model_dump(mode="json")],
                              sort_keys=True, default=str)
             features_s = extraction_s.setdefault(key, time.perf_counter() - t)
-            target = apply_features(model, cloud, raw, label=str(entry.scene_dir))
+            target = apply_features(model, cloud, raw, label=str(entry.scene_dir), device=device)
             target = type(target)(target.cloud, target.features, {"features": features_s, **target.timing_s})
             if method == "oracle-features":
                 model, target = _oracle_inputs(task, model, target, cache, source, entry)
             pose = transfer_features(model, target, hand, settings.optimize_config(method), settings.init_config(),
                                      inputs={"model": str(layout.model_dir(task.name, method)), "scene": str(entry.scene_dir)},
-                                     closing=settings.closing).pose
+                                     closing=settings.closing, device=device).pose
         pose.write(folder / f"{method}.pose.json")
         out = folder / f"{method}.outcome.json"
         energy = pose.energy or {}

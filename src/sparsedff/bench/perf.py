@@ -89,6 +89,15 @@ def field_speedup(target: Any, queries: torch.Tensor, repeats: int = 5) -> dict[
             "points": len(target), "channels": int(target.dim)}
 
 
+def device_name(device: Any) -> str:
+    """``cpu``, or ``cuda:N (<the GPU's name>)``."""
+    d = torch.device(device)
+    if d.type != "cuda":
+        return str(d)
+    index = d.index if d.index is not None else torch.cuda.current_device()
+    return f"cuda:{index} ({torch.cuda.get_device_name(index)})"
+
+
 def _parameters(in_dim: int, config: Any) -> int:
     """Trainable parameters of φ and its projection head g for C = ``in_dim``."""
     from sparsedff.field.refine import ProjectionHead, Refiner
@@ -193,18 +202,18 @@ def perf_inputs(cache: Path | None, hand: str = DEFAULT_HAND) -> PerfInputs:
     return PerfInputs(model_hand, stored_demo(task.demo.object, model_hand), source, target_scene, src_gt, tgt_gt)
 
 
-def timed_fit_transfer(inputs: PerfInputs, config: Any, opt: Any) -> tuple[Any, Any, dict[str, Any]]:
-    """One fit and one transfer of ``inputs``: the model, the transfer result and the figures
-    both measurements share (``fit_s``, ``fit_breakdown_s``, ``transfer_s``,
+def timed_fit_transfer(inputs: PerfInputs, config: Any, opt: Any, device: Any = "cpu") -> tuple[Any, Any, dict[str, Any]]:
+    """One fit and one transfer of ``inputs`` on ``device``: the model, the transfer result and
+    the figures both measurements share (``fit_s``, ``fit_breakdown_s``, ``transfer_s``,
     ``transfer_s_excluding_backbone``)."""
     from sparsedff.grasp_transfer import transfer
     from sparsedff.pipeline import fit
 
     t = time.perf_counter()
-    model = fit(inputs.source, inputs.demo, config)
+    model = fit(inputs.source, inputs.demo, config, device=device)
     model.info["hand"] = inputs.hand.record()
     fit_s = time.perf_counter() - t
-    result = transfer(model, inputs.target_scene, inputs.hand, opt)
+    result = transfer(model, inputs.target_scene, inputs.hand, opt, device=device)
     timing = result.pose.timing_s or {}
     return model, result, {
         "fit_s": fit_s,
@@ -226,19 +235,22 @@ def add_section(out: Path, name: str, figures: dict[str, Any]) -> None:
     write_json(Path(out), data)
 
 
-def _optimize_variants(model: Any, result: Any, hand: Any, opt: Any) -> dict[str, dict[str, Any]]:
+def _optimize_variants(model: Any, result: Any, hand: Any, opt: Any, device: Any = "cpu") -> dict[str, dict[str, Any]]:
     """The optimiser with one and two threads and with the count chosen per iteration (auto,
     the default), with and without successive halving, and the defaults with the gradient by
-    autograd through the kinematics (``gradient=autograd``, before issue 18's item 3), same inputs."""
+    autograd through the kinematics (``gradient=autograd``, before issue 18's item 3), same
+    inputs. On a GPU (``device``) the CPU's thread counts do not apply: with and without
+    halving, and the autograd gradient."""
     from sparsedff.grasp_transfer import transfer_features
 
+    counts: tuple[int | None, ...] = (1, 2, None) if str(device) == "cpu" else (None,)
     runs = {f"threads={threads or 'auto'} halving={'on' if halving else 'off'}":
             {"threads": threads, **({} if halving else {"halve_at": ()})}
-            for threads in (1, 2, None) for halving in (False, True)}
+            for threads in counts for halving in (False, True)}
     runs["threads=auto halving=on gradient=autograd"] = {"gradient": "autograd"}
     variants = {}
     for name, update in runs.items():
-        run = transfer_features(model, result.target, hand, opt.model_copy(update=update)).optimization
+        run = transfer_features(model, result.target, hand, opt.model_copy(update=update), device=device).optimization
         variants[name] = {"optimize_s": float(run.timing_s["total"]), "best_index": run.best_index,
                           "total": float(run.energy["total"]), "thread_steps": run.thread_steps_record}
     return variants
@@ -265,53 +277,61 @@ def _field_figures(model: Any, result: Any, hand: Any, opt: Any) -> tuple[dict[s
 
 
 def _paper_config_quality(source: Any, target_scene: Any, config: Any, demo: Any, model: Any, result: Any,
-                          paper_step_s: float, src_gt: dict[str, Any], tgt_gt: dict[str, Any], hand: Any) -> dict[str, Any]:
+                          paper_step_s: float, src_gt: dict[str, Any], tgt_gt: dict[str, Any], hand: Any,
+                          device: Any = "cpu") -> dict[str, Any]:
     """The correspondence quality of the paper's φ configuration trained for the same wall time
-    as ours, on our features (and of no refinement)."""
+    as ours, on our features (and of no refinement); both φ train on ``device``."""
     from sparsedff.field.refine import RefineConfig
     from sparsedff.pipeline import apply_features, fit_features, raw_features
 
-    cloud, raw, opts, _ = raw_features(source, config)
+    cloud, raw, opts, _ = raw_features(source, config, device=device)
     ours_train_s = float(model.info["timing_s"]["refine"])
     paper_step = paper_step_s * (raw.shape[1] / 768.0)  # first layer scales with C
     paper_cfg = RefineConfig.paper_reference(out_dim=None, iterations=max(1, int(ours_train_s / max(paper_step, 1e-6))))
     t = time.perf_counter()
-    paper_model = fit_features(cloud, raw, config.model_copy(update={"refine": paper_cfg}), demo, opts, label="perf-source")
+    paper_model = fit_features(cloud, raw, config.model_copy(update={"refine": paper_cfg}), demo, opts, label="perf-source",
+                               device=device)
     paper_train_s = time.perf_counter() - t
     raw_model = fit_features(cloud, raw, config.model_copy(update={"refine": None}), demo, opts, label="perf-source")
-    tcloud, traw, _, _ = raw_features(target_scene, config)
+    tcloud, traw, _, _ = raw_features(target_scene, config, device=device)
     return {
         "metric": "median correspondence error, grasp-region queries, cm",
         "ours": correspondence_error_cm(model, result.target, src_gt, tgt_gt, hand),
         "ours_iterations": config.refine.iterations if config.refine else 0,
         "ours_train_s": ours_train_s,
-        "paper_config": correspondence_error_cm(paper_model, apply_features(paper_model, tcloud, traw), src_gt, tgt_gt, hand),
+        "paper_config": correspondence_error_cm(paper_model, apply_features(paper_model, tcloud, traw, device=device), src_gt,
+                                                tgt_gt, hand),
         "paper_config_iterations": paper_cfg.iterations,
         "paper_config_train_s": paper_train_s,
         "no_refinement": correspondence_error_cm(raw_model, apply_features(raw_model, tcloud, traw), src_gt, tgt_gt, hand),
     }
 
 
-def main_perf(out: Path, cache: Path | None = None, quiet: bool = True, hand: str = DEFAULT_HAND) -> dict[str, Any]:
+def main_perf(out: Path, cache: Path | None = None, quiet: bool = True, hand: str = DEFAULT_HAND,
+              device: Any = "cpu", backbone: str | None = None) -> dict[str, Any]:
     """Everything ``sparsedff bench perf`` does with ``hand`` (a built-in name or description
-    file; its stored demo of the task's source); writes ``out`` (JSON, atomically) and returns it."""
+    file; its stored demo of the task's source); writes ``out`` (JSON, atomically) and returns it.
+
+    ``device``: where the fit, the transfers and the φ comparison run (``--device``; the field's
+    speed-up and φ's step ratio are CPU figures on any device). ``backbone``: the fit's 2D
+    backbone instead of the default (``--backbone``, e.g. a DINOv2 directory)."""
     from sparsedff.atomic import write_json
     from sparsedff.hand.optimize import OptimizeConfig
     from sparsedff.model import FitConfig
 
     inputs = perf_inputs(cache, hand)
     hand, demo, source, target_scene, src_gt, tgt_gt = inputs
-    config = FitConfig()
+    config = FitConfig() if backbone is None else FitConfig(backbone=backbone)
     opt = OptimizeConfig()
 
-    model, result, timed = timed_fit_transfer(inputs, config, opt)
+    model, result, timed = timed_fit_transfer(inputs, config, opt, device)
     timing = result.pose.timing_s or {}
     breakdown = {k: float(timing.get(k, 0.0)) for k in ("features", "refine", "prune", "field", "init", "optimize")}
-    variants = _optimize_variants(model, result, hand, opt)
+    variants = _optimize_variants(model, result, hand, opt, device)
     field_figures, query = _field_figures(model, result, hand, opt)
     step_figures = train_step_speedup()
     quality = _paper_config_quality(source, target_scene, config, demo, model, result, step_figures["paper_step_s"],
-                                    src_gt, tgt_gt, hand)
+                                    src_gt, tgt_gt, hand, device)
 
     figures = {
         "hand": hand.record(),
@@ -335,6 +355,8 @@ def main_perf(out: Path, cache: Path | None = None, quiet: bool = True, hand: st
                     "optimize": result.optimization.threads},
         "cpu": cpu_name(),
         "cpu_count": os.cpu_count(),
+        "device": device_name(device),
+        "backbone": config.backbone,
         "scene_pair": {"suite": PERF_SUITE, "task": PERF_TASK, "trial": 0},
     }
     write_json(Path(out), figures)
@@ -356,6 +378,7 @@ def format_table(figures: dict[str, Any]) -> str:
         ("φ step vs paper config", f"{f['train_step_speedup_vs_paper_config']:.1f}× (C = 768)"),
         ("quality (median cm)", f"ours {q['ours']:.2f}, paper config {q['paper_config']:.2f} at equal time, raw {q['no_refinement']:.2f}"),
         ("threads / cpu", f"{f['threads']} / {f['cpu']} × {f['cpu_count']}"),
+        *((("device", f"{f['device']} (backbone {f['backbone']})"),) if "device" in f else ()),
     ]
     width = max(len(a) for a, _ in rows)
     return "\n".join(f"{a:<{width}}  {b}" for a, b in rows)

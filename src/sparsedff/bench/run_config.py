@@ -8,9 +8,10 @@ from dataclasses import dataclass
 from pathlib import Path
 from typing import Any
 
-from pydantic import BaseModel, ConfigDict, Field, ValidationError
+from pydantic import BaseModel, ConfigDict, Field, ValidationError, field_validator
 
 from sparsedff.bench.perturb import SensorPerturbation
+from sparsedff.device import check_device_spec
 from sparsedff.hand.closing import ClosingConfig
 from sparsedff.hand.description import DEFAULT_HAND
 from sparsedff.hand.optimize import HalvingRank
@@ -115,10 +116,16 @@ class RunSettings(BaseModel):
     """The touch test's protocol for the touch tasks (:mod:`sparsedff.sim.touch`;
     ``--touch KEY=VALUE``); its success criterion is part of it, so a run that changes it says so
     in ``results.json``."""
+    device: str = "cpu"
+    """Where the backbone, φ, the fields and the optimiser run (``--device``, resolved before the
+    run: ``cpu``, ``cuda`` or ``cuda:N``; :mod:`sparsedff.device`). Recorded, so a run is not
+    resumed on another device; the simulation is on the CPU either way."""
     videos: bool = False
     """Film every execution (``--videos``): ``OUT/work/trials/<task>/<trial>/<method>.mp4``,
     copied to ``OUT/videos/<task>/<trial>-<method>.mp4`` at the end
     (:class:`~sparsedff.sim.video.VideoRecorder`; the outcomes are the same without)."""
+
+    _device = field_validator("device")(check_device_spec)
 
     def init_config(self) -> Any:
         from sparsedff.hand.init import InitConfig

@@ -68,6 +68,21 @@ def _video_out(path: Path | None) -> Path | None:
     return checked
 
 
+DeviceOption = Annotated[
+    str,
+    typer.Option("--device", help="Where the network backbone, φ, the fields and the optimiser run: auto (CUDA if "
+                                  "torch sees a GPU, else the CPU), cpu, cuda or cuda:N."),
+]
+
+
+def _device(spec: str):
+    """The :class:`torch.device` of ``--device`` (:func:`sparsedff.device.resolve_device`: a
+    misspelt or absent device is one error line)."""
+    from sparsedff.device import resolve_device
+
+    return resolve_device(spec)
+
+
 HandOption = Annotated[
     str | None,
     typer.Option("--hand", help="The hand: a built-in name (shadow, inspire, panda-gripper) or a sparsedff-hand/1 "

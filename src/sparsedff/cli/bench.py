@@ -11,17 +11,20 @@ import typer
 from sparsedff.cli._common import (
     METHOD_NAMES,
     ContactWeight,
+    DeviceOption,
     HalveBy,
     HandOption,
     JointPriorWeight,
     SurfaceDistanceWeight,
     _closing_config,
     _csv,
+    _device,
     _file_out,
     _hand,
     _out,
     _say,
 )
+from sparsedff.device import DEFAULT_DEVICE
 from sparsedff.errors import InputError
 from sparsedff.methods import LEGACY_VARIANTS, METHODS
 from sparsedff.overrides import parse_overrides
@@ -72,6 +75,7 @@ def bench_corr(
     workers: Annotated[int, typer.Option(help="Parallel worker processes, one job per task and noise level (1: all in this process).")] = 1,
     executor: ExecutorOption = "local",
     ray_address: RayAddressOption = None,
+    device: DeviceOption = DEFAULT_DEVICE,
     quiet: Annotated[bool, typer.Option("--quiet", help="Print nothing.")] = False,
 ) -> None:
     """Dense correspondence against the simulation's ground truth, per backbone and ablation."""
@@ -83,7 +87,7 @@ def bench_corr(
         methods=_corr_methods(methods, variants), noise=_csv(noise, "--noise", float), seeds=_csv(seeds, "--seeds", int),
         split=split, poses=poses, width=width, height=height, iterations=iterations, cache=cache, quiet=quiet,
         refine=parse_overrides(refine or [], "--refine"), prune=parse_overrides(prune or [], "--prune"), command=command,
-        workers=workers, executor=executor, ray_address=ray_address,
+        workers=workers, executor=executor, ray_address=ray_address, device=str(_device(device)),
     )
     _say(quiet, f"wrote {out}/results.json and {out}/report.md")
 
@@ -133,6 +137,7 @@ def bench_run(
     html: Annotated[bool, typer.Option("--html", help="Also write report.html (table, chart, trial gallery).")] = False,
     videos: Annotated[bool, typer.Option("--videos", help="Film every execution: OUT/videos/TASK/TRIAL-METHOD.mp4.")] = False,
     hand: HandOption = None,
+    device: DeviceOption = DEFAULT_DEVICE,
     executor: ExecutorOption = "local",
     ray_address: RayAddressOption = None,
     quiet: Annotated[bool, typer.Option("--quiet", help="Print nothing.")] = False,
@@ -153,7 +158,7 @@ def bench_run(
                                align_views=align_views,
                                refine=parse_overrides(refine or [], "--refine"), seed_offset=seed_offset,
                                closing=_closing_config(no_closing, closing), touch=parse_overrides(touch or [], "--touch"),
-                               hand=_hand(hand).spec, videos=videos)
+                               hand=_hand(hand).spec, videos=videos, device=str(_device(device)))
     except ValidationError as exc:
         raise option_error(exc, RUN_FLAGS, override={"touch": "--touch"}) from None
     command = "sparsedff " + " ".join(sys.argv[1:]) if sys.argv[1:3] == ["bench", "run"] else None
@@ -184,6 +189,8 @@ def bench_perf(
                            "a 2-thread CPU-bound process, and the ratios (added to PERF.json).")
     ] = False,
     hand: HandOption = None,
+    device: DeviceOption = DEFAULT_DEVICE,
+    backbone: Annotated[str | None, typer.Option(help="The fit's 2D backbone (default: fit's), e.g. a local DINOv2 directory.")] = None,
     quiet: Annotated[bool, typer.Option("--quiet", help="Print nothing.")] = False,
 ) -> None:
     """Performance figures: fit and transfer times, and side-by-side ratios against the paper's configuration."""
@@ -195,6 +202,11 @@ def bench_perf(
         raise InputError("--hand", "not with --scaling (the scaling figures are the Shadow Hand's)")
     if under_load and scaling:
         raise InputError("--under-load", "not with --scaling (one section at a time)")
+    if (under_load or scaling) and device not in ("auto", "cpu"):
+        raise InputError("--device", f"not with {'--under-load' if under_load else '--scaling'} (CPU figures)")
+    if (under_load or scaling) and backbone is not None:
+        raise InputError("--backbone", f"not with {'--under-load' if under_load else '--scaling'}")
+    run_on = _device(device) if not (under_load or scaling) else None
     hand_spec = _hand(hand).spec
     _file_out(out, plot)
     if under_load:
@@ -215,6 +227,6 @@ def bench_perf(
         _say(quiet, format_scaling(figures))
         _say(quiet, f"wrote {out}" + (f" and {plot}" if plot is not None else ""))
         return
-    figures = main_perf(out, cache, hand=hand_spec)
+    figures = main_perf(out, cache, hand=hand_spec, device=run_on, backbone=backbone)
     _say(quiet, format_table(figures))
     _say(quiet, f"wrote {out}")

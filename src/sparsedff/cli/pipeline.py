@@ -15,18 +15,21 @@ import typer
 from sparsedff.cli._common import (
     METHOD_NAMES,
     ContactWeight,
+    DeviceOption,
     HalveBy,
     HandOption,
     JointPriorWeight,
     SurfaceDistanceWeight,
     VideoOption,
     _closing_config,
+    _device,
     _file_out,
     _hand,
     _progress,
     _say,
     _video_out,
 )
+from sparsedff.device import DEFAULT_DEVICE
 from sparsedff.errors import InputError
 from sparsedff.methods import DEFAULT_METHOD
 
@@ -39,6 +42,7 @@ def demo_command(
     video: VideoOption = None,
     no_video: Annotated[bool, typer.Option("--no-video", help="Do not film the execution (the report shows no video).")] = False,
     hand: HandOption = None,
+    device: DeviceOption = DEFAULT_DEVICE,
     quiet: Annotated[bool, typer.Option("--quiet", help="Print nothing.")] = False,
 ) -> None:
     """The whole pipeline on Bowl1 → Mug: render, demo, fit, transfer, execute (filmed); write report.html."""
@@ -48,7 +52,7 @@ def demo_command(
     settings = settings_of(DemoSettings, trial=trial, method=method, hand=_hand(hand).spec, film=not no_video)
     if quick:
         settings = DemoSettings.quick(settings.trial, settings.method, settings.hand, settings.film)
-    summary = run_demo(out, settings, log=lambda m: _say(quiet, m), video=_video_out(video))
+    summary = run_demo(out, settings, log=lambda m: _say(quiet, m), video=_video_out(video), device=_device(device))
     p = summary["paths"]
     verdict = "success" if summary["success"] else "failure"
     _say(quiet, f"{summary['task']}: {verdict} ({summary['reason']}, lift {100 * summary['lift_m']:.1f} cm) "
@@ -79,6 +83,7 @@ def fit_command(
         bool, typer.Option("--align-views", help="Refine the views' calibration by multi-view ICP (source and targets).")
     ] = False,
     hand: HandOption = None,
+    device: DeviceOption = DEFAULT_DEVICE,
     quiet: Annotated[bool, typer.Option("--quiet", help="Print nothing.")] = False,
 ) -> None:
     """Build the source feature field and train the refinement network; write the model directory."""
@@ -93,6 +98,7 @@ def fit_command(
         FitSettings, FIT_FLAGS, method=method, refine=not no_refine, prune=not no_prune, backbone=backbone,
         weights=weights, iterations=iterations, seed=seed, align_views=align_views,
     ).fit_config()
+    run_on = _device(device)
 
     hand_model = _hand(hand)
     pose, warnings = read_pose(demo, hand_model, clamp=clamp)
@@ -101,7 +107,7 @@ def fit_command(
     source = read_scene(scene)
     claim_directory(out, MODEL_OUTPUT)  # a foreign --out is refused before the fit, not after it
     with _progress(quiet, "training φ", config.refine.iterations if config.refine else 0) as advance:
-        model = fit(source, pose, config, progress=advance)
+        model = fit(source, pose, config, progress=advance, device=run_on)
     model.info["hand"] = hand_model.record()
     save_model(model, out)
     t = model.info["timing_s"]
@@ -117,6 +123,7 @@ def corr_command(
     scene: Annotated[Path, typer.Option("--scene", help="Target scene directory.")],
     points: Annotated[Path, typer.Option("--points", help="(N, 3) float .npy of source-scene world points.")],
     out: Annotated[Path, typer.Option("--out", help="(N, 3) .npy of matched target points.")],
+    device: DeviceOption = DEFAULT_DEVICE,
     quiet: Annotated[bool, typer.Option("--quiet", help="Print nothing.")] = False,
 ) -> None:
     """For each source point, the target-cloud point whose feature is nearest to the source field's."""
@@ -127,11 +134,12 @@ def corr_command(
     from sparsedff.pipeline import correspond, scene_features
     from sparsedff.scene.io import read_scene
 
+    run_on = _device(device)
     _file_out(out)
     queries = _read_points(points)
     fitted = load_model(model)
-    target = scene_features(fitted, read_scene(scene))
-    matched = correspond(fitted, target, queries)
+    target = scene_features(fitted, read_scene(scene), device=run_on)
+    matched = correspond(fitted, target, queries, device=run_on)
     with atomic_file(out) as tmp:
         np.save(tmp, matched)
     _say(quiet, f"wrote {out}: {len(matched)} correspondences")
@@ -163,6 +171,7 @@ def transfer_command(
         bool, typer.Option("--no-closing", help="Return the optimum as it is (no palm advance and finger closing onto the target).")
     ] = False,
     hand: HandOption = None,
+    device: DeviceOption = DEFAULT_DEVICE,
     quiet: Annotated[bool, typer.Option("--quiet", help="Print nothing.")] = False,
 ) -> None:
     """Transfer the model's demo grasp to a new scene by optimising the hand on the feature field."""
@@ -178,6 +187,7 @@ def transfer_command(
         halve_by=halve_by,
     )
     closing = _closing_config(no_closing, None)
+    run_on = _device(device)
     _file_out(out)
     fitted = load_model(model)
     hand_model = _hand(hand, fitted.info)
@@ -192,6 +202,7 @@ def transfer_command(
         settings.init_config(),
         inputs={"model": str(model), "scene": str(scene)},
         closing=closing,
+        device=run_on,
     )
     result.pose.write(out)
     e = result.pose.energy or {}

@@ -167,6 +167,7 @@ class DinoV2Backbone:
         config: the options.
         patch_size: the ViT patch size (14).
         num_register_tokens: register tokens after the CLS token (0 for plain DINOv2).
+        device: where the network runs (the CPU until :meth:`to`).
     """
 
     def __init__(self, config: DinoV2Config, name: str | None = None) -> None:
@@ -178,6 +179,14 @@ class DinoV2Backbone:
         self.patch_size = int(patch if isinstance(patch, int) else patch[0])
         self.dim = int(mcfg.hidden_size)
         self.num_register_tokens = int(getattr(mcfg, "num_register_tokens", 0) or 0)
+        self.device = torch.device("cpu")
+
+    def to(self, device: str | torch.device) -> DinoV2Backbone:
+        """Run the network on ``device`` from now on (:mod:`sparsedff.device`); returns ``self``.
+        Images go there and the patch tokens come back as CPU arrays."""
+        self.device = torch.device(device)
+        self.model.to(self.device)
+        return self
 
     def preprocess(self, color: np.ndarray) -> torch.Tensor:
         """(H, W, 3) uint8 RGB → (1, 3, H', W') float32 normalised network input."""
@@ -200,7 +209,7 @@ class DinoV2Backbone:
         x = self.preprocess(view.color)
         gh, gw = x.shape[2] // self.patch_size, x.shape[3] // self.patch_size
         with torch.no_grad():
-            tokens = self.model(pixel_values=x).last_hidden_state[0]
+            tokens = self.model(pixel_values=x.to(self.device)).last_hidden_state[0]
         patches = tokens[1 + self.num_register_tokens :]
         if patches.shape[0] != gh * gw:
             raise RuntimeError(
@@ -208,5 +217,5 @@ class DinoV2Backbone:
             )
         if self.config.normalize:
             patches = F.normalize(patches, dim=-1)
-        feats = patches.reshape(gh, gw, self.dim).numpy().astype(np.float32)
+        feats = patches.reshape(gh, gw, self.dim).cpu().numpy().astype(np.float32)
         return FeatureMap(features=feats, stride=(w / gw, h / gh))

@@ -44,7 +44,9 @@ class FastFieldQuery:
     Args:
         target: the field.
         candidates: K', neighbours kept per query (``None`` = no reuse: every call searches
-            all queries for the k nearest).
+            all queries for the k nearest). A field without a kd-tree (on a GPU, or
+            ``search="brute"``) searches every call (:func:`sparsedff.field.knn.knn`);
+            ``candidates`` is ignored there.
 
     Attributes:
         searched: queries searched in the tree so far.
@@ -58,10 +60,11 @@ class FastFieldQuery:
         self.field = target
         self.k = target.k
         n = len(target)
+        if target.search != "tree":
+            candidates = None
         self.candidates = None if candidates is None else min(max(candidates, self.k + 1), n)
-        self._points64 = np.ascontiguousarray(target.points.numpy())
         self._points32 = target.points.to(torch.float32)
-        self._tree = KDTree(self._points64) if self.candidates is not None else None
+        self._tree = KDTree(np.ascontiguousarray(target.points.numpy())) if self.candidates is not None else None
         self._features: dict[torch.dtype, torch.Tensor] = {}
         self._neutral: dict[torch.dtype, torch.Tensor] = {}
         self._zero_neutral = not bool(target.neutral.any())
@@ -94,7 +97,7 @@ class FastFieldQuery:
         """(M, k) int64 indices of the k nearest field points of (M, 3) queries."""
         self.queried += int(q.shape[0])
         if self.candidates is None:
-            return torch.from_numpy(self.field.neighbors(q))
+            return self.field.neighbor_index(q)
         q = q.detach().to(torch.float32)
         if self._q0 is None or self._q0.shape != q.shape:
             self._cand, self._radius = self._search(q)

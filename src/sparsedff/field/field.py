@@ -49,6 +49,8 @@ import numpy.typing as npt
 import torch
 from pykdtree.kdtree import KDTree
 
+from sparsedff.field.knn import knn
+
 #: Query × point entries per block of :func:`dense_reference_query` (bounds its temporaries).
 _DENSE_ELEMENTS = 1 << 21
 
@@ -112,6 +114,11 @@ class FeatureField:
         cutoff_m: distance beyond which queries are "far" and blend toward ``neutral`` (see the
             module docstring); ``None`` = never blend (pure kNN IDW everywhere).
         neutral: the far-field feature, ``"zero"`` or ``"mean"`` (the mean of ``features``).
+        device: where the points and features live and queries are answered
+            (:mod:`sparsedff.device`). Queries are moved to it; results are on it.
+        search: how the neighbours are found: ``"tree"`` a kd-tree (pykdtree, on the CPU),
+            ``"brute"`` :func:`sparsedff.field.knn.knn` on the device; ``None`` = the tree on
+            the CPU and brute force elsewhere. Both give the same neighbours up to ties.
     """
 
     def __init__(
@@ -122,6 +129,8 @@ class FeatureField:
         eps: float = 1e-6,
         cutoff_m: float | None = 0.05,
         neutral: Literal["zero", "mean"] = "zero",
+        device: str | torch.device = "cpu",
+        search: Literal["tree", "brute"] | None = None,
     ) -> None:
         x = np.ascontiguousarray(points, dtype=np.float64)
         if x.ndim != 2 or x.shape[1] != 3 or x.shape[0] < 1:
@@ -140,13 +149,25 @@ class FeatureField:
             raise ValueError(f"cutoff_m must be positive or None, got {cutoff_m}")
         if neutral not in ("zero", "mean"):
             raise ValueError(f"neutral must be 'zero' or 'mean', got {neutral!r}")
-        self.points = torch.from_numpy(x)
-        self.features = f
+        self.device = torch.device(device)
+        on_cpu = self.device.type == "cpu"
+        if search not in (None, "tree", "brute"):
+            raise ValueError(f"search must be 'tree', 'brute' or None, got {search!r}")
+        if search == "tree" and not on_cpu:
+            raise ValueError(f"the kd-tree search runs on the CPU, not on {self.device}")
+        self.points = torch.from_numpy(x) if on_cpu else torch.from_numpy(x).to(self.device)
+        self.features = f if on_cpu else f.to(self.device)
         self.k = min(k, x.shape[0])
         self.eps = float(eps)
         self.cutoff_m = None if cutoff_m is None else float(cutoff_m)
-        self.neutral = torch.zeros(f.shape[1]) if neutral == "zero" else f.mean(0)
-        self._tree = KDTree(x)
+        neutral_feature = torch.zeros(f.shape[1]) if neutral == "zero" else f.mean(0)
+        self.neutral = neutral_feature if on_cpu else neutral_feature.to(self.device)
+        self._tree = KDTree(x) if (search or ("tree" if on_cpu else "brute")) == "tree" else None
+
+    @property
+    def search(self) -> str:
+        """``"tree"`` or ``"brute"``: how the neighbours are found (the constructor's ``search``)."""
+        return "tree" if self._tree is not None else "brute"
 
     @property
     def dim(self) -> int:
@@ -158,6 +179,9 @@ class FeatureField:
 
     def neighbors(self, q: torch.Tensor | npt.ArrayLike) -> npt.NDArray[np.int64]:
         """(…, k) int64 indices of the k nearest points of (…, 3) queries, nearest first."""
+        if self._tree is None:
+            qt = q if isinstance(q, torch.Tensor) else torch.as_tensor(np.asarray(q, dtype=np.float64))
+            return self.neighbor_index(qt).cpu().numpy()
         qn = np.ascontiguousarray(
             q.detach().cpu().numpy() if isinstance(q, torch.Tensor) else q, dtype=np.float64
         )
@@ -169,9 +193,18 @@ class FeatureField:
         _, idx = self._tree.query(flat, k=self.k)
         return idx.reshape(*qn.shape[:-1], self.k).astype(np.int64)
 
+    def neighbor_index(self, q: torch.Tensor) -> torch.Tensor:
+        """:meth:`neighbors` as a tensor on the field's device: (…, k) int64 of (…, 3) queries."""
+        if self._tree is not None:
+            return torch.from_numpy(self.neighbors(q))
+        if q.shape[-1] != 3:
+            raise ValueError(f"queries must be (..., 3), got {tuple(q.shape)}")
+        _, idx = knn(self.points, q.reshape(-1, 3), self.k)
+        return idx.reshape(*q.shape[:-1], self.k)
+
     def _weights(self, q: torch.Tensor) -> tuple[torch.Tensor, torch.Tensor, torch.Tensor]:
         """(neighbour indices (M, k), weights (M, k), squared distances (M, k)) of (M, 3) q."""
-        idx = torch.from_numpy(self.neighbors(q).reshape(-1, self.k))
+        idx = self.neighbor_index(q).reshape(-1, self.k)
         nb = self.points.index_select(0, idx.reshape(-1)).view(*idx.shape, 3).to(q.dtype)
         d2 = (q[:, None, :] - nb).square().sum(-1)
         inv = 1.0 / (d2 + self.eps)
@@ -191,13 +224,15 @@ class FeatureField:
             raise ValueError(f"queries must be (..., 3), got {tuple(q.shape)}")
         lead = q.shape[:-1]
         flat = q.reshape(-1, 3)
+        if flat.device != self.device:
+            flat = flat.to(self.device)
         if not flat.is_floating_point():
             raise TypeError(f"queries must be floating point, got {q.dtype}")
         idx, w, d2 = self._weights(flat)
         gathered = self.features.index_select(0, idx.reshape(-1)).view(*idx.shape, self.dim)
         out = torch.bmm(w[:, None, :], gathered.to(flat.dtype))[:, 0]
         if self.cutoff_m is None:
-            far = torch.zeros(flat.shape[0], dtype=torch.bool)
+            far = torch.zeros(flat.shape[0], dtype=torch.bool, device=flat.device)
         else:
             d2min = d2.min(-1).values
             far = (d2min > self.cutoff_m * self.cutoff_m).detach()
@@ -215,7 +250,9 @@ class FeatureField:
         in ``q`` (the nearest point's index comes from the tree; the gradient is zero exactly at
         a data point)."""
         flat = q.reshape(-1, 3)
-        idx = torch.from_numpy(self.neighbors(flat)[:, 0])
+        if flat.device != self.device:
+            flat = flat.to(self.device)
+        idx = self.neighbor_index(flat)[:, 0]
         nb = self.points.index_select(0, idx).to(flat.dtype)
         d2 = (flat - nb).square().sum(-1)
         return torch.sqrt(torch.clamp(d2, min=1e-24)).reshape(q.shape[:-1])

@@ -7,18 +7,32 @@ without MuJoCo.
 
 from __future__ import annotations
 
+from typing import TYPE_CHECKING
+
 import numpy as np
 import numpy.typing as npt
 
-
-def nearest_feature(queries: npt.NDArray[np.float32], features: npt.NDArray[np.float32], block: int = 1024) -> npt.NDArray[np.int64]:
-    """(Q, C) queries, (N, C) features → (Q,) index of the feature nearest each query (L2)."""
+if TYPE_CHECKING:
     import torch
 
-    f = torch.as_tensor(np.ascontiguousarray(features, dtype=np.float32))
+
+def nearest_feature(
+    queries: npt.NDArray[np.float32] | torch.Tensor, features: npt.NDArray[np.float32], block: int = 1024
+) -> npt.NDArray[np.int64]:
+    """(Q, C) queries, (N, C) features → (Q,) index of the feature nearest each query (L2).
+
+    Queries given as a tensor are matched on its device (the features are copied there)."""
+    import torch
+
+    device = queries.device if isinstance(queries, torch.Tensor) else torch.device("cpu")
+    f = torch.as_tensor(np.ascontiguousarray(features, dtype=np.float32), device=device)
     f_sq = (f * f).sum(1)
     out = []
     for s in range(0, len(queries), block):
-        q = torch.as_tensor(np.ascontiguousarray(queries[s : s + block], dtype=np.float32))
+        chunk = queries[s : s + block]
+        if isinstance(chunk, torch.Tensor):
+            q = chunk.detach().to(torch.float32)
+        else:
+            q = torch.as_tensor(np.ascontiguousarray(chunk, dtype=np.float32))
         out.append(torch.argmin(f_sq[None, :] - 2.0 * q @ f.T, dim=1))
-    return torch.cat(out).numpy().astype(np.int64) if out else np.zeros(0, np.int64)
+    return torch.cat(out).cpu().numpy().astype(np.int64) if out else np.zeros(0, np.int64)

@@ -32,6 +32,8 @@ optional masking of near-positives; see that function for the exact formula.
 
 from __future__ import annotations
 
+import copy
+
 import json
 import math
 import os
@@ -237,7 +239,7 @@ def info_nce_loss(
     mask = eye if negative_mask is None else negative_mask | eye
     target = torch.arange(two_n, device=u.device).roll(n)
     mask = mask.clone()
-    mask[torch.arange(two_n), target] = False
+    mask[torch.arange(two_n, device=u.device), target] = False
     logits = logits.masked_fill(mask, float("-inf"))
     return F.cross_entropy(logits, target)
 
@@ -305,8 +307,9 @@ class TrainedRefiner:
         """D, the refined feature dimension."""
         return self.phi.out_dim
 
-    def apply(self, features: npt.ArrayLike | torch.Tensor) -> Float32Array:
-        """Refine (N, C) features → (N, D) float32 unit-norm features (batched, no gradient).
+    def apply(self, features: npt.ArrayLike | torch.Tensor, *, device: str | torch.device = "cpu") -> Float32Array:
+        """Refine (N, C) features → (N, D) float32 unit-norm features (batched, no gradient),
+        φ run on ``device`` (a copy of it there; the result is a CPU array).
 
         With ``input_norm="scene-center"`` the rows must be one whole scene's features: their mean
         replaces the training mean μ."""
@@ -316,14 +319,17 @@ class TrainedRefiner:
             f = torch.from_numpy(np.ascontiguousarray(features, dtype=np.float32))
         if f.ndim != 2 or f.shape[1] != self.in_dim:
             raise ValueError(f"features must be (N, {self.in_dim}), got {tuple(f.shape)}")
-        out = torch.empty((f.shape[0], self.out_dim), dtype=torch.float32)
+        device = torch.device(device)
+        phi = self.phi if device.type == "cpu" else copy.deepcopy(self.phi).to(device)
+        f = f.to(device)
+        out = torch.empty((f.shape[0], self.out_dim), dtype=torch.float32, device=device)
         step = self.config.apply_batch
         scene_mean = self.phi.input_norm == "scene-center" and f.shape[0] > 0
-        mean = f.to(torch.float64).mean(0).to(torch.float32) if scene_mean else self.phi.mean
+        mean = f.to(torch.float64).mean(0).to(torch.float32) if scene_mean else phi.mean
         with torch_threads(self.config.threads), torch.no_grad():
             for s in range(0, f.shape[0], step):
-                out[s : s + step] = self.phi.forward_normalized((f[s : s + step] - mean) / self.phi.scale)
-        return out.numpy()
+                out[s : s + step] = phi.forward_normalized((f[s : s + step] - mean) / phi.scale)
+        return out.cpu().numpy()
 
     def save(self, path: str | os.PathLike[str]) -> None:
         """Write φ to ``path`` (safetensors; see :func:`save_refiner`)."""
@@ -338,6 +344,7 @@ def train_refiner(
     progress: Callable[[int, float], None] | None = None,
     *,
     source: str | os.PathLike[str] = "scene",
+    device: str | torch.device = "cpu",
 ) -> TrainedRefiner:
     """Train φ (with a projection head g) on one scene by cross-view contrastive learning.
 
@@ -357,6 +364,9 @@ def train_refiner(
         config: parameters (defaults: :class:`RefineConfig`).
         progress: called as ``progress(iteration, loss)`` after every iteration (1-based).
         source: the scene (path or name) reported when the views do not overlap.
+        device: where φ and g train (:mod:`sparsedff.device`). The weights are initialised and
+            the minibatches drawn on the CPU as on any device, so only the arithmetic's rounding
+            differs; the returned φ is on the CPU.
 
     Returns:
         The trained φ, its configuration, the radius, the number of pairs and the losses.
@@ -373,6 +383,42 @@ def train_refiner(
     v = as_view_id(view_id, x.shape[0])
     if not np.isfinite(f).all():
         raise InputError(source, "features contain NaN or infinite values")
+    radius, pairs = _training_pairs(x, v, config, source)
+    with torch_threads(config.threads):
+        generator = torch.Generator().manual_seed(config.seed)
+        phi = Refiner(f.shape[1], config, generator)
+        feats = torch.from_numpy(f)
+        phi.fit_input_stats(feats)
+        head = ProjectionHead(phi.out_dim, config.head_dim, generator)
+        exclude = (config.exclude_radius_factor or 0.0) * radius
+        phi, head, feats = phi.to(device), head.to(device), feats.to(device)  # on the CPU: the same objects
+        step = _Step(
+            phi, head, feats, torch.from_numpy(x).to(device), config.temperature, exclude, config.learning_rate
+        )
+        rng = np.random.default_rng(config.seed)
+        pairs_t = torch.from_numpy(pairs).to(device)
+        batch = min(config.batch_pairs, pairs.shape[0])
+        losses = np.empty((config.iterations,), dtype=np.float32)
+        phi.train()
+        for it in range(config.iterations):
+            sel = torch.from_numpy(rng.choice(pairs.shape[0], size=batch, replace=False)).to(device)
+            chosen = pairs_t[sel]
+            losses[it] = step(chosen[:, 0], chosen[:, 1])
+            if progress is not None:
+                progress(it + 1, float(losses[it]))
+        phi.eval()
+        phi.requires_grad_(False)
+    return TrainedRefiner(phi.cpu(), config, radius, int(pairs.shape[0]), losses)
+
+
+def _training_pairs(
+    x: npt.NDArray[np.float64], v: npt.NDArray[np.int64], config: RefineConfig, source: str | os.PathLike[str]
+) -> tuple[float, npt.NDArray[np.int64]]:
+    """:func:`train_refiner`'s positive radius and its (P, 2) cross-view pairs (i < j, sorted).
+
+    Raises:
+        InputError: fewer than ``config.min_pairs`` pairs (the views do not overlap).
+    """
     radius = resolve_positive_radius(x, v, config)
     subset = pair_candidates(x, radius, config.max_pair_density, config.seed)
     if subset is None:
@@ -385,30 +431,7 @@ def train_refiner(
             f"views do not overlap: only {pairs.shape[0]} cross-view point pairs closer than "
             f"{radius:.4g} m",
         )
-    with torch_threads(config.threads):
-        generator = torch.Generator().manual_seed(config.seed)
-        phi = Refiner(f.shape[1], config, generator)
-        feats = torch.from_numpy(f)
-        phi.fit_input_stats(feats)
-        head = ProjectionHead(phi.out_dim, config.head_dim, generator)
-        exclude = (config.exclude_radius_factor or 0.0) * radius
-        step = _Step(
-            phi, head, feats, torch.from_numpy(x), config.temperature, exclude, config.learning_rate
-        )
-        rng = np.random.default_rng(config.seed)
-        pairs_t = torch.from_numpy(pairs)
-        batch = min(config.batch_pairs, pairs.shape[0])
-        losses = np.empty((config.iterations,), dtype=np.float32)
-        phi.train()
-        for it in range(config.iterations):
-            sel = torch.from_numpy(rng.choice(pairs.shape[0], size=batch, replace=False))
-            chosen = pairs_t[sel]
-            losses[it] = step(chosen[:, 0], chosen[:, 1])
-            if progress is not None:
-                progress(it + 1, float(losses[it]))
-        phi.eval()
-        phi.requires_grad_(False)
-    return TrainedRefiner(phi, config, radius, int(pairs.shape[0]), losses)
+    return radius, pairs
 
 
 def time_train_steps(

@@ -124,6 +124,11 @@ class EnergyTerms:
         values = (getattr(self, f.name) for f in dataclasses.fields(self))
         return EnergyTerms(*(None if v is None else v.detach() for v in values))
 
+    def cpu(self) -> EnergyTerms:
+        """The terms detached and on the CPU (each term's ``.cpu()``: the same tensors there)."""
+        values = (getattr(self, f.name) for f in dataclasses.fields(self))
+        return EnergyTerms(*(None if v is None else v.detach().cpu() for v in values))
+
     def as_dict(self, index: int, weights: EnergyWeights | None = None) -> dict[str, float]:
         """One batch element as the ``energy`` object of a result file (DESIGN §3.3);
         ``surface_distance`` and ``joint_prior`` only when their term is on."""

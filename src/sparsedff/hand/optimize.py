@@ -47,6 +47,10 @@ halving (tested). ``halve_at=()`` runs every restart to the end.
   one, whichever was faster when last timed (:class:`~sparsedff.field.threads.AdaptiveThreads`:
   two win on an idle machine, one beside a busy process), or on ``config.threads``.
 
+**Device.** The loop runs where the target field lives (``FeatureField(..., device=)``,
+:mod:`sparsedff.device`): the restarts, the energy and Adam on that device, the neighbours by
+:func:`sparsedff.field.knn.knn` there; the result is on the CPU either way.
+
 ``python -m sparsedff.bench.optimize_bench`` times a synthetic workload; its profile, and why
 the result must stay bit-identical (the optimisation is chaotic), are in
 ``docs/profile-optimize.md``.
@@ -174,6 +178,13 @@ class OptimizeConfig(BaseModel):
     )
 
 
+def field_device(target_field: object) -> torch.device:
+    """The device a target field lives on (its ``device`` attribute; the CPU for a callable
+    without one): where :func:`optimize_grasp` runs."""
+    device = getattr(target_field, "device", None)
+    return device if isinstance(device, torch.device) else torch.device("cpu")
+
+
 def default_threads() -> int:
     """The optimiser's most threads when ``OptimizeConfig.threads`` is ``None`` (each iteration
     then runs on this many or on one, whichever is faster at the time): the process's torch
@@ -192,14 +203,15 @@ def query_points(hand: HandModel, config: OptimizeConfig | None = None) -> LinkP
 
 
 def pose_tensors(
-    hand: HandModel, pose: HandPose, dtype: torch.dtype = torch.float64
+    hand: HandModel, pose: HandPose, dtype: torch.dtype = torch.float64, device: torch.device | str = "cpu"
 ) -> tuple[torch.Tensor, torch.Tensor, torch.Tensor]:
-    """A pose as batch-of-one tensors: root position (1, 3), ``R_world_root`` (1, 3, 3), q (1, J)."""
+    """A pose as batch-of-one tensors on ``device``: root position (1, 3), ``R_world_root``
+    (1, 3, 3), q (1, J)."""
     p, R, q = pose.to_arrays(hand)
     return (
-        torch.as_tensor(p, dtype=dtype)[None],
-        torch.as_tensor(R, dtype=dtype)[None],
-        torch.as_tensor(q, dtype=dtype)[None],
+        torch.as_tensor(p, dtype=dtype, device=device)[None],
+        torch.as_tensor(R, dtype=dtype, device=device)[None],
+        torch.as_tensor(q, dtype=dtype, device=device)[None],
     )
 
 
@@ -209,8 +221,9 @@ def source_features(
     demo_pose: HandPose,
     query: LinkPoints,
 ) -> torch.Tensor:
-    """``f(Q|β̂, X̂)``: the source field at the demo hand's query points, (Q, C) float32."""
-    p, R, q = pose_tensors(hand, demo_pose, torch.float32)
+    """``f(Q|β̂, X̂)``: the source field at the demo hand's query points, (Q, C) float32 (on the
+    field's device)."""
+    p, R, q = pose_tensors(hand, demo_pose, torch.float32, field_device(source_field))
     with torch.no_grad():
         points = query.points_world(hand.forward(p, R, q))
         return field_function(source_field)(points)[0].to(torch.float32)
@@ -223,8 +236,8 @@ def source_distances(
     query: LinkPoints,
 ) -> torch.Tensor:
     """(Q,) float32 distances of the demo hand's query points to the source cloud, metres (the
-    ``d_src`` of the surface-distance term)."""
-    p, R, q = pose_tensors(hand, demo_pose, torch.float32)
+    ``d_src`` of the surface-distance term; on the field's device)."""
+    p, R, q = pose_tensors(hand, demo_pose, torch.float32, source_field.device)
     with torch.no_grad():
         points = query.points_world(hand.forward(p, R, q))
         return source_field.nearest_distance(points)[0].to(torch.float32)
@@ -306,7 +319,7 @@ def optimize_grasp(
     if len(init) != cfg.restarts:
         raise ValueError(f"init holds {len(init)} poses but config.restarts is {cfg.restarts}")
     problem = _Problem.prepare(hand, target_field, f_src, query, object_points, cfg, d_src, q_prior)
-    run = _Restarts.start(hand, init, cfg)
+    run = _Restarts.start(hand, init, cfg, problem.device)
     records = _Records.empty(cfg, len(init), problem.energy.term_names)
     start = time.perf_counter()
     threads = AdaptiveThreads(most=cfg.threads or default_threads(), adapt=cfg.threads is None)
@@ -326,6 +339,11 @@ class _Problem:
     objects: torch.Tensor  # (N_sub, 3) float32, the penetration subset
     scale: float  # N / N_sub
     all_points: FloatArray  # (N, 3)
+    device: torch.device  # the target field's: where the loop runs
+
+    def all_points_tensor(self) -> torch.Tensor:
+        """(N, 3) float64 every object point, on :attr:`device` (the exact evaluations')."""
+        return torch.as_tensor(self.all_points, device=self.device)
 
     @classmethod
     def prepare(
@@ -340,7 +358,10 @@ class _Problem:
         q_prior: npt.ArrayLike | None,
     ) -> _Problem:
         fs = torch.as_tensor(np.asarray(f_src) if not isinstance(f_src, torch.Tensor) else f_src)
+        device = field_device(target_field)
         fs = fs.detach().to(torch.float32)
+        if fs.device != device:
+            fs = fs.to(device)
         if fs.ndim != 2 or fs.shape[0] != len(query):
             raise ValueError(f"f_src must be (Q={len(query)}, C), got {tuple(fs.shape)}")
         x_all = np.asarray(object_points, dtype=np.float64).reshape(-1, 3)
@@ -349,15 +370,17 @@ class _Problem:
         ds = None
         if d_src is not None:
             ds = torch.as_tensor(np.asarray(d_src) if not isinstance(d_src, torch.Tensor) else d_src)
-            ds = ds.detach().to(torch.float32)
+            ds = ds.detach().to(dtype=torch.float32, device=device)
             if ds.shape != (len(query),):
                 raise ValueError(f"d_src must be (Q={len(query)},), got {tuple(ds.shape)}")
         qp = None
         if q_prior is not None:
             qp = hand.reduce(torch.as_tensor(np.asarray(q_prior, dtype=np.float64))[None])[0].to(torch.float32)
+            qp = qp if device.type == "cpu" else qp.to(device)
         energy = GraspEnergy(hand, target_field, fs, query, cfg.weights, d_src=ds, q_prior=qp,
                              knn_candidates=cfg.knn_candidates)
-        return cls(energy, energy.exact(), torch.as_tensor(x_sub, dtype=torch.float32), scale, x_all)
+        return cls(energy, energy.exact(), torch.as_tensor(x_sub, dtype=torch.float32, device=device), scale, x_all,
+                   device)
 
 
 @dataclass
@@ -373,10 +396,10 @@ class _Restarts:
     stopped: npt.NDArray[np.int64]  # (B,) iteration at which each restart stopped
 
     @classmethod
-    def start(cls, hand: HandModel, init: InitialPoses, cfg: OptimizeConfig) -> _Restarts:
-        t = torch.as_tensor(init.positions, dtype=torch.float32).clone()
-        r6 = matrix_to_rotation_6d(torch.as_tensor(init.rotations, dtype=torch.float32)).clone()
-        qf = hand.reduce(torch.as_tensor(init.q, dtype=torch.float32)).clone()
+    def start(cls, hand: HandModel, init: InitialPoses, cfg: OptimizeConfig, device: torch.device) -> _Restarts:
+        t = torch.as_tensor(init.positions, dtype=torch.float32, device=device).clone()
+        r6 = matrix_to_rotation_6d(torch.as_tensor(init.rotations, dtype=torch.float32, device=device)).clone()
+        qf = hand.reduce(torch.as_tensor(init.q, dtype=torch.float32, device=device)).clone()
         adam = Adam(
             tuple(p.clone().requires_grad_(True) for p in (t, r6, qf)),
             (cfg.lr_translation, cfg.lr_rotation, cfg.lr_joints),
@@ -386,7 +409,7 @@ class _Restarts:
 
     def store(self) -> None:
         """Copy the running restarts' parameters into the full tensors."""
-        index = torch.as_tensor(self.active)
+        index = torch.as_tensor(self.active, device=self.t.device)
         for full, p in zip((self.t, self.r6, self.qf), self.adam.params, strict=True):
             full.index_copy_(0, index, p.detach())
 
@@ -395,7 +418,7 @@ class _Restarts:
         keep = better_half(totals)
         self.store()
         self.stopped[np.setdiff1d(self.active, self.active[keep])] = it
-        self.adam.keep(torch.as_tensor(keep))
+        self.adam.keep(torch.as_tensor(keep, device=self.t.device))
         self.active = self.active[keep]
 
 
@@ -418,7 +441,7 @@ class _Records:
             for name in self.terms:
                 value = getattr(terms, name)
                 if value is not None:
-                    self.terms[name][it, active] = value.detach().double().numpy()
+                    self.terms[name][it, active] = value.detach().double().cpu().numpy()
 
 
 def _iterate(
@@ -454,7 +477,7 @@ def _iterate(
             total = terms.total(energy.weights)
             if not chain:
                 total.sum().backward()
-            last = total.detach().numpy().astype(np.float64)
+            last = total.detach().cpu().numpy().astype(np.float64)
             records.record(it, run.active, terms, last)
             if cfg.trajectory_every and it % cfg.trajectory_every == 0:
                 records.snaps.append(Snapshot.take(it, B, run.active, t, R, q, last))
@@ -471,8 +494,9 @@ def _clamped(hand: HandModel, q_free: torch.Tensor, cfg: OptimizeConfig) -> tupl
     if not cfg.clamp:
         return q_raw, q_raw
     lo, hi = free_joint_limits(hand)
-    q = hand.expand(torch.clamp(q_free, torch.as_tensor(lo), torch.as_tensor(hi)))
-    lower, upper = hand.limits(torch.float64)
+    lo_t, hi_t = (torch.as_tensor(v, device=q_free.device) for v in (lo, hi))
+    q = hand.expand(torch.clamp(q_free, lo_t, hi_t))
+    lower, upper = hand.limits(torch.float64, q_free.device)
     return q_raw, torch.minimum(torch.maximum(q, lower), upper)
 
 
@@ -481,8 +505,8 @@ def _exact_totals(hand: HandModel, problem: _Problem, run: _Restarts, cfg: Optim
     """(A,) the running restarts' totals as the final choice computes them (clamped, exact)."""
     t, r6, qf = (p.detach().double() for p in run.adam.params)
     _, q = _clamped(hand, qf, cfg)
-    terms = problem.exact.terms(t, rotation_6d_to_matrix(r6), q, torch.as_tensor(problem.all_points), 1.0)
-    return terms.total(cfg.weights).numpy()
+    terms = problem.exact.terms(t, rotation_6d_to_matrix(r6), q, problem.all_points_tensor(), 1.0)
+    return terms.total(cfg.weights).cpu().numpy()
 
 
 @dataclass(frozen=True)
@@ -498,15 +522,18 @@ class _Final:
     @classmethod
     @torch.no_grad()
     def evaluate(cls, hand: HandModel, problem: _Problem, run: _Restarts, records: _Records, cfg: OptimizeConfig) -> _Final:
-        """Clamp every restart and evaluate it exactly (:meth:`GraspEnergy.exact`, all points)."""
+        """Clamp every restart and evaluate it exactly (:meth:`GraspEnergy.exact`, all points);
+        the result on the CPU."""
         R = rotation_6d_to_matrix(run.r6.double())
         q_raw, q = _clamped(hand, run.qf.double(), cfg)
         t = run.t.double()
         if cfg.trajectory_every:
             a = run.active
             records.snaps.append(Snapshot.take(cfg.iterations, t.shape[0], a, t[a], R[a], q_raw[a], None))
-        terms = problem.exact.terms(t, R, q, torch.as_tensor(problem.all_points), 1.0)
-        return cls(t, R, q_raw, q, terms)
+        terms = problem.exact.terms(t, R, q, problem.all_points_tensor(), 1.0)
+        if problem.device.type == "cpu":
+            return cls(t, R, q_raw, q, terms)
+        return cls(t.cpu(), R.cpu(), q_raw.cpu(), q.cpu(), terms.cpu())
 
 
 def _result(

@@ -119,7 +119,7 @@ class Snapshot:
     ) -> Snapshot:
         def full(a: torch.Tensor) -> FloatArray:
             out = np.full((B, *a.shape[1:]), np.nan)
-            out[active] = a.detach().double().numpy()
+            out[active] = a.detach().double().cpu().numpy()
             return out
 
         energy = np.full(B, np.nan)
