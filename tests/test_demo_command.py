@@ -39,7 +39,7 @@ def test_quick_demo_runs_every_stage_and_prints_the_outputs(quick_demo):
     assert summary["paths"]["video"] == str(out / "execution.mp4") and (out / "execution.mp4").stat().st_size > 10_000
     assert set(summary["timing_s"]) == {"render source", "fit", "render target", "transfer", "execute", "report"}
     assert len(read_scene(out / "source").views) == 4 and len(read_scene(out / "target").views) == 4
-    assert summary["target"]["object"] == "mug" and summary["settings"]["width"] == 320
+    assert summary["target"]["object"] == "mug" and summary["settings"]["width"] == 320 and summary["device"] == "cpu"
     outcome = json.loads((out / "outcome.json").read_text())
     assert outcome["success"] == summary["success"] is True and outcome["object"] == "mug"
     result = json.loads((out / "result.json").read_text())

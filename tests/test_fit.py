@@ -233,16 +233,19 @@ def test_transfer_follows_the_rigid_motion(scenes, model_dir, tmp_path, capsys):
 
 def test_device_cpu_is_the_default_path_bit_for_bit(scenes, model_dir, tmp_path):
     """Where torch sees no GPU, ``--device auto`` (the default) is ``--device cpu``, and both are
-    the library's ``device="cpu"``: the same pose to the last bit."""
+    the library's ``device="cpu"``: the same pose, energies and restart totals to the last bit,
+    on one optimiser thread, on two, or on the count chosen by timing (the exact float64
+    evaluations run on one thread: on two their sums rounded otherwise, by about 1e-16)."""
     import torch
 
     if torch.cuda.is_available():
         pytest.skip("auto is CUDA here")
-    poses = []
-    for name, extra in (("default", []), ("cpu", ["--device", "cpu"])):
+    results = []
+    for name, extra in (("default", []), ("cpu", ["--device", "cpu"]), ("one", ["--threads", "1"]), ("two", ["--threads", "2"])):
         out = tmp_path / f"{name}.json"
         assert main(["transfer", "--model", str(model_dir), "--scene", str(scenes / "tgt"), "--out", str(out),
                      "--restarts", "4", "--iterations", "60", "--quiet", *extra]) == 0
         raw = json.loads(out.read_text())
-        poses.append((raw["wrist"], raw["joints"], raw["energy"], raw["restarts"]))
-    assert poses[0] == poses[1]
+        assert raw["config"]["device"] == "cpu"
+        results.append((raw["wrist"], raw["joints"], raw["energy"], raw["restarts"]))
+    assert all(r == results[0] for r in results[1:])

@@ -32,6 +32,7 @@ DEFAULT_DEVICE = "auto"
 
 _SPEC = re.compile(r"^(auto|cpu|cuda(:[0-9]+)?)$")
 
+
 def check_device_spec(spec: str) -> str:
     """``spec`` unchanged if it is ``auto``, ``cpu``, ``cuda`` or ``cuda:N`` (lower case).
 

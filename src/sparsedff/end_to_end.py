@@ -15,7 +15,7 @@ execution reads the target's ``gt.json``. Outputs (under ``out``): ``source/`` a
 (scene directories with ``gt.json``), ``demo.json``, ``model/``, ``result.json`` (the transferred
 pose, with its optimisation recorded as ``transfer --record`` does), ``outcome.json`` (the
 grasp's outcome), ``execution.mp4`` (unless the video goes elsewhere or is not made),
-``report.html`` and ``summary.json`` (paths, success, timings, the command line of each stage).
+``report.html`` and ``summary.json`` (paths, success, timings, the device, the command line of each stage).
 ``out`` is one atomic directory output (:data:`DEMO_OUTPUT`): everything is written into a
 temporary sibling and renamed when complete, replacing only an earlier demo's outputs.
 """
@@ -203,7 +203,7 @@ def run_demo(out: Path, settings: DemoSettings | None = None, log: Callable[[str
             "format": DEMO_FORMAT, "task": f"{task.demo.object} → {task.target.object}", "success": outcome.success,
             "reason": outcome.reason, "lift_m": outcome.lift_m, "target": requests[1].model_dump(mode="json"),
             "energy": result.pose.energy, "timing_s": timing, "settings": settings.model_dump(mode="json"),
-            "paths": {k: str(v) for k, v in paths.items()},
+            "device": str(device), "paths": {k: str(v) for k, v in paths.items()},
             "commands": [{"stage": name, "command": command_line(words)} for name, words in commands],
         }
         stage("report", lambda: _report(summary, model, scenes, work, result, hand, film_to, commands))

@@ -157,7 +157,7 @@ def transfer_features(
                                 "thread_steps": result.thread_steps_record},
                    "init": (init or InitConfig()).model_dump(mode="json"),
                    "closing": closing.model_dump(mode="json"),
-                   "fit": model.config.model_dump(mode="json")},
+                   "fit": model.config.model_dump(mode="json"), "device": str(tgt.device)},
         "closing": closed.record(),
     }
     if result.term_history is not None:

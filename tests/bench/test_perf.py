@@ -47,3 +47,19 @@ def test_format_table_lists_the_optimiser_variants():
     table = perf.format_table(figures).splitlines()
     assert len(table) == 7 + 4
     assert any("threads=2 halving=on" in line and "3.0 s" in line for line in table)
+
+
+def test_the_device_and_backbone_are_named_in_the_table():
+    import torch
+
+    assert perf.device_name(torch.device("cpu")) == "cpu" and perf.device_name("cpu") == "cpu"
+    figures = {
+        "fit_s": 20.0, "fit_iterations": 2000, "transfer_s": 5.0, "transfer_s_excluding_backbone": 2.5,
+        "optimize_s_300it": 2.4, "restarts": 16, "query_points": 500, "optimize_variants": {},
+        "field_query_speedup_vs_dense": 55.0, "field_query": {"points": 6736},
+        "train_step_speedup_vs_paper_config": 6.0,
+        "paper_config_quality": {"ours": 0.38, "paper_config": 0.47, "no_refinement": 0.63},
+        "threads": {"torch": 2}, "cpu": "cpu", "cpu_count": 2, "device": "cuda:0 (NVIDIA H100)", "backbone": "dinov2-b14",
+    }
+    assert perf.format_table(figures).splitlines()[-1].split() == ["device", "cuda:0", "(NVIDIA", "H100)", "(backbone",
+                                                                   "dinov2-b14)"]

@@ -313,7 +313,8 @@ def main_perf(out: Path, cache: Path | None = None, quiet: bool = True, hand: st
     file; its stored demo of the task's source); writes ``out`` (JSON, atomically) and returns it.
 
     ``device``: where the fit, the transfers and the φ comparison run (``--device``; the field's
-    speed-up and φ's step ratio are CPU figures on any device). ``backbone``: the fit's 2D
+    speed-up and φ's step ratio are CPU figures on any device; a GPU's context is made before the
+    timings). ``backbone``: the fit's 2D
     backbone instead of the default (``--backbone``, e.g. a DINOv2 directory)."""
     from sparsedff.atomic import write_json
     from sparsedff.hand.optimize import OptimizeConfig
@@ -324,6 +325,8 @@ def main_perf(out: Path, cache: Path | None = None, quiet: bool = True, hand: st
     config = FitConfig() if backbone is None else FitConfig(backbone=backbone)
     opt = OptimizeConfig()
 
+    if torch.device(device).type == "cuda":  # the CUDA context and the BLAS handles, once per process, untimed
+        (torch.ones(64, 64, device=device) @ torch.ones(64, 64, device=device)).sum().item()
     model, result, timed = timed_fit_transfer(inputs, config, opt, device)
     timing = result.pose.timing_s or {}
     breakdown = {k: float(timing.get(k, 0.0)) for k in ("features", "refine", "prune", "field", "init", "optimize")}

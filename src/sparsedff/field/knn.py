@@ -3,8 +3,8 @@
 On the CPU the fields search a kd-tree (pykdtree); on a GPU a tree would mean a round trip to
 the host for every query batch, so :func:`knn` computes the squared distances of a block of
 queries to every point and keeps the k smallest (``torch.topk``), block by block so that the
-(M_block, N) distance matrix stays within :data:`BLOCK_ELEMENTS` (with its coordinates). O(M·N) work, which a GPU does
-in well under a millisecond for the optimiser's 8000 queries and ~10⁴ points.
+block's (M_block, N, 3) differences stay within :data:`BLOCK_ELEMENTS`: O(M·N) work in a few
+large kernels, on the device the points are on.
 
 Distances are differences, not the ``‖q‖² − 2q·x + ‖x‖²`` expansion, so that near neighbours
 are ordered by their true distance in the inputs' dtype (the expansion loses the millimetres of

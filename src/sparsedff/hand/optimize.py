@@ -137,7 +137,8 @@ class OptimizeConfig(BaseModel):
         "by timing, between :func:`default_threads` and 1: on the 2-core machine 2 are 1.3–1.6× faster "
         "than 1 when the other core is idle and 5–8× slower when it is busy; "
         ":class:`~sparsedff.field.threads.AdaptiveThreads`, docs/performance.md). The result does not "
-        "depend on the count (tested).",
+        "depend on the count (tested); the exact float64 evaluations (the final choice, exact halving) "
+        "run on one torch thread, whose sums round the same whatever the count.",
     )
     gradient: Literal["chain", "autograd"] = Field(
         "chain",
@@ -325,7 +326,7 @@ def optimize_grasp(
     threads = AdaptiveThreads(most=cfg.threads or default_threads(), adapt=cfg.threads is None)
     _iterate(hand, problem, run, records, cfg, progress, threads)
     loop_s = time.perf_counter() - start
-    with torch_threads(threads.current), kdtree_threads(threads.current):
+    with torch_threads(1), kdtree_threads(threads.current):  # float64 sums, split over threads, round otherwise
         final = _Final.evaluate(hand, problem, run, records, cfg)
     return _result(hand, init, cfg, problem.energy, final, run, records, start, loop_s, threads)
 
@@ -502,10 +503,12 @@ def _clamped(hand: HandModel, q_free: torch.Tensor, cfg: OptimizeConfig) -> tupl
 
 @torch.no_grad()
 def _exact_totals(hand: HandModel, problem: _Problem, run: _Restarts, cfg: OptimizeConfig) -> FloatArray:
-    """(A,) the running restarts' totals as the final choice computes them (clamped, exact)."""
+    """(A,) the running restarts' totals as the final choice computes them (clamped, exact; on one
+    torch thread, as the final choice)."""
     t, r6, qf = (p.detach().double() for p in run.adam.params)
     _, q = _clamped(hand, qf, cfg)
-    terms = problem.exact.terms(t, rotation_6d_to_matrix(r6), q, problem.all_points_tensor(), 1.0)
+    with torch_threads(1):
+        terms = problem.exact.terms(t, rotation_6d_to_matrix(r6), q, problem.all_points_tensor(), 1.0)
     return terms.total(cfg.weights).cpu().numpy()
 
 
