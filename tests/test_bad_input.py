@@ -12,6 +12,7 @@ from pathlib import Path
 
 import numpy as np
 import pytest
+import torch
 
 from sparsedff.cli import main
 from sparsedff.sim.demo_store import demo_path
@@ -310,7 +311,7 @@ def _device_case(command: str, device: str, needle: str) -> Case:
 
 for _command in ("fit", "transfer", "corr", "bench run", "bench corr", "bench perf", "demo"):
     CASES[f"device: {_command} --device gpu"] = _device_case(_command, "gpu", "--device: must be auto, cpu, cuda or cuda:N")
-    if not __import__("torch").cuda.is_available():
+    if not torch.cuda.is_available():
         CASES[f"device: {_command} --device cuda without a GPU"] = _device_case(_command, "cuda", "torch sees no CUDA device")
 CASES["device: bench perf --scaling on a GPU"] = lambda v, tmp: (
     ["bench", "perf", "--scaling", "--device", "cuda:0", "--out", str(tmp / "out")], "--device: not with --scaling", tmp / "out")

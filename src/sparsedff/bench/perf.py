@@ -36,6 +36,7 @@ from typing import Any, NamedTuple
 import numpy as np
 import torch
 
+from sparsedff.device import is_cpu
 from sparsedff.hand.description import DEFAULT_HAND
 
 #: The perf bench's scene pair: a row of the built-in suite, trial 0.
@@ -243,7 +244,7 @@ def _optimize_variants(model: Any, result: Any, hand: Any, opt: Any, device: Any
     halving, and the autograd gradient."""
     from sparsedff.grasp_transfer import transfer_features
 
-    counts: tuple[int | None, ...] = (1, 2, None) if str(device) == "cpu" else (None,)
+    counts: tuple[int | None, ...] = (1, 2, None) if is_cpu(device) else (None,)
     runs = {f"threads={threads or 'auto'} halving={'on' if halving else 'off'}":
             {"threads": threads, **({} if halving else {"halve_at": ()})}
             for threads in counts for halving in (False, True)}

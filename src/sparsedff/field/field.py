@@ -150,18 +150,17 @@ class FeatureField:
         if neutral not in ("zero", "mean"):
             raise ValueError(f"neutral must be 'zero' or 'mean', got {neutral!r}")
         self.device = torch.device(device)
-        on_cpu = self.device.type == "cpu"
+        on_cpu = self.device.type == "cpu"  # .to() below returns the same tensors there
         if search not in (None, "tree", "brute"):
             raise ValueError(f"search must be 'tree', 'brute' or None, got {search!r}")
         if search == "tree" and not on_cpu:
             raise ValueError(f"the kd-tree search runs on the CPU, not on {self.device}")
-        self.points = torch.from_numpy(x) if on_cpu else torch.from_numpy(x).to(self.device)
-        self.features = f if on_cpu else f.to(self.device)
+        self.points = torch.from_numpy(x).to(self.device)
+        self.features = f.to(self.device)
         self.k = min(k, x.shape[0])
         self.eps = float(eps)
         self.cutoff_m = None if cutoff_m is None else float(cutoff_m)
-        neutral_feature = torch.zeros(f.shape[1]) if neutral == "zero" else f.mean(0)
-        self.neutral = neutral_feature if on_cpu else neutral_feature.to(self.device)
+        self.neutral = (torch.zeros(f.shape[1]) if neutral == "zero" else f.mean(0)).to(self.device)
         self._tree = KDTree(x) if (search or ("tree" if on_cpu else "brute")) == "tree" else None
 
     @property
@@ -223,9 +222,7 @@ class FeatureField:
         if q.shape[-1] != 3:
             raise ValueError(f"queries must be (..., 3), got {tuple(q.shape)}")
         lead = q.shape[:-1]
-        flat = q.reshape(-1, 3)
-        if flat.device != self.device:
-            flat = flat.to(self.device)
+        flat = q.reshape(-1, 3).to(self.device)
         if not flat.is_floating_point():
             raise TypeError(f"queries must be floating point, got {q.dtype}")
         idx, w, d2 = self._weights(flat)
@@ -249,9 +246,7 @@ class FeatureField:
         """(…,) distance from (…, 3) queries to the nearest cloud point, metres, differentiable
         in ``q`` (the nearest point's index comes from the tree; the gradient is zero exactly at
         a data point)."""
-        flat = q.reshape(-1, 3)
-        if flat.device != self.device:
-            flat = flat.to(self.device)
+        flat = q.reshape(-1, 3).to(self.device)
         idx = self.neighbor_index(flat)[:, 0]
         nb = self.points.index_select(0, idx).to(flat.dtype)
         d2 = (flat - nb).square().sum(-1)

@@ -24,15 +24,11 @@ def nearest_feature(
     Queries given as a tensor are matched on its device (the features are copied there)."""
     import torch
 
-    device = queries.device if isinstance(queries, torch.Tensor) else torch.device("cpu")
-    f = torch.as_tensor(np.ascontiguousarray(features, dtype=np.float32), device=device)
+    if isinstance(queries, torch.Tensor):
+        qs = queries.detach().to(torch.float32)
+    else:
+        qs = torch.as_tensor(np.ascontiguousarray(queries, dtype=np.float32))
+    f = torch.as_tensor(np.ascontiguousarray(features, dtype=np.float32), device=qs.device)
     f_sq = (f * f).sum(1)
-    out = []
-    for s in range(0, len(queries), block):
-        chunk = queries[s : s + block]
-        if isinstance(chunk, torch.Tensor):
-            q = chunk.detach().to(torch.float32)
-        else:
-            q = torch.as_tensor(np.ascontiguousarray(chunk, dtype=np.float32))
-        out.append(torch.argmin(f_sq[None, :] - 2.0 * q @ f.T, dim=1))
+    out = [torch.argmin(f_sq[None, :] - 2.0 * qs[s : s + block] @ f.T, dim=1) for s in range(0, len(qs), block)]
     return torch.cat(out).cpu().numpy().astype(np.int64) if out else np.zeros(0, np.int64)

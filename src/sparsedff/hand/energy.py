@@ -121,13 +121,15 @@ class EnergyTerms:
 
     def detached(self) -> EnergyTerms:
         """These terms without their autograd history."""
-        values = (getattr(self, f.name) for f in dataclasses.fields(self))
-        return EnergyTerms(*(None if v is None else v.detach() for v in values))
+        return self._map(torch.Tensor.detach)
 
     def cpu(self) -> EnergyTerms:
         """The terms detached and on the CPU (each term's ``.cpu()``: the same tensors there)."""
+        return self._map(lambda v: v.detach().cpu())
+
+    def _map(self, fn: Callable[[torch.Tensor], torch.Tensor]) -> EnergyTerms:
         values = (getattr(self, f.name) for f in dataclasses.fields(self))
-        return EnergyTerms(*(None if v is None else v.detach().cpu() for v in values))
+        return EnergyTerms(*(None if v is None else fn(v) for v in values))
 
     def as_dict(self, index: int, weights: EnergyWeights | None = None) -> dict[str, float]:
         """One batch element as the ``energy`` object of a result file (DESIGN §3.3);

@@ -360,9 +360,7 @@ class _Problem:
     ) -> _Problem:
         fs = torch.as_tensor(np.asarray(f_src) if not isinstance(f_src, torch.Tensor) else f_src)
         device = field_device(target_field)
-        fs = fs.detach().to(torch.float32)
-        if fs.device != device:
-            fs = fs.to(device)
+        fs = fs.detach().to(dtype=torch.float32, device=device)
         if fs.ndim != 2 or fs.shape[0] != len(query):
             raise ValueError(f"f_src must be (Q={len(query)}, C), got {tuple(fs.shape)}")
         x_all = np.asarray(object_points, dtype=np.float64).reshape(-1, 3)
@@ -376,8 +374,8 @@ class _Problem:
                 raise ValueError(f"d_src must be (Q={len(query)},), got {tuple(ds.shape)}")
         qp = None
         if q_prior is not None:
-            qp = hand.reduce(torch.as_tensor(np.asarray(q_prior, dtype=np.float64))[None])[0].to(torch.float32)
-            qp = qp if device.type == "cpu" else qp.to(device)
+            qp = hand.reduce(torch.as_tensor(np.asarray(q_prior, dtype=np.float64))[None])[0]
+            qp = qp.to(dtype=torch.float32, device=device)
         energy = GraspEnergy(hand, target_field, fs, query, cfg.weights, d_src=ds, q_prior=qp,
                              knn_candidates=cfg.knn_candidates)
         return cls(energy, energy.exact(), torch.as_tensor(x_sub, dtype=torch.float32, device=device), scale, x_all,
@@ -534,9 +532,7 @@ class _Final:
             a = run.active
             records.snaps.append(Snapshot.take(cfg.iterations, t.shape[0], a, t[a], R[a], q_raw[a], None))
         terms = problem.exact.terms(t, R, q, problem.all_points_tensor(), 1.0)
-        if problem.device.type == "cpu":
-            return cls(t, R, q_raw, q, terms)
-        return cls(t.cpu(), R.cpu(), q_raw.cpu(), q.cpu(), terms.cpu())
+        return cls(t.cpu(), R.cpu(), q_raw.cpu(), q.cpu(), terms.cpu())  # on the CPU: the same tensors
 
 
 def _result(
