@@ -76,6 +76,8 @@ _TRANSFER = ["transfer", "--model", "{tmp}/m", "--scene", "{tmp}/x", "--out", "{
         (["bench", "run", "--touch", "press_m=-1", "--out", "{tmp}/s"], "--touch"),
         (["bench", "run", "--contact-weight", "0", "--out", "{tmp}/s"], "--contact-weight"),
         ([*_TRANSFER, "--contact-weight", "-2"], "--contact-weight"),
+        (["bench", "run", "--inside-weight", "-1", "--out", "{tmp}/s"], "--inside-weight"),
+        ([*_TRANSFER, "--inside-weight", "-0.5"], "--inside-weight"),
         (["bench", "run", "--touch", "reach=1", "--out", "{tmp}/s"], "--touch"),
     ],
 )

@@ -249,3 +249,23 @@ def test_device_cpu_is_the_default_path_bit_for_bit(scenes, model_dir, tmp_path)
         assert raw["config"]["device"] == "cpu"
         results.append((raw["wrist"], raw["joints"], raw["energy"], raw["restarts"]))
     assert all(r == results[0] for r in results[1:])
+
+
+def test_the_inside_term_reads_the_model_clouds_normals(scenes, model_dir, tmp_path, capsys):
+    """``--inside-weight`` adds ``inside`` to the energy; a model whose cloud has no normals (one
+    fitted before the term) is one error naming the option, and nothing is written."""
+    assert json.loads((model_dir / "config.json").read_text())["config"]["cloud"]["normals_radius_m"] == 0.015
+    out = tmp_path / "inside.json"
+    args = ["--scene", str(scenes / "tgt"), "--restarts", "2", "--iterations", "10", "--quiet", "--inside-weight", "0.1"]
+    assert main(["transfer", "--model", str(model_dir), "--out", str(out), *args]) == 0, capsys.readouterr().err
+    assert "inside" in json.loads(out.read_text())["energy"]
+    old = tmp_path / "old-model"
+    shutil.copytree(model_dir, old)
+    raw = json.loads((old / "config.json").read_text())
+    raw["config"]["cloud"]["normals_radius_m"] = None
+    (old / "config.json").write_text(json.dumps(raw))
+    capsys.readouterr()
+    assert main(["transfer", "--model", str(old), "--out", str(tmp_path / "no.json"), *args]) == 2
+    err = capsys.readouterr().err.strip().splitlines()
+    assert len(err) == 1 and err[0].startswith("sparsedff: error: --inside-weight: the target cloud has no normals"), err
+    assert not (tmp_path / "no.json").exists()

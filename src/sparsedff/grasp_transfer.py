@@ -18,6 +18,7 @@ from dataclasses import dataclass, replace
 from pathlib import Path
 from typing import TYPE_CHECKING
 
+from sparsedff.errors import InputError
 from sparsedff.hand.closing import ClosingConfig, close_onto, demo_contacts
 from sparsedff.hand.init import InitConfig, initial_poses
 from sparsedff.hand.hands import load_hand
@@ -69,6 +70,15 @@ def optimization_record(result: OptimizeResult) -> dict[str, object]:
     return out
 
 
+def for_hand(hand: HandModel, config: OptimizeConfig | None = None) -> OptimizeConfig:
+    """``config`` (default: the defaults) with the hand's own settings where ``config`` does not set
+    them: its description's ``restarts`` (a field set explicitly, e.g. by ``--restarts``, wins)."""
+    config = config or OptimizeConfig()
+    if hand.restarts is None or "restarts" in config.model_fields_set:
+        return config
+    return config.model_copy(update={"restarts": hand.restarts})
+
+
 def transfer(
     model: FieldModel,
     scene: Scene,
@@ -117,7 +127,10 @@ def transfer_features(
     on raw features that several models share). ``target.timing_s`` is counted in the result's
     ``timing_s`` (a missing ``features`` stage counts as 0). The fields and the optimiser run
     on ``device``."""
-    optimize = optimize or OptimizeConfig()
+    optimize = for_hand(hand, optimize)
+    if optimize.weights.inside > 0 and target.cloud.normals is None:
+        raise InputError("--inside-weight", "the target cloud has no normals (the model's cloud.normals_radius_m is "
+                         "not set: a model fitted before the inside term; fit it again)")
     timing: dict[str, float] = {"features": 0.0, **target.timing_s}
 
     t = time.perf_counter()
@@ -142,7 +155,7 @@ def transfer_features(
     timing["init"] = time.perf_counter() - t
 
     result = optimize_grasp(hand, tgt, f_src, query, target.cloud.points, starts.poses, optimize, d_src=d_src,
-                            q_prior=model.demo.to_arrays(hand)[2])
+                            q_prior=model.demo.to_arrays(hand)[2], object_normals=target.cloud.normals)
     timing["optimize"] = result.timing_s["total"]
 
     t = time.perf_counter()

@@ -91,9 +91,11 @@ class FitConfig(BaseModel):
     """2D backbone name (``sparsedff.features.registry.BACKBONE_NAMES``) or a local DINOv2 directory."""
     backbone_options: dict[str, Any] = Field(default_factory=dict)
     """Options of the backbone's config (see ``sparsedff.features.registry.make_backbone``)."""
-    cloud: CloudConfig = CloudConfig(use_mask=True)
+    cloud: CloudConfig = CloudConfig(use_mask=True, normals_radius_m=0.015)
     """Fusion and cleaning of the views. The object mask is used when the views have one, as
-    the paper segments the object (SAM) in single-object scenes."""
+    the paper segments the object (SAM) in single-object scenes. The cloud's camera-facing
+    normals (1.5 cm) are what the optimiser's optional inside term reads (``--inside-weight``);
+    the features and the field do not use them."""
     refine: RefineConfig | None = RefineConfig()
     """The refinement network φ; ``None`` for ``--no-refine``."""
     prune: PruneConfig = PruneConfig()

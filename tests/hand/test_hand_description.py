@@ -182,6 +182,19 @@ def test_equality_joint_coupling_is_read_from_the_mjcf(tmp_path: Path) -> None:
     assert recorded_hand({"hand": {"spec": hand.spec}}) is hand
 
 
+def test_a_hand_sets_its_optimiser_restarts_and_an_explicit_value_wins(tmp_path: Path, shadow: HandModel) -> None:
+    from sparsedff.grasp_transfer import for_hand
+    from sparsedff.hand.optimize import OptimizeConfig
+
+    hand = load_hand(_write_hand(tmp_path, restarts=8))
+    assert hand.restarts == 8 and for_hand(hand).restarts == 8
+    assert for_hand(hand, OptimizeConfig(iterations=5)).restarts == 8
+    assert for_hand(hand, OptimizeConfig(restarts=16)).restarts == 16  # --restarts 16
+    assert for_hand(hand, OptimizeConfig().model_copy(update={"restarts": 4})).restarts == 4
+    assert shadow.restarts is None and for_hand(shadow).restarts == OptimizeConfig().restarts
+    assert load_hand("panda-gripper").restarts == 64
+
+
 @pytest.mark.parametrize(
     ("fields", "words"),
     [
@@ -194,6 +207,7 @@ def test_equality_joint_coupling_is_read_from_the_mjcf(tmp_path: Path) -> None:
         ({"locked_joints": ["nope"]}, "locked joint 'nope' does not exist"),
         ({"collision": {"exclude_geoms": ["nope"]}}, "excluded geom 'nope' does not exist"),
         ({"colour": "red"}, "colour"),
+        ({"restarts": 0}, "restarts"),
         ({"format": "sparsedff-hand/0"}, "format: expected 'sparsedff-hand/1'"),
         ({"mjcf": "missing.xml"}, "the hand's MJCF does not exist"),
         ({"mjcf": "nosuchpackage:some/file.xml"}, "package 'nosuchpackage' is not installed"),

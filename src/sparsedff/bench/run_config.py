@@ -84,6 +84,8 @@ class RunSettings(BaseModel):
     """λdist of the surface-distance term (``None``: the default; 0: the paper's energy)."""
     joint_prior: float | None = Field(None, ge=0)
     """λprior of the joint-prior term (``None``: the default; 0: off)."""
+    inside: float | None = Field(None, ge=0)
+    """λin of the inside term (``None``: the default; 0: off; ``EnergyWeights.inside``)."""
     contact_weight: float | None = Field(None, gt=0)
     """Weight of the demo's contact points in the surface-distance term (``None``: the default;
     1: every point alike; ``EnergyWeights.contact_weight``)."""
@@ -158,7 +160,8 @@ class RunSettings(BaseModel):
         if self.halve_by is not None:
             update["halve_by"] = self.halve_by
         update["weights"] = base.weights.overridden(
-            surface_distance=self.surface_distance, joint_prior=self.joint_prior, contact_weight=self.contact_weight)
+            surface_distance=self.surface_distance, joint_prior=self.joint_prior, contact_weight=self.contact_weight,
+            inside=self.inside)
         return base.model_copy(update=update)
 
 

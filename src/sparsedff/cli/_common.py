@@ -25,6 +25,11 @@ SurfaceDistanceWeight = Annotated[
     float | None, typer.Option(help="λdist of the surface-distance term, per metre (0 = the paper's energy).")
 ]
 JointPriorWeight = Annotated[float | None, typer.Option(help="λprior of the joint-prior term, per radian (0 = off).")]
+InsideWeight = Annotated[
+    float | None,
+    typer.Option(help="λin of the inside term, per metre: the hand's cores below the target surface, seen through the "
+                 "cloud's normals (0 = off).")
+]
 ContactWeight = Annotated[
     float | None,
     typer.Option(help="Weight of the demo's contact points in the surface-distance term (1 = every point alike)."),

@@ -14,6 +14,7 @@ from sparsedff.cli._common import (
     DeviceOption,
     HalveBy,
     HandOption,
+    InsideWeight,
     JointPriorWeight,
     SurfaceDistanceWeight,
     _closing_config,
@@ -95,7 +96,7 @@ def bench_corr(
 #: ``bench run``'s flags of the :class:`~sparsedff.bench.run_config.RunSettings` fields not named
 #: after them (:func:`~sparsedff.validation.option_flag`).
 RUN_FLAGS = {
-    "surface_distance": "--surface-distance-weight", "joint_prior": "--joint-prior-weight",
+    "surface_distance": "--surface-distance-weight", "joint_prior": "--joint-prior-weight", "inside": "--inside-weight",
     "sensor.extrinsic_m": "--extrinsic-noise-m", "sensor.extrinsic_deg": "--extrinsic-noise-deg",
     "sensor.missing_depth": "--missing-depth-fraction", "feature_init": "--no-feature-init",
     "halving": "--no-halving", "closing": "--closing",
@@ -119,6 +120,7 @@ def bench_run(
     surface_distance_weight: SurfaceDistanceWeight = None,
     joint_prior_weight: JointPriorWeight = None,
     contact_weight: ContactWeight = None,
+    inside_weight: InsideWeight = None,
     no_feature_init: Annotated[bool, typer.Option("--no-feature-init", help="Transfer without the feature-guided initial guess.")] = False,
     no_halving: Annotated[bool, typer.Option("--no-halving", help="Transfer without successive halving of the restarts.")] = False,
     halve_by: HalveBy = None,
@@ -151,7 +153,7 @@ def bench_run(
     try:
         settings = RunSettings(width=width, height=height, depth_noise_m=depth_noise_m, fit_iterations=fit_iterations,
                                restarts=restarts, iterations=iterations, surface_distance=surface_distance_weight,
-                               joint_prior=joint_prior_weight, contact_weight=contact_weight,
+                               joint_prior=joint_prior_weight, contact_weight=contact_weight, inside=inside_weight,
                                sensor={"drop_views": drop_views, "extrinsic_m": extrinsic_noise_m,
                                        "extrinsic_deg": extrinsic_noise_deg, "missing_depth": missing_depth_fraction},
                                feature_init=not no_feature_init, halving=not no_halving, halve_by=halve_by,

@@ -18,6 +18,7 @@ from sparsedff.cli._common import (
     DeviceOption,
     HalveBy,
     HandOption,
+    InsideWeight,
     JointPriorWeight,
     SurfaceDistanceWeight,
     VideoOption,
@@ -158,6 +159,7 @@ def transfer_command(
     surface_distance_weight: SurfaceDistanceWeight = None,
     joint_prior_weight: JointPriorWeight = None,
     contact_weight: ContactWeight = None,
+    inside_weight: InsideWeight = None,
     record: Annotated[bool, typer.Option("--record", help="Keep the optimisation's history in the result (for viz).")] = False,
     threads: Annotated[
         int | None, typer.Option(help="Threads of every optimiser iteration (default: two or one, whichever is faster "
@@ -183,7 +185,7 @@ def transfer_command(
     settings = settings_of(
         TransferSettings, TRANSFER_FLAGS, restarts=restarts, iterations=iterations, seed=seed,
         feature_init=not no_feature_init, surface_distance=surface_distance_weight, joint_prior=joint_prior_weight,
-        contact_weight=contact_weight, record=record, threads=threads, halving=not no_halving,
+        contact_weight=contact_weight, inside=inside_weight, record=record, threads=threads, halving=not no_halving,
         halve_by=halve_by,
     )
     closing = _closing_config(no_closing, None)

@@ -99,6 +99,8 @@ class TransferSettings(BaseModel):
     """λdist of the surface-distance term, per metre (0: the paper's energy)."""
     joint_prior: float | None = Field(None, ge=0)
     """λprior of the joint-prior term, per radian (0: off)."""
+    inside: float | None = Field(None, ge=0)
+    """λin of the inside term, per metre (0: off; ``EnergyWeights.inside``)."""
     contact_weight: float | None = Field(None, gt=0)
     """Weight of the demo's contact points in the surface-distance term (1: every point alike)."""
     record: bool = False
@@ -122,7 +124,8 @@ class TransferSettings(BaseModel):
                               ("threads", self.threads)) if v is not None
         }
         updates["weights"] = base.weights.overridden(
-            surface_distance=self.surface_distance, joint_prior=self.joint_prior, contact_weight=self.contact_weight)
+            surface_distance=self.surface_distance, joint_prior=self.joint_prior, contact_weight=self.contact_weight,
+            inside=self.inside)
         if self.record:
             updates["record_terms"] = True
         if not self.halving:
@@ -143,7 +146,7 @@ class TransferSettings(BaseModel):
 
 #: ``transfer``'s flags of the :class:`TransferSettings` fields not named after them.
 TRANSFER_FLAGS = {
-    "surface_distance": "--surface-distance-weight", "joint_prior": "--joint-prior-weight",
+    "surface_distance": "--surface-distance-weight", "joint_prior": "--joint-prior-weight", "inside": "--inside-weight",
     "feature_init": "--no-feature-init", "halving": "--no-halving",
 }
 #: ``fit``'s flags of the :class:`FitSettings` fields not named after them.

@@ -171,6 +171,9 @@ class HandDescription(BaseModel):
     query_points: SurfaceSamplingConfig | None = None
     """How the optimiser's query points are placed on this hand (``None``: the optimiser's own
     ``surface`` setting)."""
+    restarts: int | None = Field(None, ge=1)
+    """The optimiser's restarts B for this hand where the user sets none (``--restarts`` wins;
+    ``None``: :class:`~sparsedff.hand.optimize.OptimizeConfig`'s 16)."""
     fingers: dict[str, str]
     """Finger name → its base link; a finger is its base and every link below it."""
     thumb: str | None = None

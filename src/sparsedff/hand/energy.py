@@ -25,6 +25,9 @@ per batch element ``(B,)`` and is differentiable with respect to its tensor inpu
   ``surface_distance=0``; see the function).
 * :func:`e_joint_prior` — beyond the paper, ``λprior · E_prior``: the free joints' mean
   distance to the demonstration's (off with ``joint_prior=0``).
+* :func:`~sparsedff.hand.inside.e_inside` — beyond the paper, ``λin · E_in``: how deep the
+  hand's cores are below the target surface, seen through the cloud's normals (off with
+  ``inside=0`` or without normals).
 """
 
 from __future__ import annotations
@@ -42,6 +45,7 @@ from pydantic import BaseModel, ConfigDict, Field
 from sparsedff.field.fast_query import FastFieldQuery, field_function
 from sparsedff.hand.chain import chain_gradient
 from sparsedff.hand.geometry import LinkPoints
+from sparsedff.hand.inside import TargetSurface, e_inside
 from sparsedff.hand.model import HandModel
 from sparsedff.hand.penetration import e_penetration
 
@@ -49,6 +53,8 @@ from sparsedff.hand.penetration import e_penetration
 SURFACE_DISTANCE_WEIGHT = 0.5
 #: Default λprior of the joint-prior term (per radian), chosen on validation placements.
 JOINT_PRIOR_WEIGHT = 0.0
+#: Default λin of the inside term (per metre): off (tried on validation placements, docs/hand.md).
+INSIDE_WEIGHT = 0.0
 
 
 class EnergyWeights(BaseModel):
@@ -86,6 +92,19 @@ class EnergyWeights(BaseModel):
         "(not in the paper; 0 turns it off; chosen on validation placements, docs/hand.md).",
     )
 
+    inside: float = Field(
+        INSIDE_WEIGHT, ge=0,
+        description="λin, weight of E_in per metre: the hand's cores below the target surface, seen "
+        "through the cloud's normals (:func:`~sparsedff.hand.inside.e_inside`; not in the paper; 0 turns it "
+        "off; the target cloud needs normals). Tried on validation placements and not adopted: docs/hand.md.",
+    )
+    inside_neighbours: int = Field(
+        4, ge=1, description="m, the nearest cloud points whose tangent planes E_in averages."
+    )
+    inside_reach_m: float = Field(
+        0.03, gt=0, description="Keypoints farther than this from the target cloud cost nothing in E_in."
+    )
+
     def overridden(self, **values: float | None) -> EnergyWeights:
         """These weights with each given value that is not ``None`` in place of the field's (the
         optional weight options of ``transfer`` and ``bench run``)."""
@@ -94,8 +113,8 @@ class EnergyWeights(BaseModel):
 
 @dataclass(frozen=True)
 class EnergyTerms:
-    """The energy terms of a batch, each ``(B,)``; ``surface_distance`` and ``joint_prior`` are
-    ``None`` when their term is off."""
+    """The energy terms of a batch, each ``(B,)``; ``surface_distance``, ``joint_prior`` and
+    ``inside`` are ``None`` when their term is off."""
 
     feature: torch.Tensor
     penetration: torch.Tensor
@@ -103,6 +122,7 @@ class EnergyTerms:
     joint_limits: torch.Tensor
     surface_distance: torch.Tensor | None = None
     joint_prior: torch.Tensor | None = None
+    inside: torch.Tensor | None = None
 
     def total(self, weights: EnergyWeights | None = None) -> torch.Tensor:
         """(B,) weighted sum."""
@@ -117,6 +137,8 @@ class EnergyTerms:
             total = total + w.surface_distance * self.surface_distance
         if self.joint_prior is not None:
             total = total + w.joint_prior * self.joint_prior
+        if self.inside is not None:
+            total = total + w.inside * self.inside
         return total
 
     def detached(self) -> EnergyTerms:
@@ -133,7 +155,7 @@ class EnergyTerms:
 
     def as_dict(self, index: int, weights: EnergyWeights | None = None) -> dict[str, float]:
         """One batch element as the ``energy`` object of a result file (DESIGN §3.3);
-        ``surface_distance`` and ``joint_prior`` only when their term is on."""
+        ``surface_distance``, ``joint_prior`` and ``inside`` only when their term is on."""
         out = {
             "total": float(self.total(weights)[index]),
             "feature": float(self.feature[index]),
@@ -145,6 +167,8 @@ class EnergyTerms:
             out["surface_distance"] = float(self.surface_distance[index])
         if self.joint_prior is not None:
             out["joint_prior"] = float(self.joint_prior[index])
+        if self.inside is not None:
+            out["inside"] = float(self.inside[index])
         return out
 
 
@@ -337,7 +361,7 @@ class GraspEnergy:
     L, 4, 4) places the query points ``x`` (B, Q, 3), the collision primitives and the
     keypoints in the world, and::
 
-        E = w_feat·E_feat + λpen·E_pen + λspen·E_spen + λpose·E_pose [+ λdist·E_dist] [+ λprior·E_prior]
+        E = w_feat·E_feat + λpen·E_pen + λspen·E_spen + λpose·E_pose [+ λdist·E_dist] [+ λprior·E_prior] [+ λin·E_in]
 
     (B,), summed left to right in this order (:meth:`EnergyTerms.total`), with
     :class:`EnergyWeights`' defaults w_feat = 1, λpen = 0.1, λspen = 0.01, λpose = 0.01 (the
@@ -364,6 +388,10 @@ class GraspEnergy:
       (:func:`contact_point_weight`).
     * ``E_prior = 1/F Σ_f |q_free,f − q_prior,f|``, ``q_free`` (B, F) = ``hand.reduce(q)``,
       with ``q_prior`` given (:func:`e_joint_prior`).
+    * ``E_in = Σ_k relu(r_k − s(x_k))`` over the K keypoints within reach of the target cloud,
+      ``s`` the signed distance to the cloud's local tangent planes (its normals face out of the
+      object), with ``surface`` given (:func:`~sparsedff.hand.inside.e_inside`): a link whose
+      core has gone through the observed surface, which ``E_pen`` does not see.
 
     Computed in the dtype of ``t, R, q`` (the optimiser: float32 during the iterations, on a
     subset of the cloud; float64 and every point at the end, :meth:`exact`); differentiable in
@@ -381,6 +409,8 @@ class GraspEnergy:
             positive).
         knn_candidates: K' of :class:`~sparsedff.field.fast_query.FastFieldQuery` (``None`` =
             search every call).
+        surface: the target cloud with its normals (:class:`~sparsedff.hand.inside.TargetSurface`):
+            turns on ``E_in`` (when its weight is positive).
     """
 
     def __init__(
@@ -394,6 +424,7 @@ class GraspEnergy:
         d_src: torch.Tensor | None = None,
         q_prior: torch.Tensor | None = None,
         knn_candidates: int | None = None,
+        surface: TargetSurface | None = None,
     ) -> None:
         self.hand = hand
         self.weights = weights or EnergyWeights()
@@ -404,6 +435,7 @@ class GraspEnergy:
         self.d_src = d_src if self.weights.surface_distance > 0 else None
         self.point_weight = None if self.d_src is None else contact_point_weight(self.d_src, self.weights)
         self.q_prior = q_prior if self.weights.joint_prior > 0 else None
+        self.surface = surface if self.weights.inside > 0 else None
         if self.d_src is not None and not isinstance(self.field, FastFieldQuery) and not hasattr(self.field, "nearest_distance"):
             raise TypeError("the surface-distance term needs a field with nearest_distance(q)")
 
@@ -411,7 +443,8 @@ class GraspEnergy:
     def term_names(self) -> tuple[str, ...]:
         """The terms that are on, in :class:`EnergyTerms` order."""
         names = ("feature", "penetration", "self_penetration", "joint_limits")
-        return names + ("surface_distance",) * (self.d_src is not None) + ("joint_prior",) * (self.q_prior is not None)
+        return (names + ("surface_distance",) * (self.d_src is not None) + ("joint_prior",) * (self.q_prior is not None)
+                + ("inside",) * (self.surface is not None))
 
     def exact(self) -> GraspEnergy:
         """This energy in float64 with every neighbour searched (``knn_candidates=None``): the
@@ -419,7 +452,7 @@ class GraspEnergy:
         return GraspEnergy(
             self.hand, self.target_field, self.f_src.double(), self.query, self.weights,
             d_src=None if self.d_src is None else self.d_src.double(),
-            q_prior=None if self.q_prior is None else self.q_prior.double(),
+            q_prior=None if self.q_prior is None else self.q_prior.double(), surface=self.surface,
         )
 
     def terms(
@@ -461,8 +494,9 @@ class GraspEnergy:
             distance = e_surface_distance(self.d_src.to(points.dtype), nearest, self.weights.surface_distance_cap_m,
                                           self.point_weight)
         pen = e_penetration(object_points, hand.posed_primitives(T))
+        keypoints = hand.keypoints_world(T)
         spen = e_self_penetration(
-            hand.keypoints_world(T),
+            keypoints,
             hand.keypoints.links,
             self.weights.self_penetration_delta_m,
             link_parents=hand.link_parents,
@@ -475,6 +509,9 @@ class GraspEnergy:
             joint_limits=e_joint_limits(q, *hand.limits(q.dtype, q.device)),
             surface_distance=distance,
             joint_prior=None if self.q_prior is None else e_joint_prior(hand.reduce(q), self.q_prior.to(q.dtype)),
+            inside=None if self.surface is None else e_inside(
+                keypoints, torch.as_tensor(hand.keypoint_radii, device=keypoints.device), self.surface,
+                neighbours=self.weights.inside_neighbours, reach_m=self.weights.inside_reach_m),
         )
 
     def __call__(

@@ -163,6 +163,23 @@ def _segment(half: float, spacing: float) -> FloatArray:
     return np.linspace(-half, half, int(math.ceil(2.0 * half / spacing)) + 1)
 
 
+def _core(kind: str, size: FloatArray, spacing: float) -> tuple[FloatArray, float]:
+    """One primitive's core points in its geom frame and the radius around them (MuJoCo sizes)."""
+    if kind in ("capsule", "cylinder"):
+        z = _segment(float(size[1]), spacing)
+        return np.stack([np.zeros_like(z), np.zeros_like(z), z], -1), float(size[0])
+    if kind == "sphere":
+        return np.zeros((1, 3)), float(size[0])
+    if kind == "ellipsoid":
+        along = _segment(float(size.max() - size.min()), spacing)
+        pts = np.zeros((len(along), 3))
+        pts[:, int(np.argmax(size))] = along
+        return pts, float(size.min())
+    inset = size - size.min()
+    axes = np.meshgrid(*(_segment(float(h), spacing) for h in inset), indexing="ij")
+    return np.stack([a.ravel() for a in axes], -1), float(size[:3].min())
+
+
 def primitive_keypoints(prims: CollisionPrimitives, spacing: float) -> LinkPoints:
     """Keypoints on each primitive's core (its medial axis or plane), in link frames.
 
@@ -172,23 +189,18 @@ def primitive_keypoints(prims: CollisionPrimitives, spacing: float) -> LinkPoint
     """
     links, local = [], []
     for i in range(len(prims)):
-        kind = PRIMITIVE_TYPES[int(prims.types[i])]
-        size = prims.sizes[i]
-        if kind in ("capsule", "cylinder"):
-            z = _segment(float(size[1]), spacing)
-            pts = np.stack([np.zeros_like(z), np.zeros_like(z), z], -1)
-        elif kind == "sphere":
-            pts = np.zeros((1, 3))
-        elif kind == "ellipsoid":
-            along = _segment(float(size.max() - size.min()), spacing)
-            pts = np.zeros((len(along), 3))
-            pts[:, int(np.argmax(size))] = along
-        else:
-            inset = size - size.min()
-            axes = np.meshgrid(*(_segment(float(h), spacing) for h in inset), indexing="ij")
-            pts = np.stack([a.ravel() for a in axes], -1)
+        pts, _ = _core(PRIMITIVE_TYPES[int(prims.types[i])], prims.sizes[i], spacing)
         links.append(np.full(len(pts), prims.links[i], dtype=np.int64))
         local.append(transform_points_np(prims.T_link_geom[i], pts))
     if not links:
         return LinkPoints(np.zeros(0, dtype=np.int64), np.zeros((0, 3)))
     return LinkPoints(np.concatenate(links), np.concatenate(local))
+
+
+def primitive_keypoint_radii(prims: CollisionPrimitives, spacing: float) -> FloatArray:
+    """(K,) the radius of the primitive around each of :func:`primitive_keypoints`' points, metres
+    (capsule, cylinder, sphere: its radius; ellipsoid: its shortest semi-axis; box: its smallest
+    half extent), in the same order."""
+    radii = [np.full(len(pts), r) for pts, r in
+             (_core(PRIMITIVE_TYPES[int(prims.types[i])], prims.sizes[i], spacing) for i in range(len(prims)))]
+    return np.concatenate(radii) if radii else np.zeros(0)

@@ -39,6 +39,7 @@ from sparsedff.hand.geometry import (
     FloatArray,
     LinkMesh,
     PosedPrimitives,
+    primitive_keypoint_radii,
     primitive_keypoints,
     primitive_mesh,
 )
@@ -90,6 +91,8 @@ class HandModel:
         primitives: collision primitives (:class:`~sparsedff.hand.geometry.CollisionPrimitives`).
         visual_meshes: visual geometry as link-frame triangle meshes.
         keypoints: self-penetration keypoints (:class:`~sparsedff.hand.geometry.LinkPoints`).
+        keypoint_radii: (K,) the radius of the primitive around each keypoint, metres
+            (:func:`~sparsedff.hand.geometry.primitive_keypoint_radii`; the inside term's).
         mesh_fits: colliding mesh geom name → its fitted primitive
             (:class:`~sparsedff.hand.primitive_fit.FittedPrimitive`, with its fit error), for a
             description with ``collision.meshes: fit``; empty otherwise.
@@ -112,6 +115,7 @@ class HandModel:
             from the open pose).
         self_collision_exclude: link index pairs the self-penetration term ignores.
         query_points: the description's query-point settings, or ``None``.
+        restarts: the description's optimiser restarts, or ``None`` (the optimiser's default).
         mj_model: the compiled MuJoCo model (the whole file, not only the hand).
     """
 
@@ -191,6 +195,7 @@ class HandModel:
             fit_kinds=collision.fit_kinds if collision is not None else ("capsule", "box"),
         )
         self.keypoints = primitive_keypoints(self.primitives, keypoint_spacing)
+        self.keypoint_radii = primitive_keypoint_radii(self.primitives, keypoint_spacing)
         self._read_structure(description, source)
         self._cache: dict[tuple[torch.dtype, torch.device], _Constants] = {}
 
@@ -210,6 +215,7 @@ class HandModel:
             self.palm_links = (self.root_body,)
             self.fingertip_links = ()
             self.query_points = None
+            self.restarts = None
             self.self_collision_exclude = ()
             self._open_q = np.clip(np.zeros(self.num_joints), self.joint_limits[:, 0], self.joint_limits[:, 1])
             self.close_direction = None
@@ -224,6 +230,7 @@ class HandModel:
             link("palm_links/fingertip_links", n)
         self.fingertip_links = tuple(description.fingertip_links)
         self.query_points = description.query_points
+        self.restarts = description.restarts
         self.self_collision_exclude = tuple((link("self_collision_exclude", a), link("self_collision_exclude", b))
                                             for a, b in description.self_collision_exclude)
         for field, table in (("open_pose", description.open_pose), ("close_direction", description.close_direction)):

@@ -73,6 +73,7 @@ from sparsedff.field.field import FeatureField
 from sparsedff.field.threads import AdaptiveThreads, kdtree_threads, torch_threads
 from sparsedff.hand.energy import EnergyTerms, EnergyWeights, GraspEnergy
 from sparsedff.hand.init import InitialPoses
+from sparsedff.hand.inside import TargetSurface
 from sparsedff.hand.geometry import LinkPoints
 from sparsedff.hand.model import HandModel
 from sparsedff.hand.pose import HandPose
@@ -292,6 +293,7 @@ def optimize_grasp(
     progress: Progress | None = None,
     d_src: torch.Tensor | npt.ArrayLike | None = None,
     q_prior: npt.ArrayLike | None = None,
+    object_normals: npt.ArrayLike | None = None,
 ) -> OptimizeResult:
     """Optimise B restarts of the hand on the target field in one batch and keep the best.
 
@@ -312,6 +314,9 @@ def optimize_grasp(
             ``config.weights.surface_distance``); ``None`` leaves it off.
         q_prior: (J,) the demonstration's joints: turns on the joint-prior term (weight
             ``config.weights.joint_prior``); ``None`` leaves it off.
+        object_normals: (N, 3) outward normals of ``object_points`` (the cleaned cloud's,
+            facing the cameras): turns on the inside term (weight ``config.weights.inside``);
+            ``None`` leaves it off.
 
     Returns:
         :class:`OptimizeResult`.
@@ -319,7 +324,7 @@ def optimize_grasp(
     cfg = config or OptimizeConfig()
     if len(init) != cfg.restarts:
         raise ValueError(f"init holds {len(init)} poses but config.restarts is {cfg.restarts}")
-    problem = _Problem.prepare(hand, target_field, f_src, query, object_points, cfg, d_src, q_prior)
+    problem = _Problem.prepare(hand, target_field, f_src, query, object_points, cfg, d_src, q_prior, object_normals)
     run = _Restarts.start(hand, init, cfg, problem.device)
     records = _Records.empty(cfg, len(init), problem.energy.term_names)
     start = time.perf_counter()
@@ -357,6 +362,7 @@ class _Problem:
         cfg: OptimizeConfig,
         d_src: torch.Tensor | npt.ArrayLike | None,
         q_prior: npt.ArrayLike | None,
+        object_normals: npt.ArrayLike | None = None,
     ) -> _Problem:
         fs = torch.as_tensor(np.asarray(f_src) if not isinstance(f_src, torch.Tensor) else f_src)
         device = field_device(target_field)
@@ -376,8 +382,11 @@ class _Problem:
         if q_prior is not None:
             qp = hand.reduce(torch.as_tensor(np.asarray(q_prior, dtype=np.float64))[None])[0]
             qp = qp.to(dtype=torch.float32, device=device)
+        surface = None
+        if object_normals is not None and cfg.weights.inside > 0:
+            surface = TargetSurface.build(x_all, object_normals)
         energy = GraspEnergy(hand, target_field, fs, query, cfg.weights, d_src=ds, q_prior=qp,
-                             knn_candidates=cfg.knn_candidates)
+                             knn_candidates=cfg.knn_candidates, surface=surface)
         return cls(energy, energy.exact(), torch.as_tensor(x_sub, dtype=torch.float32, device=device), scale, x_all,
                    device)
 

@@ -31,6 +31,11 @@ fingers:
 thumb: left                       # the opposing jaw
 palm_links: [right_gripper]
 fingertip_links: [finger_joint1_tip, finger_joint2_tip]
+# 64 optimiser restarts instead of 16: the jaws must straddle the object at the right yaw, and 16
+# restarts often miss the lower-energy pose that does (validation placements, --seed-offset 1100,
+# the box, bowl and mug tasks of paper-rigid: SparseDFF 20 -> 27 and DFF 23 -> 29 of 35, the
+# transfer 1.2-1.4x slower; docs/benchmark.md). --restarts N overrides it.
+restarts: 64
 demo_search:
   # a box is held across its thickness: from above, over its centre (from a side, the jaws reach
   # only the edge, and the box pivots in them: the side grasp stored before tilted box1 by 30
