@@ -318,13 +318,14 @@ def main_perf(out: Path, cache: Path | None = None, quiet: bool = True, hand: st
     timings). ``backbone``: the fit's 2D
     backbone instead of the default (``--backbone``, e.g. a DINOv2 directory)."""
     from sparsedff.atomic import write_json
+    from sparsedff.grasp_transfer import for_hand
     from sparsedff.hand.optimize import OptimizeConfig
     from sparsedff.model import FitConfig
 
     inputs = perf_inputs(cache, hand)
     hand, demo, source, target_scene, src_gt, tgt_gt = inputs
     config = FitConfig() if backbone is None else FitConfig(backbone=backbone)
-    opt = OptimizeConfig()
+    opt = for_hand(hand, OptimizeConfig())  # the hand's own restarts (the gripper's 64), as transfer uses
 
     if torch.device(device).type == "cuda":  # the CUDA context and the BLAS handles, once per process, untimed
         (torch.ones(64, 64, device=device) @ torch.ones(64, 64, device=device)).sum().item()
