@@ -436,6 +436,7 @@ class GraspEnergy:
         self.point_weight = None if self.d_src is None else contact_point_weight(self.d_src, self.weights)
         self.q_prior = q_prior if self.weights.joint_prior > 0 else None
         self.surface = surface if self.weights.inside > 0 else None
+        self._radii = None if self.surface is None else torch.as_tensor(hand.keypoint_radii)  # (K,), converted once
         if self.d_src is not None and not isinstance(self.field, FastFieldQuery) and not hasattr(self.field, "nearest_distance"):
             raise TypeError("the surface-distance term needs a field with nearest_distance(q)")
 
@@ -510,7 +511,7 @@ class GraspEnergy:
             surface_distance=distance,
             joint_prior=None if self.q_prior is None else e_joint_prior(hand.reduce(q), self.q_prior.to(q.dtype)),
             inside=None if self.surface is None else e_inside(
-                keypoints, torch.as_tensor(hand.keypoint_radii, device=keypoints.device), self.surface,
+                keypoints, self._radii.to(keypoints.device), self.surface,
                 neighbours=self.weights.inside_neighbours, reach_m=self.weights.inside_reach_m),
         )
 

@@ -22,8 +22,9 @@ is differentiable in the keypoints, with gradient ``−mean n_j`` where the term
 
 A wall thinner than the ``m`` neighbours' spread (a bowl's 7 mm rim) has neighbours on both of
 its sides, whose planes average to the middle of the wall: a finger hooked over it costs about
-its radius. That is why the term is off by default (``EnergyWeights.inside`` = 0; measured in
-docs/hand.md, "The hand inside the target surface").
+its radius. With the nearest plane alone (``m`` = 1) the bowl's grasps are lost too, so the term
+is off by default (``EnergyWeights.inside`` = 0; measured in docs/hand.md, "The hand inside the
+target surface").
 """
 
 from __future__ import annotations
